@@ -1,0 +1,157 @@
+//! Arguments, dispatch, output and exit codes. Data goes to stdout or files, progress and
+//! messages to stderr. Exit codes: 0 success, 1 the work failed, 2 bad usage or bad input.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use talo::synth::{Rig, SynthOptions};
+
+const EXIT_CODES: &str = "Exit codes: 0 success, 1 the work failed (a solver diverged, a model failed), 2 bad usage or bad input.";
+
+#[derive(Parser)]
+#[command(name = "talo", version, about = "Globally consistent online 3D reconstruction from multi-camera driving recordings", after_help = EXIT_CODES)]
+struct Cli {
+    /// Print no progress bars or messages on stderr (errors are still printed).
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Synthesise a driving scene with exact ground truth (images, depth, LiDAR, poses).
+    #[command(after_help = "Example:\n  talo synth -o street --rig nuscenes6 --frames 20 --seed 7")]
+    Synth {
+        /// Scene folder to write.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Camera rig.
+        #[arg(long, value_enum, default_value = "waymo5")]
+        rig: Rig,
+        /// Number of frames.
+        #[arg(long, default_value_t = SynthOptions::default().frames)]
+        frames: u32,
+        /// Frame rate in Hz.
+        #[arg(long, default_value_t = SynthOptions::default().hz)]
+        hz: f64,
+        /// Seed of the street layout and the route.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Image width in pixels.
+        #[arg(long, default_value_t = SynthOptions::default().width)]
+        width: u32,
+        /// Image height in pixels.
+        #[arg(long, default_value_t = SynthOptions::default().height)]
+        height: u32,
+        /// Write no LiDAR sweeps.
+        #[arg(long)]
+        no_lidar: bool,
+    },
+    /// Check a scene folder against the schema and its files; one line per problem.
+    #[command(after_help = "Example:\n  talo validate street")]
+    Validate {
+        /// Scene folder.
+        scene_dir: PathBuf,
+    },
+    /// Run the main job on the embedded default scene (no download needed).
+    #[command(after_help = "Example:\n  talo demo /tmp/talo-demo")]
+    Demo {
+        /// Folder for everything the demo writes.
+        out_dir: PathBuf,
+    },
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("error: {error}");
+            ExitCode::from(error.exit_code() as u8)
+        }
+    }
+}
+
+fn run(cli: Cli) -> talo::Result<()> {
+    let quiet = cli.quiet;
+    match cli.command {
+        Command::Synth {
+            output,
+            rig,
+            frames,
+            hz,
+            seed,
+            width,
+            height,
+            no_lidar,
+        } => {
+            let options = SynthOptions {
+                rig,
+                frames,
+                hz,
+                seed,
+                width,
+                height,
+                lidar: !no_lidar,
+            };
+            let progress = progress_bar(quiet, "synth");
+            let scene = talo::synth::synthesize(&options, &output, &progress)?;
+            progress.finish_and_clear();
+            say(
+                quiet,
+                &format!(
+                    "wrote {}: {} cameras, {} frames",
+                    output.display(),
+                    scene.cameras.len(),
+                    scene.frames.len()
+                ),
+            );
+        }
+        Command::Validate { scene_dir } => {
+            let scene = talo::scene::validate_scene(&scene_dir)?;
+            println!(
+                "{}: valid scene, {} cameras, {} frames",
+                scene_dir.display(),
+                scene.cameras.len(),
+                scene.frames.len()
+            );
+        }
+        Command::Demo { out_dir } => {
+            let progress = progress_bar(quiet, "demo");
+            let outputs = talo::demo::run(&out_dir, &progress)?;
+            progress.finish_and_clear();
+            println!(
+                "scene: {} ({} cameras, {} frames, validated)",
+                outputs.scene_dir.display(),
+                outputs.cameras,
+                outputs.frames
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A progress bar on stderr, hidden with `--quiet` or when stderr is not a terminal.
+fn progress_bar(quiet: bool, label: &str) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        return ProgressBar::with_draw_target(None, ProgressDrawTarget::hidden());
+    }
+    let bar = ProgressBar::new(0).with_prefix(label.to_string());
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {elapsed_precise} eta {eta}")
+            .expect("a valid template"),
+    );
+    bar
+}
+
+/// A message on stderr unless `--quiet`.
+fn say(quiet: bool, message: &str) {
+    if !quiet {
+        eprintln!("{message}");
+    }
+}

@@ -1,0 +1,47 @@
+//! Geometry: rigid and similarity transforms named by their frames, quaternion conversions,
+//! chordal L2 rotation averaging, Umeyama alignment and voxel-grid indexing. Depends on nothing
+//! else of talo's.
+
+mod quaternion;
+mod rotation;
+mod transform;
+mod umeyama;
+mod voxel;
+
+pub use quaternion::{
+    quat_wxyz_from_rotation, quat_xyzw_from_rotation, rotation_from_quat_wxyz,
+    rotation_from_quat_xyzw,
+};
+pub use rotation::{chordal_mean, is_rotation, project_to_so3, rotation_angle_deg};
+pub use transform::{Rigid3, Sim3};
+pub use umeyama::{umeyama, umeyama_weighted};
+pub use voxel::VoxelGrid;
+
+pub type Vec3 = nalgebra::Vector3<f64>;
+pub type Mat3 = nalgebra::Matrix3<f64>;
+pub type Mat4 = nalgebra::Matrix4<f64>;
+/// A 4×4 matrix as it is stored in files: row-major, `rows[r][c]`.
+pub type Rows4 = [[f64; 4]; 4];
+
+#[cfg(test)]
+pub(crate) mod testing {
+    //! Seeded random rotations and points for the property tests.
+    use super::{Mat3, Vec3, rotation_from_quat_wxyz};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::StandardNormal;
+
+    pub fn rng(seed: u64) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(seed)
+    }
+
+    /// A uniformly distributed rotation (normalised Gaussian quaternion).
+    pub fn random_rotation(rng: &mut ChaCha8Rng) -> Mat3 {
+        let q: [f64; 4] = std::array::from_fn(|_| rng.sample(StandardNormal));
+        rotation_from_quat_wxyz(q)
+    }
+
+    pub fn random_vector(rng: &mut ChaCha8Rng, scale: f64) -> Vec3 {
+        Vec3::from_fn(|_, _| scale * rng.sample::<f64, _>(StandardNormal))
+    }
+}

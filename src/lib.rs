@@ -1,0 +1,17 @@
+//! talo: globally consistent online 3D reconstruction from multi-camera driving recordings.
+//!
+//! The library follows the data flow of DESIGN.md §4: `geom` (maths, depends on nothing of ours),
+//! `scene` (the common multi-camera frame schema), `synth` (synthetic scenes with ground truth),
+//! `demo` (the main job on the embedded default). The binary parses arguments and calls one
+//! function here per subcommand; nothing here prints.
+// Transforms are named by their frames, `T_world_from_camera`, as in the paper and DESIGN.md §3.
+#![allow(non_snake_case)]
+
+pub mod atomic;
+pub mod demo;
+pub mod error;
+pub mod geom;
+pub mod scene;
+pub mod synth;
+
+pub use error::{Error, Result};

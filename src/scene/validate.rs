@@ -1,0 +1,237 @@
+//! `talo validate`: the manifest against `schemas/scene.schema.json`, then what a schema cannot
+//! say: files exist with the declared sizes, transforms are rigid, camera names are unique, every
+//! frame has one sample per camera, indices and timestamps increase. Every problem is one line,
+//! `path.to.field: what is wrong (expected …)`, and all of them are reported at once.
+
+use std::collections::HashSet;
+use std::path::Path;
+
+use jsonschema::paths::LocationSegment;
+
+use super::{MANIFEST, Scene};
+use crate::error::{Error, Result};
+use crate::geom::{Mat3, Rows4, is_rotation};
+
+/// The scene schema, embedded so that the binary validates without the source tree.
+pub const SCENE_SCHEMA: &str = include_str!("../../schemas/scene.schema.json");
+
+/// Tolerance on `RᵀR = I`, `det R = 1` and the last row `0 0 0 1` of a rigid transform.
+const RIGID_TOLERANCE: f64 = 1e-6;
+
+/// Validates the scene folder and returns its manifest, or [`Error::Invalid`] with every problem.
+pub fn validate_scene(scene_dir: &Path) -> Result<Scene> {
+    let path = scene_dir.join(MANIFEST);
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| Error::input(&path, format!("cannot read the scene manifest: {e}")))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| Error::input(&path, format!("not JSON: {e}")))?;
+    let schema_problems = schema_problems(&json);
+    if !schema_problems.is_empty() {
+        return Err(Error::Invalid(schema_problems));
+    }
+    let scene: Scene = serde_json::from_value(json)
+        .map_err(|e| Error::input(&path, format!("not a talo scene manifest: {e}")))?;
+    let problems = content_problems(&scene, scene_dir);
+    if problems.is_empty() {
+        Ok(scene)
+    } else {
+        Err(Error::Invalid(problems))
+    }
+}
+
+/// The JSON Schema's verdict, one line per violation.
+pub(crate) fn schema_problems(json: &serde_json::Value) -> Vec<String> {
+    let schema: serde_json::Value =
+        serde_json::from_str(SCENE_SCHEMA).expect("the embedded schema is JSON");
+    let validator =
+        jsonschema::validator_for(&schema).expect("the embedded schema is a valid JSON Schema");
+    validator
+        .iter_errors(json)
+        .map(|error| {
+            let field = field_path(error.instance_path().iter());
+            format!("{field}: {error} (expected by schemas/scene.schema.json)")
+        })
+        .collect()
+}
+
+fn field_path<'a>(segments: impl Iterator<Item = LocationSegment<'a>>) -> String {
+    let mut path = String::new();
+    for segment in segments {
+        match segment {
+            LocationSegment::Property(name) => {
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(&name);
+            }
+            LocationSegment::Index(i) => path.push_str(&format!("[{i}]")),
+        }
+    }
+    if path.is_empty() {
+        "(manifest)".to_string()
+    } else {
+        path
+    }
+}
+
+fn content_problems(scene: &Scene, scene_dir: &Path) -> Vec<String> {
+    let mut problems = Vec::new();
+    let mut names = HashSet::new();
+    for (c, camera) in scene.cameras.iter().enumerate() {
+        if !names.insert(camera.name.as_str()) {
+            problems.push(format!(
+                "cameras[{c}].name: duplicate camera name {:?} (expected unique names)",
+                camera.name
+            ));
+        }
+        check_rigid(
+            &mut problems,
+            &format!("cameras[{c}].T_ego_from_camera"),
+            &camera.T_ego_from_camera,
+        );
+    }
+    for (f, frame) in scene.frames.iter().enumerate() {
+        let at = format!("frames[{f}]");
+        if let Some(previous) = f.checked_sub(1).map(|p| &scene.frames[p]) {
+            if frame.index <= previous.index {
+                problems.push(format!(
+                    "{at}.index: {} after {} (expected increasing frame indices)",
+                    frame.index, previous.index
+                ));
+            }
+            if frame.timestamp_ns <= previous.timestamp_ns {
+                problems.push(format!(
+                    "{at}.timestamp_ns: {} after {} (expected increasing timestamps)",
+                    frame.timestamp_ns, previous.timestamp_ns
+                ));
+            }
+        }
+        check_rigid(
+            &mut problems,
+            &format!("{at}.T_world_from_ego"),
+            &frame.T_world_from_ego,
+        );
+        check_samples(&mut problems, scene, scene_dir, f);
+        if let Some(lidar) = &frame.lidar {
+            let at = format!("{at}.lidar");
+            check_rigid(
+                &mut problems,
+                &format!("{at}.T_world_from_ego"),
+                &lidar.T_world_from_ego,
+            );
+            if lidar.fields.len() < 3 || lidar.fields[..3] != ["x", "y", "z"] {
+                problems.push(format!(
+                    "{at}.fields: {:?} (expected the first three fields x, y, z)",
+                    lidar.fields
+                ));
+            }
+            let expected = lidar.num_points * 4 * lidar.fields.len() as u64;
+            match std::fs::metadata(scene_dir.join(&lidar.path)) {
+                Ok(meta) if meta.len() == expected => {}
+                Ok(meta) => problems.push(format!(
+                    "{at}.path: {} has {} bytes (expected {expected}: {} points × {} f32 fields)",
+                    lidar.path,
+                    meta.len(),
+                    lidar.num_points,
+                    lidar.fields.len()
+                )),
+                Err(_) => problems.push(format!(
+                    "{at}.path: {} does not exist (expected a LiDAR sweep file)",
+                    lidar.path
+                )),
+            }
+        }
+    }
+    problems
+}
+
+fn check_samples(problems: &mut Vec<String>, scene: &Scene, scene_dir: &Path, f: usize) {
+    let frame = &scene.frames[f];
+    let mut seen = HashSet::new();
+    for (s, sample) in frame.samples.iter().enumerate() {
+        let at = format!("frames[{f}].samples[{s}]");
+        let Some(camera) = scene.camera(&sample.camera) else {
+            problems.push(format!(
+                "{at}.camera: unknown camera {:?} (expected one of the manifest's cameras)",
+                sample.camera
+            ));
+            continue;
+        };
+        if !seen.insert(sample.camera.as_str()) {
+            problems.push(format!(
+                "{at}.camera: a second sample of camera {:?} (expected one sample per camera)",
+                sample.camera
+            ));
+        }
+        if let Some(T) = &sample.T_world_from_ego {
+            check_rigid(problems, &format!("{at}.T_world_from_ego"), T);
+        }
+        match image::ImageReader::open(scene_dir.join(&sample.image))
+            .and_then(|r| r.with_guessed_format())
+        {
+            Err(_) => problems.push(format!(
+                "{at}.image: {} does not exist (expected an image file)",
+                sample.image
+            )),
+            Ok(reader) => match reader.into_dimensions() {
+                Ok((w, h)) if (w, h) == (camera.width, camera.height) => {}
+                Ok((w, h)) => problems.push(format!(
+                    "{at}.image: {} is {w}×{h} (expected {}×{} as camera {:?} declares)",
+                    sample.image, camera.width, camera.height, camera.name
+                )),
+                Err(e) => problems.push(format!(
+                    "{at}.image: {} is not a readable image: {e} (expected JPEG or PNG)",
+                    sample.image
+                )),
+            },
+        }
+        if let Some(depth) = &sample.depth {
+            if let Err(why) = check_depth_map(&scene_dir.join(depth), camera.height, camera.width) {
+                problems.push(format!("{at}.depth: {depth} {why}"));
+            }
+        }
+    }
+    for camera in &scene.cameras {
+        if !seen.contains(camera.name.as_str()) {
+            problems.push(format!(
+                "frames[{f}].samples: no sample of camera {:?} (expected one sample per camera)",
+                camera.name
+            ));
+        }
+    }
+}
+
+fn check_depth_map(path: &Path, height: u32, width: u32) -> std::result::Result<(), String> {
+    let file = std::fs::File::open(path)
+        .map_err(|_| "does not exist (expected a .npy depth map)".to_string())?;
+    let npy = npyz::NpyFile::new(std::io::BufReader::new(file))
+        .map_err(|e| format!("is not a .npy file: {e}"))?;
+    let expected_type = npyz::DType::Plain("<f4".parse().expect("a valid type string"));
+    if npy.shape() != [height as u64, width as u64] || npy.dtype() != expected_type {
+        return Err(format!(
+            "has shape {:?} and type {} (expected f32 [{height}, {width}])",
+            npy.shape(),
+            npy.dtype().descr()
+        ));
+    }
+    Ok(())
+}
+
+fn check_rigid(problems: &mut Vec<String>, at: &str, rows: &Rows4) {
+    let rotation = Mat3::from_fn(|r, c| rows[r][c]);
+    if !is_rotation(&rotation, RIGID_TOLERANCE) {
+        problems.push(format!(
+            "{at}: rotation block is not orthonormal with determinant 1 (expected a rigid transform, tolerance {RIGID_TOLERANCE:e})"
+        ));
+    }
+    let last = rows[3];
+    if last
+        .iter()
+        .zip([0.0, 0.0, 0.0, 1.0])
+        .any(|(a, b)| (a - b).abs() > RIGID_TOLERANCE)
+    {
+        problems.push(format!(
+            "{at}: last row is {last:?} (expected [0, 0, 0, 1])"
+        ));
+    }
+}
