@@ -1,7 +1,8 @@
 //! talo: globally consistent online 3D reconstruction from multi-camera driving recordings.
 //!
 //! The library follows the data flow of DESIGN.md §4: `geom` (maths, depends on nothing of ours),
-//! `scene` (the common multi-camera frame schema), `synth` (synthetic scenes with ground truth),
+//! `scene` (the common multi-camera frame schema), `window` (window schedule and
+//! predictions), `run` (the run folder), `synth` (synthetic scenes with ground truth),
 //! `demo` (the main job on the embedded default). The binary parses arguments and calls one
 //! function here per subcommand; nothing here prints.
 // Transforms are named by their frames, `T_world_from_camera`, as in the paper and DESIGN.md §3.
@@ -11,7 +12,9 @@ pub mod atomic;
 pub mod demo;
 pub mod error;
 pub mod geom;
+pub mod run;
 pub mod scene;
 pub mod synth;
+pub mod window;
 
 pub use error::{Error, Result};
