@@ -1,6 +1,9 @@
 //! Arguments, dispatch, output and exit codes. Data goes to stdout or files, progress and
 //! messages to stderr. Exit codes: 0 success, 1 the work failed, 2 bad usage or bad input.
 
+mod eval;
+mod reconstruct;
+
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -58,6 +61,14 @@ enum Command {
         /// Scene folder.
         scene_dir: PathBuf,
     },
+    /// Reconstruct a scene: plan the windows (paper eq. 1), predict each one (simulated or
+    /// imported), cache them and describe the run in RUN_DIR/run.json.
+    #[command(after_help = reconstruct::EXAMPLES)]
+    Reconstruct(reconstruct::ReconstructArgs),
+    /// Evaluate runs or TUM/PLY/LAS files against ground truth: ATE, RTE, RRE, accuracy,
+    /// completeness, Chamfer.
+    #[command(after_help = eval::EXAMPLES)]
+    Eval(eval::EvalArgs),
     /// Run the main job on the embedded default scene (no download needed).
     #[command(after_help = "Example:\n  talo demo /tmp/talo-demo")]
     Demo {
@@ -132,6 +143,8 @@ fn run(cli: Cli) -> talo::Result<()> {
                 outputs.frames
             );
         }
+        Command::Eval(args) => eval::run(args, quiet)?,
+        Command::Reconstruct(args) => reconstruct::run(args, quiet)?,
     }
     Ok(())
 }

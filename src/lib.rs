@@ -3,15 +3,20 @@
 //! The library follows the data flow of DESIGN.md §4: `geom` (maths, depends on nothing of ours),
 //! `scene` (the common multi-camera frame schema), `window` (window schedule and
 //! predictions), `run` (the run folder), `synth` (synthetic scenes with ground truth),
-//! `demo` (the main job on the embedded default). The binary parses arguments and calls one
+//! `eval` (metrics against ground truth), `model` (the window models: simulated, later ONNX),
+//! `reconstruct` (schedule → predictions → alignment → run folder), `demo` (the main job on the embedded default). The binary parses arguments and calls one
 //! function here per subcommand; nothing here prints.
 // Transforms are named by their frames, `T_world_from_camera`, as in the paper and DESIGN.md §3.
 #![allow(non_snake_case)]
 
+pub mod align;
 pub mod atomic;
 pub mod demo;
 pub mod error;
+pub mod eval;
 pub mod geom;
+pub mod model;
+pub mod reconstruct;
 pub mod run;
 pub mod scene;
 pub mod synth;

@@ -1,9 +1,11 @@
 //! Geometry: rigid and similarity transforms named by their frames, quaternion conversions,
-//! chordal L2 rotation averaging, Umeyama alignment and voxel-grid indexing. Depends on nothing
-//! else of talo's.
+//! chordal L2 rotation averaging, Umeyama alignment, voxel-grid indexing and kd-tree
+//! nearest-neighbour queries. Depends on nothing else of talo's.
 
+mod kdtree;
 mod quaternion;
 mod rotation;
+mod tps;
 mod transform;
 mod umeyama;
 mod voxel;
@@ -13,6 +15,8 @@ pub use quaternion::{
     rotation_from_quat_xyzw,
 };
 pub use rotation::{chordal_mean, is_rotation, project_to_so3, rotation_angle_deg};
+pub use kdtree::{KdTree, Neighbour};
+pub use tps::{MIN_CONTROL_POINTS, ThinPlateSpline, TpsError};
 pub use transform::{Rigid3, Sim3};
 pub use umeyama::{umeyama, umeyama_weighted};
 pub use voxel::VoxelGrid;

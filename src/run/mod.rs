@@ -1,18 +1,30 @@
 //! The run folder (DESIGN.md §3.3): `run.json` (what ran, with every parameter), the window cache,
 //! the alignment state, and the trajectory (TUM) and map (PLY) files.
 
+mod alignment;
+mod cache;
+mod outputs;
+pub mod ply;
+pub mod tum;
+
+pub use alignment::{ALIGNMENT, Alignment, LATTICE_MAX_NODES, RigCamera, WindowAlignment};
+pub use outputs::{Fused, fuse, write_outputs};
+pub use cache::{CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache};
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use crate::atomic;
 use crate::error::{Error, Result};
+use crate::window::SimulationTruth;
 
 /// The run's self-description file inside a run folder.
 pub const RUN_MANIFEST: &str = "run.json";
 
 /// `run.json`: what ran, so that a result can be reproduced and evaluated from the folder alone.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Fields after `frames` are absent from runs that did not get that far.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct RunManifest {
     /// `talo <version>` that wrote the run.
     pub tool: String,
@@ -22,6 +34,86 @@ pub struct RunManifest {
     pub cameras: Vec<String>,
     /// Scene frame indices used, in order.
     pub frames: Vec<u32>,
+    /// How the frames were cut into windows (paper eq. 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub schedule: Option<ScheduleRecord>,
+    /// What made the window predictions, with every setting and seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<ModelRecord>,
+    /// One record per window, in schedule order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub windows: Vec<WindowRecord>,
+    /// Wall-clock time of the stages of this run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timings: Option<Timings>,
+}
+
+/// The window schedule's parameters (paper eq. 1); the cameras and frames are the manifest's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScheduleRecord {
+    /// `L`, new frames per window (`--window-new`).
+    pub window_new: usize,
+    /// `O`, overlap frames per window (`--window-overlap`).
+    pub window_overlap: usize,
+    /// The `--frames` range asked for, e.g. `..` (all) or `10..30`.
+    pub frame_range: String,
+    /// Number of windows.
+    pub windows: usize,
+}
+
+/// What made the window predictions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelRecord {
+    /// `simulated` (`--simulate`) or `predictions` (imported with `--predictions`).
+    pub source: String,
+    /// Whether the predictions are metric (no per-window scale to estimate).
+    pub metric: bool,
+    /// The folder predictions were imported from (absolute), for `predictions`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub predictions_dir: Option<PathBuf>,
+    /// Every setting of the model, including its seed; for `simulated` the fields of
+    /// `talo::model::simulated::SimulatedSettings`.
+    pub settings: serde_json::Value,
+}
+
+/// One window of the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindowRecord {
+    /// Position `k` in the schedule.
+    pub index: usize,
+    /// The prediction file, relative to the run folder: `windows/w00000.npz`.
+    pub file: String,
+    /// Scene frame indices, the first `overlap` shared with the previous window.
+    pub frames: Vec<u32>,
+    pub overlap: usize,
+    /// Images in the window (`S`) and the network resolution (`H × W`).
+    pub images: usize,
+    pub height: usize,
+    pub width: usize,
+    /// Whether this run reused the window from the cache instead of making it.
+    #[serde(default)]
+    pub cached: bool,
+    /// Seconds spent reading the window's input (images, or the imported file) when it was made.
+    pub read_s: f64,
+    /// Seconds the model took on the window when it was made (0 for imports).
+    pub model_s: f64,
+    /// Seconds spent writing the window file.
+    pub write_s: f64,
+    /// The simulation's truth about the window (scale, window pose, injected errors); simulated
+    /// predictions only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truth: Option<SimulationTruth>,
+}
+
+/// Wall-clock seconds per stage of a run.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Reading the scene and planning the windows.
+    pub schedule_s: f64,
+    /// Making, importing or reusing the window predictions.
+    pub predictions_s: f64,
+    /// The whole run.
+    pub total_s: f64,
 }
 
 impl RunManifest {

@@ -1,6 +1,17 @@
 //! Windows: the temporal window schedule (paper eq. 1) and the window prediction a model makes
 //! for one window, with its `.npz` file format (DESIGN.md §3.2, `schemas/predictions.md`), which is
-//! also the run folder's cache.
+//! also the run folder's cache, and the truth the simulated model records about its predictions.
+
+mod npz;
+mod schedule;
+mod truth;
+
+pub use npz::{ARRAYS, ROTATION_TOLERANCE, read_prediction, window_file_name, write_prediction};
+pub use schedule::{
+    DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
+    Window,
+};
+pub use truth::{CameraTruth, DepthBias, ImageTruth, SimulationTruth};
 
 use crate::geom::{Mat3, Rigid3, Vec3};
 
@@ -17,8 +28,9 @@ pub struct WindowPrediction {
     /// Pose of each image in the window frame (OpenCV axes); the window's first reference-camera
     /// image is the identity, `[S]`.
     pub T_window_from_camera: Vec<Rigid3>,
-    /// Network resolution.
+    /// Network resolution, pixels.
     pub height: usize,
+    /// See [`WindowPrediction::height`].
     pub width: usize,
     /// Pointmap in the window frame, `[S, H, W, 3]`, model units.
     pub points: Vec<f32>,
@@ -34,8 +46,76 @@ impl WindowPrediction {
         self.frame.len()
     }
 
+    /// Whether the prediction has no images.
     pub fn is_empty(&self) -> bool {
         self.frame.is_empty()
+    }
+
+    /// Pixels per image, `H · W`.
+    pub fn pixels(&self) -> usize {
+        self.height * self.width
+    }
+
+    /// The pointmap of image `s`, `[H, W, 3]` flattened.
+    pub fn image_points(&self, s: usize) -> &[f32] {
+        let n = 3 * self.pixels();
+        &self.points[s * n..(s + 1) * n]
+    }
+
+    /// The confidences of image `s`, `[H, W]` flattened.
+    pub fn image_conf(&self, s: usize) -> &[f32] {
+        let n = self.pixels();
+        &self.conf[s * n..(s + 1) * n]
+    }
+
+    /// Whether the array sizes agree with `S`, `H` and `W`; the reason if not.
+    pub fn check_sizes(&self) -> std::result::Result<(), String> {
+        let (s, n) = (self.len(), self.pixels());
+        let sizes = [
+            ("camera", self.camera.len(), s),
+            ("K", self.K.len(), s),
+            ("T_window_from_camera", self.T_window_from_camera.len(), s),
+            ("points", self.points.len(), 3 * s * n),
+            ("conf", self.conf.len(), s * n),
+            ("rgb", self.rgb.as_ref().map_or(3 * s * n, Vec::len), 3 * s * n),
+        ];
+        for (name, found, expected) in sizes {
+            if found != expected {
+                return Err(format!(
+                    "array `{name}` has {found} values (expected {expected} for S = {s}, H × W = {} × {})",
+                    self.height, self.width
+                ));
+            }
+        }
+        if s == 0 || n == 0 {
+            return Err("no images or no pixels (expected S, H, W ≥ 1)".into());
+        }
+        Ok(())
+    }
+
+    /// Whether this prediction is of the images of `window`, in its order; the array and the
+    /// first difference if not.
+    pub fn check_images(&self, window: &Window) -> std::result::Result<(), String> {
+        let found: Vec<ImageId> = self
+            .frame
+            .iter()
+            .zip(&self.camera)
+            .map(|(&frame, &camera)| ImageId { frame, camera })
+            .collect();
+        if found == window.images {
+            return Ok(());
+        }
+        let expected_frames: Vec<u32> = window.images.iter().map(|i| i.frame).collect();
+        let expected_cameras: Vec<u32> = window.images.iter().map(|i| i.camera).collect();
+        let (name, found, expected) = if self.frame != expected_frames {
+            ("frame", &self.frame, expected_frames)
+        } else {
+            ("camera", &self.camera, expected_cameras)
+        };
+        Err(format!(
+            "array `{name}` is {found:?} (expected {expected:?} for window {} of the schedule: frames {:?}, time-major then camera)",
+            window.index, window.frames
+        ))
     }
 
     /// The predicted point of image `s` at pixel `(u, v)`, in the window frame.

@@ -1,0 +1,104 @@
+//! Control points (paper §3.3, eq. 3–4): a voxel grid over the overlap's confident points (the
+//! earlier window's pointmap of the shared images, in the world), origin at their minimum, and one
+//! control point per occupied voxel, the point nearest the voxel centre; a voxel already holding a
+//! propagated control point gets no new one. Each new point is observed in both windows at the
+//! same pixel of the shared image.
+
+use std::collections::HashSet;
+
+use rayon::prelude::*;
+
+use super::placed::{Overlap, Placed};
+use super::propagation::Observation;
+use crate::geom::{Vec3, VoxelGrid};
+
+/// The control-point cell `δ = max(fraction · r, minimum)`, r the 0.9-quantile distance of the
+/// overlap's confident points from their mean (fixed at the first overlap).
+pub fn control_cell(previous: &Placed, window: &Placed, overlap: &Overlap, fraction: f64, minimum: f64) -> f64 {
+    let points = overlap_points(previous, window, overlap);
+    if points.is_empty() {
+        return minimum;
+    }
+    let mean = points.iter().map(|(p, ..)| p).sum::<Vec3>() / points.len() as f64;
+    let mut distances: Vec<f64> = points.iter().map(|(p, ..)| (p - mean).norm()).collect();
+    let rank = ((distances.len() - 1) as f64 * 0.9).round() as usize;
+    let (_, r, _) = distances.select_nth_unstable_by(rank, f64::total_cmp);
+    (fraction * *r).max(minimum)
+}
+
+/// New control points for the overlap of `previous` and `window`, as their two observations
+/// `[in previous, in window]`, skipping voxels that hold a point of `occupied`.
+pub fn generate(previous: &Placed, window: &Placed, overlap: &Overlap, cell: f64, occupied: &[Vec3]) -> Vec<[Observation; 2]> {
+    let candidates = overlap_points(previous, window, overlap);
+    let Some(origin) = candidates.iter().map(|(p, ..)| *p).reduce(|a, b| a.inf(&b)) else {
+        return Vec::new();
+    };
+    let grid = VoxelGrid { origin, cell };
+    let taken: HashSet<[i64; 3]> = occupied.iter().map(|p| grid.index(p)).collect();
+    let mut keyed: Vec<([i64; 3], f64, usize)> = candidates
+        .par_iter()
+        .enumerate()
+        .map(|(i, (p, ..))| {
+            let voxel = grid.index(p);
+            (voxel, (p - grid.centre(voxel)).norm_squared(), i)
+        })
+        .filter(|(voxel, ..)| !taken.contains(voxel))
+        .collect();
+    keyed.par_sort_unstable_by(|x, y| x.0.cmp(&y.0).then(x.1.total_cmp(&y.1)).then(x.2.cmp(&y.2)));
+    keyed.dedup_by_key(|entry| entry.0);
+    keyed
+        .into_iter()
+        .map(|(_, _, i)| {
+            let (position, a, b, pixel) = candidates[i];
+            [
+                Observation { window: previous.index as u32, image: a as u16, pixel: pixel as u32, position },
+                Observation { window: window.index as u32, image: b as u16, pixel: pixel as u32, position: window.point_in_world(b, pixel) },
+            ]
+        })
+        .collect()
+}
+
+/// The confident points of the shared images (confident in both windows), in the world as the
+/// earlier window predicts them, with their image in each window and their pixel.
+fn overlap_points(previous: &Placed, window: &Placed, overlap: &Overlap) -> Vec<(Vec3, usize, usize, usize)> {
+    overlap
+        .pairs
+        .par_iter()
+        .flat_map_iter(|&(a, b)| {
+            (0..previous.pixels())
+                .filter(move |&pixel| previous.confident(a, pixel) && window.confident(b, pixel))
+                .map(move |pixel| (previous.point_in_world(a, pixel), a, b, pixel))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testing::two_windows;
+    use super::*;
+
+    #[test]
+    fn one_point_per_voxel_nearest_its_centre_and_none_in_occupied_voxels() {
+        let (previous, mut window, overlap, truth) = two_windows(1.0, 0.0);
+        window.T_world_from_window = truth;
+        let cell = control_cell(&previous, &window, &overlap, 0.05, 0.05);
+        assert!(cell > 0.05, "the corridor's radius sets the cell: {cell}");
+        let points = generate(&previous, &window, &overlap, cell, &[]);
+        assert!(points.len() > 100);
+        let all = overlap_points(&previous, &window, &overlap);
+        let origin = all.iter().map(|(p, ..)| *p).reduce(|a, b| a.inf(&b)).unwrap();
+        let grid = VoxelGrid { origin, cell };
+        let voxels: HashSet<[i64; 3]> = points.iter().map(|[o, _]| grid.index(&o.position)).collect();
+        assert_eq!(voxels.len(), points.len(), "one control point per voxel");
+        assert_eq!(voxels.len(), all.iter().map(|(p, ..)| grid.index(p)).collect::<HashSet<_>>().len(), "every occupied voxel");
+        for [o, _] in &points {
+            let centre = grid.centre(grid.index(&o.position));
+            let best = all.iter().filter(|(p, ..)| grid.index(p) == grid.index(&o.position)).map(|(p, ..)| (p - centre).norm()).fold(f64::MAX, f64::min);
+            assert!(((o.position - centre).norm() - best).abs() < 1e-12);
+        }
+        // Exact windows observe each control point at the same place in both.
+        assert!(points.iter().all(|[a, b]| (a.position - b.position).norm() < 1e-4));
+        let occupied: Vec<Vec3> = points.iter().take(10).map(|[o, _]| o.position).collect();
+        assert_eq!(generate(&previous, &window, &overlap, cell, &occupied).len(), points.len() - 10);
+    }
+}

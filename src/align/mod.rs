@@ -1,0 +1,138 @@
+//! Alignment of the window predictions into one world frame, the first window's reference image
+//! (paper §3). [`talo`] is the TALO pipeline; its stages each live in their own module and are
+//! pure functions of their inputs, except the control-point pool, which is the algorithm's state.
+//! Depends on `window`, `run` and `geom` only: never on a dataset, a model or ground truth.
+
+mod aggregation;
+mod control;
+mod deform;
+mod placed;
+mod propagation;
+mod registration;
+mod rig;
+mod scale;
+mod smoothing;
+mod talo;
+#[cfg(test)]
+mod testing;
+
+pub use talo::{AlignStats, TaloOutcome, TpsRefit, align_talo};
+
+use serde::{Deserialize, Serialize};
+
+/// When the TPS deformations are (re)fitted from the control points gathered so far.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TpsSchedule {
+    /// After every window, for the submaps whose control points changed (the default).
+    Online,
+    /// Once, after the last window (the authors' released code).
+    End,
+    /// After every N windows, and after the last.
+    Every(usize),
+    /// Never: registration alone (for comparison).
+    Never,
+}
+
+impl std::str::FromStr for TpsSchedule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "online" => Ok(TpsSchedule::Online),
+            "end" => Ok(TpsSchedule::End),
+            "never" => Ok(TpsSchedule::Never),
+            _ => match s.strip_prefix("every:").and_then(|n| n.parse::<usize>().ok()) {
+                Some(n) if n > 0 => Ok(TpsSchedule::Every(n)),
+                _ => Err(format!("{s:?} is not online, end, never or every:N with N ≥ 1")),
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for TpsSchedule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TpsSchedule::Online => f.write_str("online"),
+            TpsSchedule::End => f.write_str("end"),
+            TpsSchedule::Every(n) => write!(f, "every:{n}"),
+            TpsSchedule::Never => f.write_str("never"),
+        }
+    }
+}
+
+impl Serialize for TpsSchedule {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for TpsSchedule {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        String::deserialize(deserializer)?.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// TALO's settings. `Default` is the paper's (DESIGN.md §5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TaloConfig {
+    /// Points at or above this percentile of a window's non-zero confidences are used.
+    pub confidence_percentile: f64,
+    /// Estimate a scale per window (models without metric scale: VGGT, π³).
+    pub estimate_scale: bool,
+    /// Bounds of the scale correction relative to the overlap cameras' baseline ratio.
+    pub scale_clip: [f64; 2],
+    /// Control-point cell `δ = max(voxel_fraction · r, voxel_min)`, r the 0.9-quantile radius of the
+    /// first overlap's points (eq. 3); δ is also the propagation acceptance distance.
+    pub voxel_fraction: f64,
+    pub voxel_min: f64,
+    /// Side of the square pixel neighbourhood searched when propagating (§3.4).
+    pub search_px: usize,
+    /// Modified z-score bound of the MAD filter (§3.5).
+    pub mad_threshold: f64,
+    /// Neighbours Q of the Gaussian smoothing (and M, whose distance sets σ).
+    pub smoothing_neighbours: usize,
+    /// TPS bending-energy weight λ (eq. 7).
+    pub tps_lambda: f64,
+    pub tps_at: TpsSchedule,
+    /// TPS kernel centres per submap, fitted in least squares to all its control points
+    /// (farthest-point sample); `None` = the exact solve with a centre at every control point.
+    pub tps_centres: Option<usize>,
+    /// Spacing of the lattice the deformation is applied through, in control-point cells
+    /// (0 = evaluate the spline at every point).
+    pub tps_lattice_cells: f64,
+    /// Average each camera's pose relative to the reference camera over all windows.
+    pub rig_averaging: bool,
+}
+
+impl Default for TaloConfig {
+    fn default() -> Self {
+        TaloConfig {
+            confidence_percentile: 60.0,
+            estimate_scale: true,
+            scale_clip: [0.7, 1.3],
+            voxel_fraction: 0.05,
+            voxel_min: 0.05,
+            search_px: 7,
+            mad_threshold: 3.5,
+            smoothing_neighbours: 32,
+            tps_lambda: 1e-3,
+            tps_at: TpsSchedule::Online,
+            tps_centres: Some(512),
+            tps_lattice_cells: 1.0,
+            rig_averaging: true,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedules_parse_and_print_back() {
+        for text in ["online", "end", "never", "every:3"] {
+            assert_eq!(text.parse::<TpsSchedule>().unwrap().to_string(), text);
+        }
+        assert!("every:0".parse::<TpsSchedule>().is_err());
+        assert!("sometimes".parse::<TpsSchedule>().is_err());
+    }
+}

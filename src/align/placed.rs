@@ -1,0 +1,148 @@
+//! A window prediction placed in the world: its (scaled) prediction, its confidence threshold and
+//! `T_world_from_window`, with the per-pixel queries the stages share, and the overlap between two
+//! consecutive windows (the images they both contain).
+
+use crate::geom::{Rigid3, Vec3};
+use crate::window::WindowPrediction;
+
+pub struct Placed {
+    /// Position of the window in the sequence.
+    pub index: usize,
+    /// The prediction, its points and pose translations multiplied by `scale`.
+    pub prediction: WindowPrediction,
+    pub scale: f64,
+    pub threshold: f32,
+    pub T_world_from_window: Rigid3,
+}
+
+impl Placed {
+    pub fn new(index: usize, prediction: WindowPrediction, confidence_percentile: f64) -> Self {
+        let threshold = confidence_threshold(&prediction.conf, confidence_percentile);
+        Placed { index, prediction, scale: 1.0, threshold, T_world_from_window: Rigid3::identity() }
+    }
+
+    /// Multiplies the window's points and pose translations by `factor`.
+    pub fn rescale(&mut self, factor: f64) {
+        self.scale *= factor;
+        let f = factor as f32;
+        self.prediction.points.iter_mut().for_each(|p| *p *= f);
+        for T in &mut self.prediction.T_window_from_camera {
+            T.translation *= factor;
+        }
+    }
+
+    pub fn pixels(&self) -> usize {
+        self.prediction.height * self.prediction.width
+    }
+
+    /// Whether pixel `pixel` (`v·W + u`) of image `s` is confident.
+    pub fn confident(&self, s: usize, pixel: usize) -> bool {
+        let c = self.prediction.conf[s * self.pixels() + pixel];
+        c > 0.0 && c >= self.threshold
+    }
+
+    /// The point of image `s` at `pixel`, in the window frame.
+    pub fn point_in_window(&self, s: usize, pixel: usize) -> Vec3 {
+        let i = 3 * (s * self.pixels() + pixel);
+        let p = &self.prediction.points[i..i + 3];
+        Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+    }
+
+    /// The point of image `s` at `pixel`, in the world.
+    pub fn point_in_world(&self, s: usize, pixel: usize) -> Vec3 {
+        self.T_world_from_window.transform_point(&self.point_in_window(s, pixel))
+    }
+
+    /// The pixel `(u, v)` (continuous, OpenCV convention) where image `s` sees `point_in_world`, if
+    /// it is in front of the camera.
+    pub fn project(&self, s: usize, point_in_world: &Vec3) -> Option<(f64, f64)> {
+        let T_camera_from_world = (self.T_world_from_window * self.prediction.T_window_from_camera[s]).inverse();
+        let p = T_camera_from_world.transform_point(point_in_world);
+        if p.z <= 0.0 {
+            return None;
+        }
+        let K = &self.prediction.K[s];
+        Some((K[(0, 0)] * p.x / p.z + K[(0, 1)] * p.y / p.z + K[(0, 2)], K[(1, 1)] * p.y / p.z + K[(1, 2)]))
+    }
+
+    /// The confident pixel within the `side × side` neighbourhood of `(u, v)` in image `s` whose
+    /// point is nearest to `point_in_world`, also confident in image `s_other` of `other` (the
+    /// same image in the neighbouring window); with its distance.
+    pub fn nearest_in_neighbourhood(
+        &self,
+        s: usize,
+        (u, v): (f64, f64),
+        side: usize,
+        point_in_world: &Vec3,
+        other: &Placed,
+        s_other: usize,
+    ) -> Option<(usize, f64)> {
+        let (width, height) = (self.prediction.width as i64, self.prediction.height as i64);
+        let (cu, cv) = (u.round() as i64, v.round() as i64);
+        let half = (side / 2) as i64;
+        let mut best: Option<(usize, f64)> = None;
+        for dv in -half..=half {
+            for du in -half..=half {
+                let (x, y) = (cu + du, cv + dv);
+                if x < 0 || y < 0 || x >= width || y >= height {
+                    continue;
+                }
+                let pixel = (y * width + x) as usize;
+                if !self.confident(s, pixel) || !other.confident(s_other, pixel) {
+                    continue;
+                }
+                let distance = (self.point_in_world(s, pixel) - point_in_world).norm();
+                if best.is_none_or(|(_, d)| distance < d) {
+                    best = Some((pixel, distance));
+                }
+            }
+        }
+        best
+    }
+}
+
+/// The value at `percentile` (0–100) of the non-zero confidences (0 when there are none).
+pub fn confidence_threshold(conf: &[f32], percentile: f64) -> f32 {
+    let mut positive: Vec<f32> = conf.iter().copied().filter(|c| *c > 0.0).collect();
+    if positive.is_empty() {
+        return 0.0;
+    }
+    let last = positive.len() - 1;
+    let rank = (((percentile / 100.0) * last as f64).round() as usize).min(last);
+    let (_, value, _) = positive.select_nth_unstable_by(rank, f32::total_cmp);
+    *value
+}
+
+/// The images two consecutive windows share: `(image in the earlier, image in the later)`.
+pub struct Overlap {
+    pub pairs: Vec<(usize, usize)>,
+}
+
+impl Overlap {
+    pub fn between(earlier: &WindowPrediction, later: &WindowPrediction) -> Overlap {
+        let pairs = (0..earlier.len())
+            .filter_map(|a| {
+                (0..later.len()).find(|&b| later.frame[b] == earlier.frame[a] && later.camera[b] == earlier.camera[a]).map(|b| (a, b))
+            })
+            .collect();
+        Overlap { pairs }
+    }
+
+    /// The pairs of reference-camera images.
+    pub fn reference_pairs<'a>(&'a self, earlier: &'a WindowPrediction, reference_camera: u32) -> impl Iterator<Item = (usize, usize)> + 'a {
+        self.pairs.iter().copied().filter(move |(a, _)| earlier.camera[*a] == reference_camera)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn threshold_is_the_percentile_of_positive_confidences() {
+        let conf: Vec<f32> = (0..=100).map(|i| i as f32).chain([0.0; 50]).collect();
+        assert_eq!(confidence_threshold(&conf, 60.0), 60.0);
+        assert_eq!(confidence_threshold(&conf, 0.0), 1.0);
+        assert_eq!(confidence_threshold(&[0.0, 0.0], 60.0), 0.0);
+    }
+}

@@ -1,0 +1,192 @@
+//! Control-point propagation (paper §3.4) and the global control-point pool. An overlap image is
+//! the same image in both windows, so the same pixel gives a control point's observation in the
+//! next window. Forward: a track alive in the previous window is projected into that window's
+//! images of the next overlap; the confident pixel within the `side × side` neighbourhood whose
+//! point is nearest is accepted if nearer than the cell δ, and the same pixel in the new window is
+//! its next observation; otherwise the track ends. Backward: a new control point also gets its
+//! observation in the window before, through the previous overlap.
+//!
+//! The matched pixel's point is up to a pixel footprint away from the tracked point, so the new
+//! observation is the other window's point at that pixel plus that small offset (measured in the
+//! window the track came from): exactly consistent windows then observe a control point at exactly
+//! the same place, and otherwise the offset is carried to first order.
+
+use rayon::prelude::*;
+
+use super::placed::{Overlap, Placed};
+use crate::geom::Vec3;
+
+/// One observation of a control point: the window, the image in it, the pixel (`v·W + u`) and the
+/// point's position in the world as that window predicts it (registered and scaled, undeformed).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    pub window: u32,
+    pub image: u16,
+    pub pixel: u32,
+    pub position: Vec3,
+}
+
+/// A control point's observations, in window order.
+#[derive(Clone, Debug, Default)]
+pub struct Track {
+    pub observations: Vec<Observation>,
+    /// The step (window index) at which the track last gained an observation.
+    pub changed_at: usize,
+}
+
+/// The global pool of control points with every observation (§3.4). A track has at most one
+/// observation per window.
+#[derive(Default)]
+pub struct ControlPool {
+    pub tracks: Vec<Track>,
+    /// Tracks with an observation in the newest window.
+    alive: Vec<u32>,
+    /// Per window, the tracks observed in it.
+    by_window: Vec<Vec<u32>>,
+}
+
+impl ControlPool {
+    /// Every observation in `window`, with its track id.
+    pub fn observations_in(&self, window: usize) -> impl Iterator<Item = (u32, &Observation)> {
+        let tracks = self.by_window.get(window).map_or(&[][..], Vec::as_slice);
+        tracks.iter().filter_map(move |&t| self.tracks[t as usize].observations.iter().find(|o| o.window as usize == window).map(|o| (t, o)))
+    }
+
+    fn record(&mut self, track: u32, observation: Observation, step: usize) {
+        let t = &mut self.tracks[track as usize];
+        let position = t.observations.partition_point(|o| o.window < observation.window);
+        t.observations.insert(position, observation);
+        t.changed_at = step;
+        let window = observation.window as usize;
+        if self.by_window.len() <= window {
+            self.by_window.resize_with(window + 1, Vec::new);
+        }
+        self.by_window[window].push(track);
+    }
+
+    /// Forward propagation into `window` (step k) from `previous`: returns the positions, in the
+    /// previous window's prediction, of the tracks that continued (they occupy their voxels).
+    pub fn propagate_forward(&mut self, previous: &Placed, window: &Placed, overlap: &Overlap, cell: f64, side: usize) -> Vec<Vec3> {
+        let matches: Vec<Option<(u32, Observation, Vec3)>> = self
+            .alive
+            .par_iter()
+            .map(|&track| {
+                let last = self.tracks[track as usize].observations.iter().rev().find(|o| o.window as usize == previous.index)?;
+                let (a, b, pixel, _) = overlap
+                    .pairs
+                    .iter()
+                    .filter_map(|&(a, b)| {
+                        let uv = previous.project(a, &last.position)?;
+                        previous.nearest_in_neighbourhood(a, uv, side, &last.position, window, b).map(|(pixel, d)| (a, b, pixel, d))
+                    })
+                    .min_by(|x, y| x.3.total_cmp(&y.3))
+                    .filter(|m| m.3 < cell)?;
+                let matched = previous.point_in_world(a, pixel);
+                let position = window.point_in_world(b, pixel) + (last.position - matched);
+                let observation = Observation { window: window.index as u32, image: b as u16, pixel: pixel as u32, position };
+                Some((track, observation, matched))
+            })
+            .collect();
+        let mut occupied = Vec::new();
+        let mut alive = Vec::new();
+        for (track, observation, position_in_previous) in matches.into_iter().flatten() {
+            self.record(track, observation, window.index);
+            occupied.push(position_in_previous);
+            alive.push(track);
+        }
+        self.alive = alive;
+        occupied
+    }
+
+    /// Adds new control points (their two observations) as tracks alive in the newest window;
+    /// returns their track ids.
+    pub fn add_tracks(&mut self, points: Vec<[Observation; 2]>, step: usize) -> Vec<u32> {
+        let mut ids = Vec::with_capacity(points.len());
+        for observations in points {
+            let id = self.tracks.len() as u32;
+            self.tracks.push(Track { observations: Vec::new(), changed_at: step });
+            for o in observations {
+                self.record(id, o, step);
+            }
+            self.alive.push(id);
+            ids.push(id);
+        }
+        ids
+    }
+
+    /// Backward propagation of `tracks` (new in the overlap of `previous` and the newest window)
+    /// into `before`, through `overlap_before` (the images `before` and `previous` share).
+    pub fn propagate_backward(&mut self, tracks: &[u32], before: &Placed, previous: &Placed, overlap_before: &Overlap, cell: f64, side: usize, step: usize) {
+        let matches: Vec<Option<(u32, Observation)>> = tracks
+            .par_iter()
+            .map(|&track| {
+                let first = self.tracks[track as usize].observations.iter().find(|o| o.window as usize == previous.index)?;
+                let (a, b, pixel, _) = overlap_before
+                    .pairs
+                    .iter()
+                    .filter_map(|&(a, b)| {
+                        let uv = previous.project(b, &first.position)?;
+                        previous.nearest_in_neighbourhood(b, uv, side, &first.position, before, a).map(|(pixel, d)| (a, b, pixel, d))
+                    })
+                    .min_by(|x, y| x.3.total_cmp(&y.3))
+                    .filter(|m| m.3 < cell)?;
+                let position = before.point_in_world(a, pixel) + (first.position - previous.point_in_world(b, pixel));
+                Some((track, Observation { window: before.index as u32, image: a as u16, pixel: pixel as u32, position }))
+            })
+            .collect();
+        for (track, observation) in matches.into_iter().flatten() {
+            self.record(track, observation, step);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::control::{control_cell, generate};
+    use super::super::placed::{Overlap, Placed};
+    use super::super::registration::register;
+    use super::super::testing::window;
+    use super::*;
+
+    fn placed_chain() -> Vec<Placed> {
+        let mut windows: Vec<Placed> = (0..3).map(|k| Placed::new(k, window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0), 60.0)).collect();
+        for k in 1..3 {
+            let overlap = Overlap::between(&windows[k - 1].prediction, &windows[k].prediction);
+            let H = register(&windows[k - 1], &windows[k], &overlap, 0).unwrap();
+            windows[k].T_world_from_window = windows[k - 1].T_world_from_window * H;
+        }
+        windows
+    }
+
+    #[test]
+    fn tracks_propagate_forward_and_backward_through_consistent_windows() {
+        let windows = placed_chain();
+        let overlap_01 = Overlap::between(&windows[0].prediction, &windows[1].prediction);
+        let overlap_12 = Overlap::between(&windows[1].prediction, &windows[2].prediction);
+        let cell = control_cell(&windows[0], &windows[1], &overlap_01, 0.05, 0.05);
+        let mut pool = ControlPool::default();
+        let first = pool.add_tracks(generate(&windows[0], &windows[1], &overlap_01, cell, &[]), 1);
+        let occupied = pool.propagate_forward(&windows[1], &windows[2], &overlap_12, cell, 7);
+        assert!(!occupied.is_empty(), "some control points of the first overlap are seen again in the second");
+        let continued = first.iter().filter(|&&t| pool.tracks[t as usize].observations.len() == 3).count();
+        assert_eq!(continued, occupied.len());
+        let new = pool.add_tracks(generate(&windows[1], &windows[2], &overlap_12, cell, &occupied), 2);
+        pool.propagate_backward(&new, &windows[0], &windows[1], &overlap_01, cell, 7, 2);
+        let back = new.iter().filter(|&&t| pool.tracks[t as usize].observations[0].window == 0).count();
+        assert!(back > 0, "new control points are observed in the window before");
+        for track in &pool.tracks {
+            let o = &track.observations;
+            assert!(o.windows(2).all(|w| w[0].window < w[1].window));
+            // Exact windows observe a control point at the same place in every window.
+            assert!(o.iter().all(|x| (x.position - o[0].position).norm() < 1e-4), "{o:?}");
+        }
+        for w in 0..3 {
+            let observed: Vec<u32> = pool.observations_in(w).map(|(t, o)| {
+                assert_eq!(o.window as usize, w);
+                t
+            }).collect();
+            let expected = pool.tracks.iter().filter(|t| t.observations.iter().any(|o| o.window as usize == w)).count();
+            assert_eq!(observed.len(), expected);
+        }
+    }
+}

@@ -1,0 +1,250 @@
+//! The TALO pipeline (paper §3): for each window in turn, registration → scale → control points →
+//! propagation, then aggregation → smoothing → TPS for the submaps the schedule refits. The
+//! control-point pool and the per-window records are the state; only the last two windows'
+//! pointmaps are kept in memory.
+
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+use serde::Serialize;
+
+use super::control::{control_cell, generate};
+use super::deform::{fit_submap, submap_control};
+use super::placed::{Overlap, Placed};
+use super::propagation::ControlPool;
+use super::registration::register;
+use super::rig::{WindowPoses, average_rig};
+use super::scale::{ScaleEstimate, estimate_scale};
+use super::{TaloConfig, TpsSchedule};
+use crate::error::Result;
+use crate::run::{Alignment, RigCamera, WindowAlignment};
+use crate::window::WindowPrediction;
+
+/// The alignment and how it went.
+pub struct TaloOutcome {
+    pub alignment: Alignment,
+    pub stats: AlignStats,
+}
+
+/// Per-window timings and control-point counts, the TPS refits, and the fallbacks (for run.json).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct AlignStats {
+    /// Control-point cell δ (world units, fixed at the first overlap).
+    pub control_cell: f64,
+    pub windows: Vec<WindowStats>,
+    pub refits: Vec<TpsRefit>,
+    /// Submaps left with registration alone, with the reason.
+    pub fallbacks: Vec<String>,
+    /// Total control points (tracks) in the pool at the end.
+    pub control_points: usize,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct WindowStats {
+    pub window: usize,
+    /// Registration, scale, control points and propagation, excluding TPS refits.
+    pub align_ms: f64,
+    pub scale: Option<ScaleEstimate>,
+    /// Control points carried on from the previous window.
+    pub propagated: usize,
+    /// Control points created in this window's overlap.
+    pub created: usize,
+}
+
+/// One TPS fit.
+#[derive(Clone, Debug, Serialize)]
+pub struct TpsRefit {
+    /// The window after which it ran (the sequence length for the final pass).
+    pub after_window: usize,
+    pub submap: usize,
+    pub control_points: usize,
+    pub fit_ms: f64,
+}
+
+/// Aligns `count` windows, read one at a time through `load`, into the frame of the first window's
+/// reference image (scene camera index `reference_camera`).
+pub fn align_talo(
+    count: usize,
+    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
+    reference_camera: u32,
+    config: &TaloConfig,
+    progress: &ProgressBar,
+) -> Result<TaloOutcome> {
+    let mut pool = ControlPool::default();
+    let mut recent: VecDeque<Placed> = VecDeque::new();
+    let mut previous_overlap: Option<Overlap> = None;
+    let mut cell = None;
+    let mut windows: Vec<WindowAlignment> = Vec::new();
+    let mut poses: Vec<WindowPoses> = Vec::new();
+    let mut stats = AlignStats::default();
+    let mut fitted_at: Vec<Option<usize>> = Vec::new();
+    progress.set_length(count as u64);
+
+    for k in 0..count {
+        let mut window = Placed::new(k, load(k)?, config.confidence_percentile);
+        let started = Instant::now();
+        let mut window_stats = WindowStats { window: k, ..WindowStats::default() };
+        if let Some(previous) = recent.back() {
+            let overlap = Overlap::between(&previous.prediction, &window.prediction);
+            let mut H = register(previous, &window, &overlap, reference_camera)?; // §3.2, eq. (2)
+            if config.estimate_scale {
+                let scale = estimate_scale(previous, &window, &overlap, &H, config.scale_clip, reference_camera);
+                window.rescale(scale.applied);
+                H = register(previous, &window, &overlap, reference_camera)?;
+                window_stats.scale = Some(scale);
+            }
+            window.T_world_from_window = previous.T_world_from_window * H;
+            let cell = *cell.get_or_insert_with(|| control_cell(previous, &window, &overlap, config.voxel_fraction, config.voxel_min));
+            let occupied = pool.propagate_forward(previous, &window, &overlap, cell, config.search_px); // §3.4
+            let created = pool.add_tracks(generate(previous, &window, &overlap, cell, &occupied), k); // eq. (3)–(4)
+            if let (Some(before), Some(overlap_before)) = (recent.len().checked_sub(2).map(|i| &recent[i]), &previous_overlap) {
+                pool.propagate_backward(&created, before, previous, overlap_before, cell, config.search_px, k);
+            }
+            (window_stats.propagated, window_stats.created) = (occupied.len(), created.len());
+            previous_overlap = Some(overlap);
+        }
+        window_stats.align_ms = started.elapsed().as_secs_f64() * 1e3;
+        stats.windows.push(window_stats);
+        windows.push(WindowAlignment {
+            scale: window.scale,
+            T_world_from_window: window.T_world_from_window.to_rows(),
+            confidence_threshold: window.threshold,
+            owned_frames: owned_frames(recent.back().map(|p| &p.prediction), &window.prediction),
+            tps: None,
+        });
+        poses.push(image_poses(&window.prediction));
+        fitted_at.push(None);
+
+        let due = match config.tps_at {
+            TpsSchedule::Online => k.saturating_sub(2)..k + 1,
+            TpsSchedule::Every(n) if (k + 1) % n == 0 => 0..k + 1,
+            _ => 0..0,
+        };
+        for submap in due {
+            refit(submap, k, &pool, config, &mut windows, &mut fitted_at, &mut stats);
+        }
+        recent.push_back(window);
+        if recent.len() > 2 {
+            recent.pop_front();
+        }
+        progress.inc(1);
+    }
+
+    if config.tps_at != TpsSchedule::Never {
+        for submap in 0..count {
+            let changed = pool.observations_in(submap).map(|(t, _)| pool.tracks[t as usize].changed_at).max();
+            if fitted_at[submap].is_none_or(|at| changed.is_some_and(|c| c > at)) {
+                refit(submap, count, &pool, config, &mut windows, &mut fitted_at, &mut stats);
+            }
+        }
+        stats.fallbacks = fallbacks(&pool, &windows, config);
+    }
+    stats.control_cell = cell.unwrap_or(0.0);
+    stats.control_points = pool.tracks.len();
+
+    let rig: BTreeMap<u32, _> = if config.rig_averaging { average_rig(&poses, reference_camera) } else { BTreeMap::new() };
+    let lattice_spacing = config.tps_lattice_cells * stats.control_cell;
+    let alignment = Alignment {
+        method: "talo".into(),
+        reference_camera,
+        windows,
+        rig: rig.into_iter().map(|(camera, T)| RigCamera { camera, T_reference_from_camera: T.to_rows() }).collect(),
+        lattice_spacing,
+    };
+    Ok(TaloOutcome { alignment, stats })
+}
+
+/// Aggregation (§3.5) → smoothing → TPS (eq. 6–7) for one submap; a failed fit leaves the submap
+/// with its registration alone.
+fn refit(
+    submap: usize,
+    after_window: usize,
+    pool: &ControlPool,
+    config: &TaloConfig,
+    windows: &mut [WindowAlignment],
+    fitted_at: &mut [Option<usize>],
+    stats: &mut AlignStats,
+) {
+    let started = Instant::now();
+    let control = submap_control(pool, submap, config.mad_threshold);
+    windows[submap].tps = fit_submap(&control, config).ok();
+    fitted_at[submap] = Some(after_window);
+    stats.refits.push(TpsRefit { after_window, submap, control_points: control.sources.len(), fit_ms: started.elapsed().as_secs_f64() * 1e3 });
+}
+
+/// The reason each submap without a deformation has none.
+fn fallbacks(pool: &ControlPool, windows: &[WindowAlignment], config: &TaloConfig) -> Vec<String> {
+    (0..windows.len())
+        .filter(|&s| windows[s].tps.is_none())
+        .map(|s| {
+            let control = submap_control(pool, s, config.mad_threshold);
+            let reason = fit_submap(&control, config).err().map_or("no fit".to_string(), |e| e.to_string());
+            format!("window {s}: {reason}; registration alone")
+        })
+        .collect()
+}
+
+/// The frames a window owns in the outputs: those not in the previous window (all, for the first).
+fn owned_frames(previous: Option<&WindowPrediction>, window: &WindowPrediction) -> Vec<u32> {
+    let earlier: HashSet<u32> = previous.map(|p| p.frame.iter().copied().collect()).unwrap_or_default();
+    let mut frames: Vec<u32> = window.frame.iter().copied().filter(|f| !earlier.contains(f)).collect();
+    frames.dedup();
+    frames
+}
+
+fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
+    (0..prediction.len()).map(|s| (prediction.frame[s], prediction.camera[s], prediction.T_window_from_camera[s])).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testing::{T_world_from_camera, window};
+    use super::*;
+    use crate::geom::Rigid3;
+
+    fn chain(scales: &[f64]) -> Vec<WindowPrediction> {
+        scales.iter().enumerate().map(|(k, &s)| window(2 * k as u32..2 * k as u32 + 4, s, 0.0)).collect()
+    }
+
+    #[test]
+    fn exact_windows_align_onto_the_truth_without_deformation() {
+        let windows = chain(&[1.0, 1.1, 0.9, 1.2, 1.0]);
+        let outcome = align_talo(windows.len(), |k| Ok(windows[k].clone()), 0, &TaloConfig::default(), &ProgressBar::hidden()).unwrap();
+        let alignment = &outcome.alignment;
+        let T_world_from_first = T_world_from_camera(0, 0).inverse();
+        for (k, w) in alignment.windows.iter().enumerate() {
+            let truth = T_world_from_first * T_world_from_camera(2 * k as u32, 0);
+            let placed = w.T_world_from_camera(&windows[k], 0);
+            assert!((placed.to_matrix() - truth.to_matrix()).abs().max() < 1e-6, "window {k}");
+            let tps = w.tps.as_ref().expect("every submap is deformed");
+            for p in tps.centres.iter().take(20) {
+                let p = crate::geom::Vec3::from(*p);
+                assert!((tps.apply(&p) - p).norm() < 1e-3, "nothing needs to move in exact windows");
+            }
+        }
+        assert_eq!(alignment.windows[0].owned_frames, vec![0, 1, 2, 3]);
+        assert_eq!(alignment.windows[1].owned_frames, vec![4, 5]);
+        let rig = alignment.rig_transform(1);
+        let truth = T_world_from_camera(3, 0).inverse() * T_world_from_camera(3, 1);
+        assert!((rig.to_matrix() - truth.to_matrix()).abs().max() < 1e-6);
+        assert!(outcome.stats.fallbacks.is_empty(), "{:?}", outcome.stats.fallbacks);
+        assert!(outcome.stats.windows[1..].iter().all(|w| w.created > 0));
+        assert!(outcome.stats.windows[2..].iter().all(|w| w.propagated > 0));
+    }
+
+    #[test]
+    fn never_keeps_registration_alone_and_end_fits_once() {
+        let windows = chain(&[1.0, 1.0, 1.0]);
+        let run = |tps_at| align_talo(3, |k| Ok(windows[k].clone()), 0, &TaloConfig { tps_at, ..TaloConfig::default() }, &ProgressBar::hidden()).unwrap();
+        let never = run(TpsSchedule::Never);
+        assert!(never.alignment.windows.iter().all(|w| w.tps.is_none()));
+        assert!(never.stats.refits.is_empty() && never.stats.fallbacks.is_empty());
+        let end = run(TpsSchedule::End);
+        assert_eq!(end.stats.refits.len(), 3);
+        assert!(end.stats.refits.iter().all(|r| r.after_window == 3));
+        let online = run(TpsSchedule::Online);
+        assert!(online.stats.refits.len() > 3);
+        let _ = Rigid3::identity();
+    }
+}

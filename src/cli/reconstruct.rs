@@ -1,0 +1,181 @@
+//! `talo reconstruct`: its arguments, turned into `talo::reconstruct::ReconstructOptions`.
+
+use std::path::PathBuf;
+
+use clap::ArgGroup;
+
+use talo::model::NetworkSize;
+use talo::model::simulated::{Case, SimulatedSettings, Span};
+use talo::reconstruct::{PredictionSource, ReconstructOptions};
+use talo::window::{DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ScheduleOptions};
+
+use super::{progress_bar, say};
+
+pub const EXAMPLES: &str = "Examples:
+  talo synth -o street --frames 12
+  talo reconstruct street -o street-run --simulate case3 --sim-seed 1
+  talo reconstruct street -o front-run --simulate case1 --cameras FRONT,FRONT_LEFT --frames 0..8
+  talo reconstruct street -o imported --predictions gpu-job/windows
+
+A re-run into the same run folder reuses its cached windows (RUN_DIR/windows/) when the scene,
+schedule and model settings are the same, and refuses, naming what differs, when they are not.
+Prediction files are described in schemas/predictions.md.";
+
+/// `talo reconstruct` arguments.
+#[derive(clap::Args)]
+#[command(group(ArgGroup::new("source").required(true).args(["simulate", "predictions"])))]
+pub struct ReconstructArgs {
+    /// Scene folder to reconstruct.
+    scene_dir: PathBuf,
+    /// Run folder to write (run.json, windows/).
+    #[arg(short, long, value_name = "RUN_DIR")]
+    output: PathBuf,
+    /// Predict with the simulated foundation model (synthetic scenes only): case1 = scale, depth
+    /// and pose noise; case2 = plus focal-length errors; case3 = plus non-linear depth distortion.
+    #[arg(long, value_enum)]
+    simulate: Option<Case>,
+    /// Import predictions made elsewhere: DIR/w00000.npz, w00001.npz, … one per window in
+    /// schedule order (schemas/predictions.md).
+    #[arg(long, value_name = "DIR")]
+    predictions: Option<PathBuf>,
+    /// New frames per window, L (paper eq. 1).
+    #[arg(long, value_name = "L", default_value_t = DEFAULT_WINDOW_NEW)]
+    window_new: usize,
+    /// Frames each window shares with the previous one, O ≤ L (paper eq. 1).
+    #[arg(long, value_name = "O", default_value_t = DEFAULT_WINDOW_OVERLAP)]
+    window_overlap: usize,
+    /// Cameras to use, comma-separated, in this order; the first is the reference camera
+    /// [default: every camera, in the scene's order].
+    #[arg(long, value_name = "NAMES", value_delimiter = ',')]
+    cameras: Option<Vec<String>>,
+    /// Scene frames to use: A..B (B excluded), A..=B, A.. or ..B [default: all].
+    #[arg(long, value_name = "RANGE")]
+    frames: Option<FrameRange>,
+    /// The predictions are metric: the simulator draws no window scale; imported predictions are
+    /// declared metric.
+    #[arg(long)]
+    metric: bool,
+    #[command(flatten)]
+    sim: SimArgs,
+}
+
+/// The simulator's magnitudes; each defaults to the chosen case's value (DESIGN.md §6).
+#[derive(clap::Args)]
+#[command(next_help_heading = "Simulated model (with --simulate)")]
+struct SimArgs {
+    /// Network resolution: auto (518 wide, the height keeping the reference camera's aspect
+    /// ratio, a multiple of 14) or WxH [default: auto].
+    #[arg(long, value_name = "SIZE", requires = "simulate")]
+    network_size: Option<NetworkSize>,
+    /// Seed of every random draw of the simulator.
+    #[arg(long, value_name = "SEED", requires = "simulate", default_value_t = 0)]
+    sim_seed: u64,
+    /// Window scale (model units per metre), drawn log-uniformly per window [default: 0.3..3].
+    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    sim_scale: Option<Span>,
+    /// Rotation error of each image's pose, degrees about a random axis [default: 0.1..0.3].
+    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    sim_rotation_noise_deg: Option<Span>,
+    /// Camera-centre error of each image's pose, metres [default: 0.05..0.15].
+    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    sim_translation_noise_m: Option<Span>,
+    /// Relative focal-length error per window and camera, random sign [default: 0 for case1,
+    /// 0.03..0.08 for case2 and case3].
+    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    sim_focal_error: Option<Span>,
+    /// Largest relative depth bias, varying with distance and image position, opposite in
+    /// neighbouring cameras [default: 0 for case1 and case2, 0.08 for case3].
+    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    sim_depth_bias: Option<f64>,
+    /// Rotation of the depth-bias pattern from one window to the next, degrees [default: 30].
+    #[arg(long, value_name = "DEG", requires = "simulate")]
+    sim_depth_bias_drift_deg: Option<f64>,
+    /// Standard deviation of the per-pixel relative depth noise [default: 0.0075].
+    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    sim_depth_noise: Option<f64>,
+    /// Fraction of pixels with a gross depth error at unchanged confidence [default: 0.005].
+    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    sim_outliers: Option<f64>,
+    /// Fraction of pixels marked invalid (confidence 0), besides the sky [default: 0].
+    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    sim_invalid: Option<f64>,
+    /// Confidence falls as exp(-depth / D) with the true depth; 0 = off [default: 50].
+    #[arg(long, value_name = "D", requires = "simulate")]
+    sim_conf_distance_m: Option<f64>,
+    /// Confidence falls as exp(-e / E) with the injected relative depth error e; 0 = off
+    /// [default: 0.1].
+    #[arg(long, value_name = "E", requires = "simulate")]
+    sim_conf_error: Option<f64>,
+}
+
+impl SimArgs {
+    fn settings(&self, case: Case, metric: bool) -> SimulatedSettings {
+        let mut s = SimulatedSettings::for_case(case);
+        s.seed = self.sim_seed;
+        s.metric = metric;
+        s.network = self.network_size.unwrap_or_default();
+        let set = |field: &mut f64, value: Option<f64>| {
+            if let Some(v) = value {
+                *field = v;
+            }
+        };
+        s.scale = self.sim_scale.unwrap_or(s.scale);
+        s.rotation_noise_deg = self.sim_rotation_noise_deg.unwrap_or(s.rotation_noise_deg);
+        s.translation_noise_m = self.sim_translation_noise_m.unwrap_or(s.translation_noise_m);
+        s.focal_error = self.sim_focal_error.unwrap_or(s.focal_error);
+        set(&mut s.depth_bias, self.sim_depth_bias);
+        set(&mut s.depth_bias_drift_deg, self.sim_depth_bias_drift_deg);
+        set(&mut s.depth_noise, self.sim_depth_noise);
+        set(&mut s.outlier_fraction, self.sim_outliers);
+        set(&mut s.invalid_fraction, self.sim_invalid);
+        set(&mut s.conf_distance_m, self.sim_conf_distance_m);
+        set(&mut s.conf_error, self.sim_conf_error);
+        s
+    }
+}
+
+/// Runs `talo reconstruct` and reports what it wrote on stderr.
+pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
+    let source = match (args.simulate, args.predictions) {
+        (Some(case), _) => PredictionSource::Simulate(args.sim.settings(case, args.metric)),
+        (None, Some(dir)) => PredictionSource::Import {
+            dir,
+            metric: args.metric,
+        },
+        (None, None) => {
+            return Err(talo::Error::Input(
+                "reconstruct: give --simulate CASE or --predictions DIR".into(),
+            ));
+        }
+    };
+    let options = ReconstructOptions {
+        scene_dir: args.scene_dir,
+        run_dir: args.output,
+        source,
+        schedule: ScheduleOptions {
+            window_new: args.window_new,
+            window_overlap: args.window_overlap,
+            cameras: args.cameras,
+            frames: args.frames.unwrap_or_default(),
+        },
+    };
+    let progress = progress_bar(quiet, "windows");
+    let manifest = talo::reconstruct::run(&options, &progress)?;
+    progress.finish_and_clear();
+    let reused = manifest.windows.iter().filter(|w| w.cached).count();
+    let (height, width) = manifest
+        .windows
+        .first()
+        .map_or((0, 0), |w| (w.height, w.width));
+    say(
+        quiet,
+        &format!(
+            "wrote {}: {} windows over {} frames × {} cameras at {width}×{height} ({reused} reused from the cache)",
+            options.run_dir.join(talo::run::RUN_MANIFEST).display(),
+            manifest.windows.len(),
+            manifest.frames.len(),
+            manifest.cameras.len(),
+        ),
+    );
+    Ok(())
+}

@@ -1,0 +1,345 @@
+//! The 3D thin-plate spline of the paper's eq. (6)–(7): `F(x) = A·x + b + Σ_i w_i φ(‖x − c_i‖)`
+//! with the biharmonic kernel `φ(r) = r`. Fitted in f64 with faer, either exactly (one centre per
+//! control point, the dense `(n+4)²` system) or in least squares with fewer centres (all control
+//! points still constrain the fit); applied point by point or through a lattice of its values.
+
+use faer::Mat;
+use faer::prelude::*;
+use rayon::prelude::*;
+
+use super::Vec3;
+
+/// A fitted thin-plate spline in the frame of its control points.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ThinPlateSpline {
+    /// Kernel centres `c_i`.
+    pub centres: Vec<[f64; 3]>,
+    /// Kernel weights `w_i`, one 3-vector per centre.
+    pub weights: Vec<[f64; 3]>,
+    /// Affine part, rows `b, A_x, A_y, A_z` so that `F(x) = [1 x y z] · affine + Σ …`.
+    pub affine: [[f64; 3]; 4],
+}
+
+/// Why a spline could not be fitted; the caller falls back to no deformation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum TpsError {
+    #[error("{0} control points (need at least 5)")]
+    TooFew(usize),
+    #[error("the control points are coplanar or collinear")]
+    Coplanar,
+    #[error("the linear system is singular")]
+    Singular,
+}
+
+/// Minimum number of control points for a fit: 4 fix the affine part, one more bends.
+pub const MIN_CONTROL_POINTS: usize = 5;
+
+fn phi(r: f64) -> f64 {
+    r
+}
+
+impl ThinPlateSpline {
+    /// The spline mapping every point to itself.
+    pub fn identity() -> Self {
+        Self { centres: Vec::new(), weights: Vec::new(), affine: [[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] }
+    }
+
+    /// Exact fit (eq. 7): minimises `Σ ‖F(p_i) − q_i‖² + λ tr(Wᵀ K W)` with a centre at every
+    /// control point, by solving `[K + λI, P; Pᵀ, 0] [W; a] = [Q; 0]`.
+    pub fn fit_exact(sources: &[Vec3], targets: &[Vec3], lambda: f64) -> Result<Self, TpsError> {
+        check_spread(sources)?;
+        let n = sources.len();
+        let origin = centroid(sources);
+        let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
+        let system = Mat::<f64>::from_fn(n + 4, n + 4, |i, j| match (i < n, j < n) {
+            (true, true) => phi((p[i] - p[j]).norm()) + if i == j { lambda } else { 0.0 },
+            (true, false) => affine_basis(&p[i], j - n),
+            (false, true) => affine_basis(&p[j], i - n),
+            (false, false) => 0.0,
+        });
+        let rhs = Mat::<f64>::from_fn(n + 4, 3, |i, c| if i < n { targets[i][c] } else { 0.0 });
+        let solution = system.partial_piv_lu().solve(&rhs);
+        Self::from_solution(&p, origin, &solution, n)
+    }
+
+    /// Least-squares fit with the kernel centres at `centres` (a subset of the sources, say): the
+    /// same energy with `W` restricted to those centres, `Pᵀ_c W = 0`, solved from the normal
+    /// equations. Equal to [`Self::fit_exact`] at λ = 0 when every source is a centre.
+    pub fn fit_reduced(sources: &[Vec3], targets: &[Vec3], centres: &[Vec3], lambda: f64) -> Result<Self, TpsError> {
+        check_spread(sources)?;
+        check_spread(centres)?;
+        let (n, m) = (sources.len(), centres.len());
+        let origin = centroid(sources);
+        let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
+        let c: Vec<Vec3> = centres.iter().map(|s| s - origin).collect();
+        // Design matrix [Φ | P] (n × (m + 4)).
+        let design = Mat::<f64>::from_fn(n, m + 4, |i, j| if j < m { phi((p[i] - c[j]).norm()) } else { affine_basis(&p[i], j - m) });
+        let q = Mat::<f64>::from_fn(n, 3, |i, k| targets[i][k]);
+        let gram = design.transpose() * &design;
+        let projected = design.transpose() * &q;
+        let size = m + 8;
+        let system = Mat::<f64>::from_fn(size, size, |i, j| match (i < m + 4, j < m + 4) {
+            (true, true) => gram[(i, j)] + if i < m && j < m { lambda * phi((c[i] - c[j]).norm()) } else { 0.0 },
+            (true, false) => if i < m { affine_basis(&c[i], j - m - 4) } else { 0.0 },
+            (false, true) => if j < m { affine_basis(&c[j], i - m - 4) } else { 0.0 },
+            (false, false) => 0.0,
+        });
+        let rhs = Mat::<f64>::from_fn(size, 3, |i, k| if i < m + 4 { projected[(i, k)] } else { 0.0 });
+        let solution = system.partial_piv_lu().solve(&rhs);
+        Self::from_solution(&c, origin, &solution, m)
+    }
+
+    /// Unpacks `[W; a]` solved in coordinates centred at `origin` back into the original frame.
+    fn from_solution(centred: &[Vec3], origin: Vec3, solution: &Mat<f64>, m: usize) -> Result<Self, TpsError> {
+        if (0..solution.nrows()).any(|i| (0..3).any(|k| !solution[(i, k)].is_finite())) {
+            return Err(TpsError::Singular);
+        }
+        let weights = (0..m).map(|i| [solution[(i, 0)], solution[(i, 1)], solution[(i, 2)]]).collect();
+        let centres = centred.iter().map(|c| (c + origin).into()).collect();
+        // F(x) = a0 + A (x − o) + …  ⇒  b = a0 − A o.
+        let row = |r: usize| Vec3::new(solution[(m + r, 0)], solution[(m + r, 1)], solution[(m + r, 2)]);
+        let linear = [row(1), row(2), row(3)];
+        let offset = row(0) - linear[0] * origin.x - linear[1] * origin.y - linear[2] * origin.z;
+        let spline = Self { centres, weights, affine: [offset.into(), linear[0].into(), linear[1].into(), linear[2].into()] };
+        Ok(spline)
+    }
+
+    /// `F(x)`.
+    pub fn apply(&self, x: &Vec3) -> Vec3 {
+        let a = &self.affine;
+        let mut y = Vec3::from(a[0]) + Vec3::from(a[1]) * x.x + Vec3::from(a[2]) * x.y + Vec3::from(a[3]) * x.z;
+        for (c, w) in self.centres.iter().zip(&self.weights) {
+            let r = phi((x - Vec3::from(*c)).norm());
+            y += Vec3::from(*w) * r;
+        }
+        y
+    }
+
+    /// Applies the spline to `points` (xyz triples, in place) through its values on a lattice of
+    /// spacing `spacing` over their bounding box: the spline is evaluated only at the corners of
+    /// occupied cells and interpolated trilinearly (exact for the affine part). The spacing grows
+    /// if the lattice would exceed `max_nodes`.
+    pub fn apply_on_lattice(&self, points: &mut [f32], spacing: f64, max_nodes: usize) {
+        if points.is_empty() {
+            return;
+        }
+        let lattice = Lattice::covering(points, spacing, max_nodes);
+        let mut needed = vec![false; lattice.nodes()];
+        for p in points.chunks_exact(3) {
+            let (base, _) = lattice.locate(p);
+            for corner in 0..8 {
+                needed[lattice.index(base, corner)] = true;
+            }
+        }
+        let displacement: Vec<[f32; 3]> = (0..lattice.nodes())
+            .into_par_iter()
+            .map(|i| {
+                if !needed[i] {
+                    return [0.0; 3];
+                }
+                let x = lattice.position(i);
+                (self.apply(&x) - x).map(|v| v as f32).into()
+            })
+            .collect();
+        points.par_chunks_exact_mut(3).for_each(|p| {
+            let (base, fraction) = lattice.locate(p);
+            let mut moved = [0f32; 3];
+            for corner in 0..8 {
+                let weight: f64 = (0..3).map(|a| if corner >> a & 1 == 1 { fraction[a] } else { 1.0 - fraction[a] }).product();
+                let d = displacement[lattice.index(base, corner)];
+                for k in 0..3 {
+                    moved[k] += weight as f32 * d[k];
+                }
+            }
+            for k in 0..3 {
+                p[k] += moved[k];
+            }
+        });
+    }
+
+    /// Applies the spline exactly to every point (xyz triples, in place).
+    pub fn apply_exact(&self, points: &mut [f32]) {
+        points.par_chunks_exact_mut(3).for_each(|p| {
+            let y = self.apply(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            p.copy_from_slice(&[y.x as f32, y.y as f32, y.z as f32]);
+        });
+    }
+}
+
+/// `[1, x, y, z]` component `k`.
+fn affine_basis(p: &Vec3, k: usize) -> f64 {
+    if k == 0 { 1.0 } else { p[k - 1] }
+}
+
+fn centroid(points: &[Vec3]) -> Vec3 {
+    points.iter().sum::<Vec3>() / points.len() as f64
+}
+
+/// Enough points, and not all on one plane (which leaves the affine part undetermined).
+fn check_spread(points: &[Vec3]) -> Result<(), TpsError> {
+    if points.len() < MIN_CONTROL_POINTS {
+        return Err(TpsError::TooFew(points.len()));
+    }
+    let mean = centroid(points);
+    let covariance = points.iter().map(|p| (p - mean) * (p - mean).transpose()).sum::<super::Mat3>();
+    let spread = covariance.symmetric_eigenvalues();
+    if !(spread.min() > 1e-12 * spread.max().max(f64::MIN_POSITIVE)) {
+        return Err(TpsError::Coplanar);
+    }
+    Ok(())
+}
+
+/// A regular lattice of nodes `origin + spacing·[i, j, k]`.
+struct Lattice {
+    origin: Vec3,
+    spacing: f64,
+    counts: [usize; 3],
+}
+
+impl Lattice {
+    fn covering(points: &[f32], spacing: f64, max_nodes: usize) -> Self {
+        let (mut lo, mut hi) = (Vec3::repeat(f64::MAX), Vec3::repeat(f64::MIN));
+        for p in points.chunks_exact(3) {
+            let p = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            lo = lo.inf(&p);
+            hi = hi.sup(&p);
+        }
+        let extent = hi - lo;
+        let counts_for = |h: f64| extent.map(|e| (e / h).floor() as usize + 2);
+        let mut spacing = spacing.max(extent.max() * 1e-6).max(f64::MIN_POSITIVE);
+        while counts_for(spacing).iter().product::<usize>() > max_nodes.max(8) {
+            spacing *= 1.25;
+        }
+        let c = counts_for(spacing);
+        Lattice { origin: lo, spacing, counts: [c.x, c.y, c.z] }
+    }
+
+    fn nodes(&self) -> usize {
+        self.counts.iter().product()
+    }
+
+    /// The cell holding `p` and the position of `p` in it, each coordinate in [0, 1].
+    fn locate(&self, p: &[f32]) -> ([usize; 3], [f64; 3]) {
+        let mut base = [0usize; 3];
+        let mut fraction = [0f64; 3];
+        for a in 0..3 {
+            let t = (p[a] as f64 - self.origin[a]) / self.spacing;
+            let cell = (t.floor().max(0.0) as usize).min(self.counts[a] - 2);
+            base[a] = cell;
+            fraction[a] = (t - cell as f64).clamp(0.0, 1.0);
+        }
+        (base, fraction)
+    }
+
+    /// Node index of corner `corner` (bit a = +1 along axis a) of the cell at `base`.
+    fn index(&self, base: [usize; 3], corner: usize) -> usize {
+        let [i, j, k] = std::array::from_fn(|a| base[a] + (corner >> a & 1));
+        (k * self.counts[1] + j) * self.counts[0] + i
+    }
+
+    fn position(&self, index: usize) -> Vec3 {
+        let i = index % self.counts[0];
+        let j = index / self.counts[0] % self.counts[1];
+        let k = index / (self.counts[0] * self.counts[1]);
+        self.origin + Vec3::new(i as f64, j as f64, k as f64) * self.spacing
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::testing::*;
+    use super::*;
+
+    fn cloud(seed: u64, n: usize) -> Vec<Vec3> {
+        let mut rng = rng(seed);
+        (0..n).map(|_| random_vector(&mut rng, 3.0)).collect()
+    }
+
+    fn smooth_warp(p: &Vec3) -> Vec3 {
+        p + Vec3::new(0.1 * (0.5 * p.y).sin(), 0.05 * p.x * p.z / 10.0, 0.08 * (0.3 * p.x).cos())
+    }
+
+    #[test]
+    fn identity_when_targets_equal_sources() {
+        let sources = cloud(40, 60);
+        let spline = ThinPlateSpline::fit_exact(&sources, &sources, 1e-3).unwrap();
+        for p in cloud(41, 50) {
+            assert!((spline.apply(&p) - p).norm() < 1e-9);
+        }
+        assert!(spline.weights.iter().all(|w| w.iter().all(|v| v.abs() < 1e-9)));
+    }
+
+    #[test]
+    fn interpolates_control_points_without_smoothing() {
+        let sources = cloud(42, 80);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let spline = ThinPlateSpline::fit_exact(&sources, &targets, 0.0).unwrap();
+        for (s, t) in sources.iter().zip(&targets) {
+            assert!((spline.apply(s) - t).norm() < 1e-6);
+        }
+        let reduced = ThinPlateSpline::fit_reduced(&sources, &targets, &sources, 0.0).unwrap();
+        for (s, t) in sources.iter().zip(&targets) {
+            assert!((reduced.apply(s) - t).norm() < 1e-6, "the reduced fit with every centre interpolates too");
+        }
+    }
+
+    #[test]
+    fn reproduces_an_affine_map_exactly() {
+        let mut rng = rng(43);
+        let linear = random_rotation(&mut rng) * 1.7 + super::super::Mat3::from_fn(|i, j| 0.1 * (i as f64 - j as f64));
+        let offset = random_vector(&mut rng, 5.0);
+        let sources = cloud(44, 40);
+        let targets: Vec<Vec3> = sources.iter().map(|p| linear * p + offset).collect();
+        for spline in [
+            ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap(),
+            ThinPlateSpline::fit_reduced(&sources, &targets, &sources[..10], 1e-3).unwrap(),
+        ] {
+            for p in cloud(45, 30) {
+                assert!((spline.apply(&p) - (linear * p + offset)).norm() < 1e-8);
+            }
+        }
+    }
+
+    #[test]
+    fn reduced_fit_converges_to_the_exact_one_as_centres_are_added() {
+        let sources = cloud(46, 400);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let exact = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
+        let rms = |f: &dyn Fn(&Vec3) -> f64| (sources.iter().map(|p| f(p).powi(2)).sum::<f64>() / sources.len() as f64).sqrt();
+        let displacement = rms(&|p| (smooth_warp(p) - p).norm());
+        let deviation = |m: usize| {
+            let reduced = ThinPlateSpline::fit_reduced(&sources, &targets, &sources[..m], 1e-3).unwrap();
+            rms(&|p| (exact.apply(p) - reduced.apply(p)).norm())
+        };
+        let (few, more, all) = (deviation(60), deviation(200), deviation(400));
+        assert!(few > more && more > all, "{few} {more} {all}");
+        assert!(more < 0.15 * displacement, "200 of 400 centres deviate by {more} (RMS displacement {displacement})");
+        assert!(all < 1e-3 * displacement, "every centre: {all}");
+    }
+
+    #[test]
+    fn lattice_application_is_close_to_exact_and_exact_for_affine_parts() {
+        let sources = cloud(48, 100);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
+        let points: Vec<f32> = cloud(49, 2000).iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+        let (mut on_lattice, mut exact) = (points.clone(), points.clone());
+        spline.apply_on_lattice(&mut on_lattice, 0.1, 1 << 22);
+        spline.apply_exact(&mut exact);
+        let worst = on_lattice.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(worst < 2e-3, "lattice error {worst}");
+        let mut shifted = points.clone();
+        let affine = ThinPlateSpline { affine: [[1.0, 2.0, 3.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]], ..ThinPlateSpline::identity() };
+        affine.apply_on_lattice(&mut shifted, 0.7, 1 << 20);
+        for (p, q) in points.chunks_exact(3).zip(shifted.chunks_exact(3)) {
+            assert!((q[0] - p[0] - 1.0).abs() < 1e-4 && (q[1] - 2.0 * p[1] - 2.0).abs() < 1e-4 && (q[2] - p[2] - 3.0).abs() < 1e-4);
+        }
+    }
+
+    #[test]
+    fn degenerate_control_points_are_refused() {
+        let flat: Vec<Vec3> = (0..20).map(|i| Vec3::new(i as f64, (i * i) as f64 % 7.0, 0.0)).collect();
+        assert_eq!(ThinPlateSpline::fit_exact(&flat, &flat, 1e-3), Err(TpsError::Coplanar));
+        assert_eq!(ThinPlateSpline::fit_exact(&flat[..3], &flat[..3], 1e-3), Err(TpsError::TooFew(3)));
+    }
+}

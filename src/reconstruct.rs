@@ -1,0 +1,253 @@
+//! `talo reconstruct SCENE_DIR -o RUN_DIR`: the main pipeline, stage by stage — plan the windows
+//! (paper eq. 1), make one prediction per window (a model pass, or an import of predictions made
+//! elsewhere) cached in `RUN_DIR/windows/`, align them (the next stage, not yet here), and describe
+//! the run in `RUN_DIR/run.json`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::ProgressBar;
+
+use crate::error::{Error, Result};
+use crate::model::simulated::{SimulatedModel, SimulatedSettings};
+use crate::model::{WindowInput, WindowModel};
+use crate::run::{
+    CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR, WindowCache,
+    WindowRecord,
+};
+use crate::scene::Scene;
+use crate::window::{self, Schedule, ScheduleOptions, Window, WindowPrediction};
+
+/// Where the window predictions come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PredictionSource {
+    /// The simulated foundation model on a synthetic scene (`--simulate`).
+    Simulate(SimulatedSettings),
+    /// `.npz` files made elsewhere, `DIR/w00000.npz …` in schedule order (`--predictions DIR`);
+    /// `metric` declares them metric.
+    Import { dir: PathBuf, metric: bool },
+}
+
+/// What `talo reconstruct` is asked to do.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReconstructOptions {
+    pub scene_dir: PathBuf,
+    pub run_dir: PathBuf,
+    pub source: PredictionSource,
+    pub schedule: ScheduleOptions,
+}
+
+/// The window predictions of a run, cached in `RUN_DIR/windows/`: what the alignment reads, one
+/// window at a time in schedule order.
+pub struct Predictions {
+    pub cache: WindowCache,
+    pub model: ModelRecord,
+    /// One record per window of the schedule.
+    pub windows: Vec<WindowRecord>,
+}
+
+impl Predictions {
+    /// Reads and validates the cached prediction of `window`.
+    pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
+        self.cache.load(window)
+    }
+}
+
+/// Runs the pipeline; `progress` counts windows. Returns the manifest written to `run.json`.
+pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunManifest> {
+    let started = Instant::now();
+    let scene_dir = absolute(&options.scene_dir)?;
+    let scene = Scene::read(&scene_dir)?;
+    let schedule = plan(&scene, &options.schedule)?;
+    let schedule_s = started.elapsed().as_secs_f64();
+
+    let predicting = Instant::now();
+    let predictions = predict(&scene, &scene_dir, &schedule, options, progress)?;
+    let predictions_s = predicting.elapsed().as_secs_f64();
+
+    // The alignment goes here: registration → scale → control points → propagation →
+    // aggregation → smoothing → TPS over `predictions.load(window)` for `schedule.windows`.
+
+    let manifest = RunManifest {
+        tool: format!("talo {}", env!("CARGO_PKG_VERSION")),
+        scene_dir,
+        cameras: camera_names(&scene, &schedule),
+        frames: schedule.frames.clone(),
+        schedule: Some(ScheduleRecord {
+            window_new: schedule.window_new,
+            window_overlap: schedule.window_overlap,
+            frame_range: options.schedule.frames.to_string(),
+            windows: schedule.windows.len(),
+        }),
+        model: Some(predictions.model),
+        windows: predictions.windows,
+        timings: Some(Timings {
+            schedule_s,
+            predictions_s,
+            total_s: started.elapsed().as_secs_f64(),
+        }),
+    };
+    manifest.write(&options.run_dir)?;
+    Ok(manifest)
+}
+
+/// The windows of paper eq. (1) over the scene's frames and the chosen cameras.
+pub fn plan(scene: &Scene, options: &ScheduleOptions) -> Result<Schedule> {
+    let frames: Vec<u32> = scene.frames.iter().map(|f| f.index).collect();
+    let cameras: Vec<&str> = scene.cameras.iter().map(|c| c.name.as_str()).collect();
+    Schedule::plan(&frames, &cameras, options)
+}
+
+/// Makes (or reuses from the cache) every window's prediction.
+pub fn predict(
+    scene: &Scene,
+    scene_dir: &Path,
+    schedule: &Schedule,
+    options: &ReconstructOptions,
+    progress: &ProgressBar,
+) -> Result<Predictions> {
+    let (model, record): (Option<Box<dyn WindowModel>>, ModelRecord) = match &options.source {
+        PredictionSource::Simulate(settings) => {
+            let model = SimulatedModel::new(settings.clone(), scene, scene_dir)?;
+            let record = ModelRecord {
+                source: model.name().into(),
+                metric: model.is_metric(),
+                predictions_dir: None,
+                settings: model.settings(),
+            };
+            (Some(Box::new(model)), record)
+        }
+        PredictionSource::Import { dir, metric } => {
+            let record = ModelRecord {
+                source: "predictions".into(),
+                metric: *metric,
+                predictions_dir: Some(absolute(dir)?),
+                settings: serde_json::json!({}),
+            };
+            (None, record)
+        }
+    };
+    let key = CacheKey {
+        scene_dir: scene_dir.to_path_buf(),
+        window_new: schedule.window_new,
+        window_overlap: schedule.window_overlap,
+        cameras: camera_names(scene, schedule),
+        frames: schedule.frames.clone(),
+        model: record.clone(),
+    };
+    let cache = WindowCache::open(&options.run_dir, &key)?;
+
+    progress.set_length(schedule.windows.len() as u64);
+    let mut windows = Vec::with_capacity(schedule.windows.len());
+    for window in &schedule.windows {
+        let record = match cache.lookup(window.index)? {
+            Some(record) if record.frames == window.frames => WindowRecord {
+                cached: true,
+                ..record
+            },
+            Some(_) | None => {
+                let made = match (&model, &record.predictions_dir) {
+                    (Some(model), _) => run_model(model.as_ref(), scene, scene_dir, window)?,
+                    (None, Some(dir)) => import(dir, window)?,
+                    (None, None) => {
+                        return Err(Error::Failed("no model and no predictions to import".into()));
+                    }
+                };
+                let writing = Instant::now();
+                cache.write_prediction(window.index, &made.prediction)?;
+                let record = WindowRecord {
+                    write_s: writing.elapsed().as_secs_f64(),
+                    ..made.record
+                };
+                cache.write_record(window.index, &record)?;
+                record
+            }
+        };
+        windows.push(record);
+        progress.inc(1);
+    }
+    Ok(Predictions {
+        cache,
+        model: record,
+        windows,
+    })
+}
+
+/// A freshly made window and its record (without the write time).
+struct Made {
+    prediction: WindowPrediction,
+    record: WindowRecord,
+}
+
+fn run_model(model: &dyn WindowModel, scene: &Scene, scene_dir: &Path, window: &Window) -> Result<Made> {
+    let reading = Instant::now();
+    let input = WindowInput::load(scene_dir, scene, window)?;
+    let read_s = reading.elapsed().as_secs_f64();
+    let predicting = Instant::now();
+    let output = model.predict(&input)?;
+    let model_s = predicting.elapsed().as_secs_f64();
+    output
+        .prediction
+        .check_images(window)
+        .map_err(|why| Error::Failed(format!("{} made a wrong prediction for window {}: {why}", model.name(), window.index)))?;
+    Ok(Made {
+        record: record(window, &output.prediction, read_s, model_s, output.truth),
+        prediction: output.prediction,
+    })
+}
+
+fn import(dir: &Path, window: &Window) -> Result<Made> {
+    let path = dir.join(window::window_file_name(window.index));
+    if !path.exists() {
+        return Err(Error::input(
+            &path,
+            format!(
+                "missing (expected one file per window of the schedule, {} … in schedule order; check --window-new, --window-overlap, --cameras and --frames)",
+                window::window_file_name(0)
+            ),
+        ));
+    }
+    let reading = Instant::now();
+    let prediction = window::read_prediction(&path)?;
+    prediction.check_images(window).map_err(|why| Error::input(&path, why))?;
+    let read_s = reading.elapsed().as_secs_f64();
+    Ok(Made {
+        record: record(window, &prediction, read_s, 0.0, None),
+        prediction,
+    })
+}
+
+fn record(
+    window: &Window,
+    prediction: &WindowPrediction,
+    read_s: f64,
+    model_s: f64,
+    truth: Option<crate::window::SimulationTruth>,
+) -> WindowRecord {
+    WindowRecord {
+        index: window.index,
+        file: format!("{WINDOWS_DIR}/{}", window::window_file_name(window.index)),
+        frames: window.frames.clone(),
+        overlap: window.overlap,
+        images: prediction.len(),
+        height: prediction.height,
+        width: prediction.width,
+        cached: false,
+        read_s,
+        model_s,
+        write_s: 0.0,
+        truth,
+    }
+}
+
+fn camera_names(scene: &Scene, schedule: &Schedule) -> Vec<String> {
+    schedule
+        .cameras
+        .iter()
+        .map(|&c| scene.cameras[c as usize].name.clone())
+        .collect()
+}
+
+fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).map_err(|e| Error::input(path, format!("cannot resolve the path: {e}")))
+}

@@ -1,0 +1,107 @@
+//! The alignment state (`RUN_DIR/alignment.json`): everything needed to re-derive the trajectory
+//! and the fused map from the cached window predictions without re-running the alignment — per
+//! window its scale, its placement in the world, its confidence threshold, the frames it owns and
+//! its deformation; per camera its rig transform.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::atomic;
+use crate::error::{Error, Result};
+use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3};
+use crate::window::WindowPrediction;
+
+/// The alignment state's file name inside a run folder.
+pub const ALIGNMENT: &str = "alignment.json";
+
+/// How windows were aligned and where each one went.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Alignment {
+    /// `talo`, `sim3` or `sl4`.
+    pub method: String,
+    /// Scene camera index of the reference camera.
+    pub reference_camera: u32,
+    pub windows: Vec<WindowAlignment>,
+    /// `T_reference_from_camera` of every used camera (scene camera index → transform) after rig
+    /// averaging; the reference camera's is the identity.
+    pub rig: Vec<RigCamera>,
+    /// Spacing of the lattice the deformations are applied through, world units (0 = exactly).
+    pub lattice_spacing: f64,
+}
+
+/// One window's place in the world.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindowAlignment {
+    /// Scale applied to the window's points and pose translations before placing it.
+    pub scale: f64,
+    /// The scaled window frame in the world (the first window's frame): rigid for TALO and Sim(3)
+    /// (whose scale is in `scale`), a general 4×4 projective map for SL(4).
+    pub T_world_from_window: Rows4,
+    /// Points with confidence below this were not used or fused.
+    pub confidence_threshold: f32,
+    /// Scene frame indices this window owns in the outputs (the frames new in it).
+    pub owned_frames: Vec<u32>,
+    /// The window's deformation in world coordinates; `None` = registration alone.
+    pub tps: Option<ThinPlateSpline>,
+}
+
+/// A camera's rig transform.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RigCamera {
+    pub camera: u32,
+    pub T_reference_from_camera: Rows4,
+}
+
+impl Alignment {
+    pub fn read(run_dir: &Path) -> Result<Alignment> {
+        let path = run_dir.join(ALIGNMENT);
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::input(&path, format!("cannot read the alignment state: {e}")))?;
+        serde_json::from_str(&text).map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))
+    }
+
+    pub fn write(&self, run_dir: &Path) -> Result<()> {
+        let json = serde_json::to_vec(self).map_err(|e| Error::Failed(format!("cannot serialise the alignment state: {e}")))?;
+        atomic::write_bytes(&run_dir.join(ALIGNMENT), &json)
+    }
+
+    /// `T_reference_from_camera` of scene camera `camera` (identity if unknown).
+    pub fn rig_transform(&self, camera: u32) -> Rigid3 {
+        self.rig.iter().find(|r| r.camera == camera).map_or(Rigid3::identity(), |r| Rigid3::from_rows(&r.T_reference_from_camera))
+    }
+}
+
+impl WindowAlignment {
+    /// The world pose of image `s` of `prediction` (the window's own, unscaled prediction):
+    /// `T_world_from_window · scale(T_window_from_camera)`.
+    pub fn T_world_from_camera(&self, prediction: &WindowPrediction, s: usize) -> Rigid3 {
+        let T = prediction.T_window_from_camera[s];
+        Rigid3::from_rows(&self.T_world_from_window) * Rigid3::new(T.rotation, self.scale * T.translation)
+    }
+
+    /// The confident points of image `s` in the world (homogeneous map for SL(4)), deformed, as
+    /// xyz triples, with the pixel index (`v·W + u`) of each.
+    pub fn world_points(&self, prediction: &WindowPrediction, s: usize, lattice_spacing: f64) -> (Vec<f32>, Vec<u32>) {
+        let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
+        let pixels = prediction.height * prediction.width;
+        let mut points = Vec::new();
+        let mut kept = Vec::new();
+        for i in 0..pixels {
+            if prediction.conf[s * pixels + i] >= self.confidence_threshold && prediction.conf[s * pixels + i] > 0.0 {
+                let p = &prediction.points[3 * (s * pixels + i)..3 * (s * pixels + i) + 3];
+                let x = M * (self.scale * Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)).push(1.0);
+                points.extend([(x.x / x.w) as f32, (x.y / x.w) as f32, (x.z / x.w) as f32]);
+                kept.push(i as u32);
+            }
+        }
+        match &self.tps {
+            Some(tps) if lattice_spacing > 0.0 => tps.apply_on_lattice(&mut points, lattice_spacing, LATTICE_MAX_NODES),
+            Some(tps) => tps.apply_exact(&mut points),
+            None => {}
+        }
+        (points, kept)
+    }
+}
+
+/// Upper bound on the lattice a window's deformation is evaluated on.
+pub const LATTICE_MAX_NODES: usize = 1 << 24;

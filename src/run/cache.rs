@@ -1,0 +1,178 @@
+//! The window cache of a run folder, `RUN_DIR/windows/`: one prediction file per window
+//! (`w00000.npz`, DESIGN.md §3.2), a record beside each (`w00000.json`: timings and simulation
+//! truth) and `cache.json`, the key the predictions were made with (scene, schedule, model
+//! settings). A re-run with the same key reuses the windows; a different key is refused with the
+//! fields that differ, so a cache is never silently mixed.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{ModelRecord, WindowRecord};
+use crate::atomic;
+use crate::error::{Error, Result};
+use crate::window::{self, Window, WindowPrediction};
+
+/// The cache folder inside a run folder.
+pub const WINDOWS_DIR: &str = "windows";
+/// The cache key's file name inside the cache folder.
+pub const CACHE_KEY: &str = "cache.json";
+
+/// What the cached predictions were made from: a re-run reuses them only if all of it is equal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CacheKey {
+    /// The scene folder (absolute).
+    pub scene_dir: PathBuf,
+    /// `L` and `O` of paper eq. (1).
+    pub window_new: usize,
+    pub window_overlap: usize,
+    /// Names of the cameras, reference camera first.
+    pub cameras: Vec<String>,
+    /// Scene frame indices.
+    pub frames: Vec<u32>,
+    /// The model or import that made the predictions, with every setting.
+    pub model: ModelRecord,
+}
+
+/// An open window cache whose key matches the run's.
+#[derive(Clone, Debug)]
+pub struct WindowCache {
+    dir: PathBuf,
+}
+
+impl WindowCache {
+    /// Opens `RUN_DIR/windows` for `key`: a new cache is created with the key; an existing one is
+    /// reused if its key is equal and refused (exit 2) otherwise, naming every field that differs.
+    /// A folder with window files but no key is refused too.
+    pub fn open(run_dir: &Path, key: &CacheKey) -> Result<WindowCache> {
+        let dir = run_dir.join(WINDOWS_DIR);
+        let key_path = dir.join(CACHE_KEY);
+        let wanted = serde_json::to_value(key)
+            .map_err(|e| Error::Failed(format!("cannot serialise the cache key: {e}")))?;
+        if key_path.exists() {
+            let text = std::fs::read_to_string(&key_path)
+                .map_err(|e| Error::input(&key_path, format!("cannot read the cache key: {e}")))?;
+            let found: serde_json::Value = serde_json::from_str(&text)
+                .map_err(|e| Error::input(&key_path, format!("not a talo cache key: {e}")))?;
+            let differences = differences(&found, &wanted);
+            if !differences.is_empty() {
+                return Err(Error::Input(format!(
+                    "{}: the cached window predictions were made with different settings (cache → this run):\n  {}\nuse another run folder (-o), or delete {} to predict again",
+                    key_path.display(),
+                    differences.join("\n  "),
+                    dir.display()
+                )));
+            }
+        } else {
+            if let Ok(entries) = std::fs::read_dir(&dir) {
+                let stray = entries
+                    .filter_map(|e| e.ok())
+                    .find(|e| e.file_name().to_string_lossy().ends_with(".npz"));
+                if let Some(stray) = stray {
+                    return Err(Error::input(
+                        &stray.path(),
+                        format!(
+                            "a window file without a cache key ({CACHE_KEY}): its settings are unknown (expected an empty or talo-made {WINDOWS_DIR}/ folder; delete it to predict again)"
+                        ),
+                    ));
+                }
+            }
+            let json = serde_json::to_vec_pretty(&wanted)
+                .map_err(|e| Error::Failed(format!("cannot serialise the cache key: {e}")))?;
+            atomic::write_bytes(&key_path, &json)?;
+        }
+        Ok(WindowCache { dir })
+    }
+
+    /// The cache folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The prediction file of window `k`.
+    pub fn prediction_path(&self, k: usize) -> PathBuf {
+        self.dir.join(window::window_file_name(k))
+    }
+
+    /// The record file of window `k`.
+    pub fn record_path(&self, k: usize) -> PathBuf {
+        self.prediction_path(k).with_extension("json")
+    }
+
+    /// The record of window `k` if the window is cached (its record is written last).
+    pub fn lookup(&self, k: usize) -> Result<Option<WindowRecord>> {
+        let path = self.record_path(k);
+        if !path.exists() || !self.prediction_path(k).exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| Error::input(&path, format!("cannot read the window record: {e}")))?;
+        let record = serde_json::from_str(&text)
+            .map_err(|e| Error::input(&path, format!("not a talo window record: {e}")))?;
+        Ok(Some(record))
+    }
+
+    /// Reads and validates the prediction of `window`, checking that it is of the window's images.
+    pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
+        let path = self.prediction_path(window.index);
+        let prediction = window::read_prediction(&path)?;
+        prediction
+            .check_images(window)
+            .map_err(|why| Error::input(&path, why))?;
+        Ok(prediction)
+    }
+
+    /// Writes window `k`'s prediction atomically. Write its record after it: the record marks the
+    /// window as cached.
+    pub fn write_prediction(&self, k: usize, prediction: &WindowPrediction) -> Result<()> {
+        window::write_prediction(&self.prediction_path(k), prediction)
+    }
+
+    /// Writes window `k`'s record atomically, after its prediction.
+    pub fn write_record(&self, k: usize, record: &WindowRecord) -> Result<()> {
+        let json = serde_json::to_vec_pretty(record)
+            .map_err(|e| Error::Failed(format!("cannot serialise the window record: {e}")))?;
+        atomic::write_bytes(&self.record_path(k), &json)
+    }
+}
+
+/// `path: found → wanted` for every leaf where two JSON values differ.
+fn differences(found: &serde_json::Value, wanted: &serde_json::Value) -> Vec<String> {
+    fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        use serde_json::Value::Object;
+        match (a, b) {
+            (Object(x), Object(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                let null = serde_json::Value::Null;
+                for key in keys {
+                    let child = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
+                    walk(&child, x.get(key).unwrap_or(&null), y.get(key).unwrap_or(&null), out);
+                }
+            }
+            _ if a != b => out.push(format!("{path}: {a} → {b}")),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk("", found, wanted, &mut out);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn differences_name_each_changed_leaf() {
+        let a = json!({"model": {"settings": {"case": "case1", "seed": 0}, "name": "simulated"}, "frames": [0, 1]});
+        let b = json!({"model": {"settings": {"case": "case2", "seed": 0}, "name": "simulated"}, "frames": [0, 1, 2]});
+        assert_eq!(
+            differences(&a, &b),
+            vec!["frames: [0,1] → [0,1,2]".to_string(), "model.settings.case: \"case1\" → \"case2\"".to_string()]
+        );
+        assert!(differences(&a, &a).is_empty());
+    }
+}

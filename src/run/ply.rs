@@ -1,0 +1,341 @@
+//! The point-cloud PLY format, the one place talo reads and writes it. talo writes binary
+//! little-endian PLY with one `vertex` element: `x y z` float (f32), then `red green blue` uchar
+//! and `confidence` float where the cloud has them (the run folder's `map.ply`, DESIGN.md §3.3).
+//! It reads ascii and binary (either byte order) PLY whose `vertex` element has `x y z` as float or
+//! double and optionally `red green blue` uchar and `confidence` float; other properties and
+//! elements (faces) are skipped.
+
+use std::io::{BufReader, Write};
+use std::path::Path;
+
+use ply_rs_bw::parser::{Parser, Reader};
+use ply_rs_bw::ply::{
+    Addable, DefaultElement, ElementDef, Encoding, Header, PropertyAccess, PropertyDef,
+    PropertyType, ScalarType,
+};
+use ply_rs_bw::writer::Writer;
+
+use crate::atomic;
+use crate::error::{Error, Result};
+use crate::geom::Vec3;
+
+/// A point cloud with optional per-point colour and confidence.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PointCloud {
+    /// Point positions (world coordinates for a run's map); stored as f32 in the files talo writes.
+    pub positions: Vec<Vec3>,
+    /// Colour of each point, sRGB 0–255, if known.
+    pub rgb: Option<Vec<[u8; 3]>>,
+    /// Model confidence of each point, if known.
+    pub confidence: Option<Vec<f32>>,
+}
+
+impl PointCloud {
+    /// A cloud of positions only.
+    pub fn from_positions(positions: Vec<Vec3>) -> PointCloud {
+        PointCloud {
+            positions,
+            rgb: None,
+            confidence: None,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+}
+
+/// One vertex as ply-rs-bw sees it, for both reading and writing.
+#[derive(Clone, Copy, Debug, Default)]
+struct Vertex {
+    position: [f64; 3],
+    rgb: [u8; 3],
+    confidence: f32,
+}
+
+impl PropertyAccess for Vertex {
+    fn new() -> Self {
+        Vertex::default()
+    }
+
+    fn set_float(&mut self, name: &str, value: f32) -> ply_rs_bw::ply::PropertyAccessResult {
+        self.set_double(name, value as f64)
+    }
+
+    fn set_double(&mut self, name: &str, value: f64) -> ply_rs_bw::ply::PropertyAccessResult {
+        use ply_rs_bw::ply::PropertyAccessResult::{Ignored, Set};
+        match name {
+            "x" => self.position[0] = value,
+            "y" => self.position[1] = value,
+            "z" => self.position[2] = value,
+            "confidence" => self.confidence = value as f32,
+            _ => return Ignored,
+        }
+        Set
+    }
+
+    fn set_uchar(&mut self, name: &str, value: u8) -> ply_rs_bw::ply::PropertyAccessResult {
+        use ply_rs_bw::ply::PropertyAccessResult::{Ignored, Set};
+        match name {
+            "red" => self.rgb[0] = value,
+            "green" => self.rgb[1] = value,
+            "blue" => self.rgb[2] = value,
+            _ => return Ignored,
+        }
+        Set
+    }
+
+    fn get_float(&self, name: &str) -> Option<f32> {
+        match name {
+            "x" => Some(self.position[0] as f32),
+            "y" => Some(self.position[1] as f32),
+            "z" => Some(self.position[2] as f32),
+            "confidence" => Some(self.confidence),
+            _ => None,
+        }
+    }
+
+    fn get_uchar(&self, name: &str) -> Option<u8> {
+        match name {
+            "red" => Some(self.rgb[0]),
+            "green" => Some(self.rgb[1]),
+            "blue" => Some(self.rgb[2]),
+            _ => None,
+        }
+    }
+}
+
+fn scalar(name: &str, kind: ScalarType) -> PropertyDef {
+    PropertyDef::new(name.to_string(), PropertyType::Scalar(kind))
+}
+
+/// Writes `cloud` as binary little-endian PLY to `out`.
+pub fn write_ply_to(out: &mut dyn Write, cloud: &PointCloud) -> Result<()> {
+    let n = cloud.len();
+    let lengths_agree = cloud.rgb.as_ref().is_none_or(|c| c.len() == n)
+        && cloud.confidence.as_ref().is_none_or(|c| c.len() == n);
+    if !lengths_agree {
+        return Err(Error::Failed(format!(
+            "PLY: a cloud of {n} points has colours or confidences for a different number of points"
+        )));
+    }
+    let mut vertex = ElementDef::new("vertex".to_string());
+    vertex.count = n;
+    for axis in ["x", "y", "z"] {
+        vertex.properties.add(scalar(axis, ScalarType::Float));
+    }
+    if cloud.rgb.is_some() {
+        for channel in ["red", "green", "blue"] {
+            vertex.properties.add(scalar(channel, ScalarType::UChar));
+        }
+    }
+    if cloud.confidence.is_some() {
+        vertex
+            .properties
+            .add(scalar("confidence", ScalarType::Float));
+    }
+    let mut header = Header::new();
+    header.encoding = Encoding::BinaryLittleEndian;
+    header
+        .comments
+        .push(format!("written by talo {}", env!("CARGO_PKG_VERSION")));
+    header.elements.add(vertex.clone());
+
+    let writer = Writer::<Vertex>::new();
+    let io = |e: std::io::Error| Error::Failed(format!("PLY: cannot write: {e}"));
+    let mut out = out;
+    writer.write_header(&mut out, &header).map_err(io)?;
+    for (i, position) in cloud.positions.iter().enumerate() {
+        let element = Vertex {
+            position: [position.x, position.y, position.z],
+            rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
+            confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
+        };
+        writer
+            .write_little_endian_element(&mut out, &element, &vertex)
+            .map_err(io)?;
+    }
+    Ok(())
+}
+
+/// Writes `cloud` to `path` atomically as binary little-endian PLY.
+pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<()> {
+    let mut bytes = Vec::with_capacity(cloud.len() * 16 + 256);
+    write_ply_to(&mut bytes, cloud).map_err(|e| Error::input(path, e))?;
+    atomic::write_bytes(path, &bytes)
+}
+
+/// Reads the `vertex` element of a PLY file. Errors name the file and say what was expected.
+pub fn read_ply(path: &Path) -> Result<PointCloud> {
+    let file = std::fs::File::open(path)
+        .map_err(|e| Error::input(path, format!("cannot read the PLY file: {e}")))?;
+    let mut reader = Reader::new(BufReader::new(file));
+    let not_ply = |e: ply_rs_bw::parser::ParseError| {
+        Error::input(path, format!("not a readable PLY file: {e}"))
+    };
+    let parser = Parser::<Vertex>::new();
+    let header = parser.read_header(&mut reader).map_err(not_ply)?;
+    let Some(vertex) = header.elements.get("vertex") else {
+        return Err(Error::input(path, "the PLY file has no `vertex` element"));
+    };
+    let kind = |name: &str| match vertex.properties.get(name).map(|p| &p.data_type) {
+        Some(PropertyType::Scalar(kind)) => Some(kind.clone()),
+        _ => None,
+    };
+    for axis in ["x", "y", "z"] {
+        if !matches!(kind(axis), Some(ScalarType::Float | ScalarType::Double)) {
+            return Err(Error::input(
+                path,
+                format!("the `vertex` element needs a float or double property `{axis}`"),
+            ));
+        }
+    }
+    let has_rgb = ["red", "green", "blue"]
+        .iter()
+        .all(|c| kind(c) == Some(ScalarType::UChar));
+    let has_confidence = matches!(
+        kind("confidence"),
+        Some(ScalarType::Float | ScalarType::Double)
+    );
+
+    let mut vertices = Vec::new();
+    let skip = Parser::<DefaultElement>::new();
+    for (name, element) in &header.elements {
+        if name == "vertex" {
+            vertices = parser
+                .read_payload_for_element(&mut reader, element, &header)
+                .map_err(not_ply)?;
+            break;
+        }
+        skip.read_payload_for_element(&mut reader, element, &header)
+            .map_err(not_ply)?;
+    }
+    let positions = vertices
+        .iter()
+        .map(|v| Vec3::from(v.position))
+        .collect::<Vec<_>>();
+    if let Some(bad) = positions
+        .iter()
+        .position(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return Err(Error::input(
+            path,
+            format!("vertex {bad} has a coordinate that is not a finite number"),
+        ));
+    }
+    Ok(PointCloud {
+        positions,
+        rgb: has_rgb.then(|| vertices.iter().map(|v| v.rgb).collect()),
+        confidence: has_confidence.then(|| vertices.iter().map(|v| v.confidence).collect()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("talo-ply-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn example() -> PointCloud {
+        PointCloud {
+            positions: (0..50)
+                .map(|i| Vec3::new(i as f64 * 0.5, -(i as f64) * 0.25, 1.0 + i as f64 / 8.0))
+                .collect(),
+            rgb: Some((0..50).map(|i| [i as u8, 255 - i as u8, 7]).collect()),
+            confidence: Some((0..50).map(|i| i as f32 / 50.0).collect()),
+        }
+    }
+
+    #[test]
+    fn map_files_round_trip() {
+        let dir = scratch("round-trip");
+        let path = dir.join("map.ply");
+        let cloud = example();
+        write_ply(&path, &cloud).unwrap();
+        assert_eq!(read_ply(&path).unwrap(), cloud);
+        let plain = PointCloud::from_positions(cloud.positions.clone());
+        write_ply(&path, &plain).unwrap();
+        assert_eq!(read_ply(&path).unwrap(), plain);
+    }
+
+    #[test]
+    fn golden_header() {
+        let mut bytes = Vec::new();
+        write_ply_to(&mut bytes, &example()).unwrap();
+        let header_end = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .unwrap()
+            + 11;
+        let header = std::str::from_utf8(&bytes[..header_end]).unwrap();
+        let expected = format!(
+            "ply\nformat binary_little_endian 1.0\ncomment written by talo {}\nelement vertex 50\n\
+             property float x\nproperty float y\nproperty float z\nproperty uchar red\n\
+             property uchar green\nproperty uchar blue\nproperty float confidence\nend_header\n",
+            env!("CARGO_PKG_VERSION")
+        );
+        assert_eq!(header, expected);
+        assert_eq!(bytes.len() - header_end, 50 * (3 * 4 + 3 + 4));
+        assert_eq!(
+            &bytes[header_end + 4..header_end + 8],
+            &(-0.0f32).to_le_bytes()
+        );
+    }
+
+    #[test]
+    fn reads_ascii_double_and_skips_other_properties_and_faces() {
+        let dir = scratch("ascii");
+        let path = dir.join("cloud.ply");
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 2\nproperty double x\nproperty double y\n\
+             property double z\nproperty float nx\nelement face 1\nproperty list uchar int vertex_indices\n\
+             end_header\n1.5 2 3 0\n-4 5e1 0.000001 1\n3 0 1 1\n",
+        )
+        .unwrap();
+        let cloud = read_ply(&path).unwrap();
+        assert_eq!(
+            cloud.positions,
+            vec![Vec3::new(1.5, 2.0, 3.0), Vec3::new(-4.0, 50.0, 1e-6)]
+        );
+        assert!(cloud.rgb.is_none() && cloud.confidence.is_none());
+    }
+
+    #[test]
+    fn bad_files_name_the_file() {
+        let dir = scratch("bad");
+        let path = dir.join("broken.ply");
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty int x\nend_header\n1\n",
+        )
+        .unwrap();
+        let message = read_ply(&path).unwrap_err().to_string();
+        assert!(
+            message.contains("broken.ply") && message.contains("`x`"),
+            "{message}"
+        );
+        std::fs::write(&path, "not a ply\n").unwrap();
+        let error = read_ply(&path).unwrap_err();
+        assert_eq!(error.exit_code(), 2);
+        assert!(error.to_string().contains("broken.ply"));
+        let mut bytes = Vec::new();
+        write_ply_to(&mut bytes, &example()).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 5]).unwrap();
+        assert!(
+            read_ply(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("broken.ply")
+        );
+    }
+}
