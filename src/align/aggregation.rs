@@ -2,8 +2,14 @@
 //! observations in world coordinates after a MAD filter — an observation is kept when its modified
 //! z-score `0.6745 · d / MAD` is below the threshold, d its distance to the coordinate-wise median
 //! and MAD the median of those distances; tracks with fewer than 2 observations have none.
+//!
+//! A track observed in only two windows (most are, with the default schedule) gives the filter
+//! nothing to reject: an outlier pixel in one window moves the canonical position of both
+//! observations by half its error. So talo also applies the same modified z-score spatially, to
+//! each control point's displacement `p̄ − p` against the displacements of its Q nearest control
+//! points in the submap, and drops the points that disagree with their neighbourhood.
 
-use crate::geom::Vec3;
+use crate::geom::{KdTree, Vec3};
 
 /// The canonical position of a control point from its observed positions.
 pub fn canonical_position(observations: &[Vec3], threshold: f64) -> Option<Vec3> {
@@ -15,6 +21,28 @@ pub fn canonical_position(observations: &[Vec3], threshold: f64) -> Option<Vec3>
     let mad = median_of(&distances);
     let kept: Vec<&Vec3> = observations.iter().zip(&distances).filter(|(_, d)| mad == 0.0 || 0.6745 * **d / mad < threshold).map(|(p, _)| p).collect();
     Some(kept.iter().copied().sum::<Vec3>() / kept.len() as f64)
+}
+
+/// Which of a submap's control points (observed at `sources`, canonical at `targets`) move like
+/// their `neighbours` nearest control points: `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i
+/// the coordinate-wise median displacement of the neighbourhood and MAD_i the median of the
+/// neighbourhood's distances to it.
+pub fn consistent_displacements(sources: &[Vec3], targets: &[Vec3], neighbours: usize, threshold: f64) -> Vec<bool> {
+    let Some(tree) = KdTree::new(sources) else {
+        return Vec::new();
+    };
+    let displacement: Vec<Vec3> = sources.iter().zip(targets).map(|(p, q)| q - p).collect();
+    tree.nearest_k_batch(sources, neighbours)
+        .iter()
+        .enumerate()
+        .map(|(i, neighbourhood)| {
+            let around: Vec<Vec3> = neighbourhood.iter().map(|n| displacement[n.index]).collect();
+            let m = Vec3::from_fn(|axis, _| median(around.iter().map(|d| d[axis]).collect()));
+            let mad = median(around.iter().map(|d| (d - m).norm()).collect());
+            let deviation = (displacement[i] - m).norm();
+            mad == 0.0 && deviation == 0.0 || mad > 0.0 && 0.6745 * deviation / mad < threshold
+        })
+        .collect()
 }
 
 fn median_of(values: &[f64]) -> f64 {
@@ -40,6 +68,16 @@ mod tests {
         assert!((found - clean).norm() < 1e-12, "{found} vs {clean}");
         let naive = observations.iter().sum::<Vec3>() / 9.0;
         assert!((naive - clean).norm() > 0.5, "the outlier would have moved a plain mean");
+    }
+
+    #[test]
+    fn a_control_point_moving_against_its_neighbourhood_is_dropped() {
+        let sources: Vec<Vec3> = (0..200).map(|i| Vec3::new((i % 20) as f64, (i / 20) as f64, 0.1 * (i % 7) as f64)).collect();
+        let mut targets: Vec<Vec3> = sources.iter().map(|p| p + Vec3::new(0.1 + 0.01 * p.x, 0.02 * p.y.sin(), 0.0)).collect();
+        targets[45] += Vec3::new(0.0, 0.0, 3.0);
+        let kept = consistent_displacements(&sources, &targets, 32, 3.5);
+        assert!(!kept[45], "the planted outlier");
+        assert!(kept.iter().enumerate().all(|(i, k)| *k || i == 45), "only the outlier is dropped");
     }
 
     #[test]

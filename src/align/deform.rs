@@ -3,7 +3,7 @@
 //! puts a centre at every control point; by default a farthest-point sample of centres is fitted
 //! in least squares to all of them, which is what keeps online refits cheap.
 
-use super::aggregation::canonical_position;
+use super::aggregation::{canonical_position, consistent_displacements};
 use super::propagation::ControlPool;
 use super::smoothing::smooth_targets;
 use super::TaloConfig;
@@ -15,17 +15,20 @@ pub struct SubmapControl {
     pub canonical: Vec<Vec3>,
 }
 
-/// The control points of submap `window` that have a canonical position.
-pub fn submap_control(pool: &ControlPool, window: usize, mad_threshold: f64) -> SubmapControl {
-    let mut control = SubmapControl { sources: Vec::new(), canonical: Vec::new() };
+/// The control points of submap `window` that have a canonical position and move like their
+/// neighbours (§3.5 and the spatial MAD filter of [`super::aggregation`]).
+pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) -> SubmapControl {
+    let (mut sources, mut canonical) = (Vec::new(), Vec::new());
     for (track, observation) in pool.observations_in(window) {
         let positions: Vec<Vec3> = pool.tracks[track as usize].observations.iter().map(|o| o.position).collect();
-        if let Some(canonical) = canonical_position(&positions, mad_threshold) {
-            control.sources.push(observation.position);
-            control.canonical.push(canonical);
+        if let Some(position) = canonical_position(&positions, config.mad_threshold) {
+            sources.push(observation.position);
+            canonical.push(position);
         }
     }
-    control
+    let kept = consistent_displacements(&sources, &canonical, config.smoothing_neighbours, config.mad_threshold);
+    let keep = |points: Vec<Vec3>| points.into_iter().zip(&kept).filter(|(_, k)| **k).map(|(p, _)| p).collect();
+    SubmapControl { sources: keep(sources), canonical: keep(canonical) }
 }
 
 /// Fits the submap's spline from its control points (smoothing, then eq. 7).

@@ -1,22 +1,29 @@
 //! Alignment of the window predictions into one world frame, the first window's reference image
-//! (paper §3). [`talo`] is the TALO pipeline; its stages each live in their own module and are
-//! pure functions of their inputs, except the control-point pool, which is the algorithm's state.
+//! (paper §3). [`align_talo`] is the TALO pipeline; its stages each live in their own module and
+//! are pure functions of their inputs, except the control-point pool, which is the algorithm's
+//! state. [`align_sim3`] (VGGT-Long) and [`align_sl4`] (VGGT-SLAM) are the baselines, in the same
+//! frame so that comparisons differ only in the alignment.
 //! Depends on `window`, `run` and `geom` only: never on a dataset, a model or ground truth.
 
 mod aggregation;
 mod control;
 mod deform;
+mod pairwise;
 mod placed;
 mod propagation;
 mod registration;
 mod rig;
 mod scale;
+mod sim3;
+mod sl4;
 mod smoothing;
 mod talo;
 #[cfg(test)]
 mod testing;
 
-pub use talo::{AlignStats, TaloOutcome, TpsRefit, align_talo};
+pub use sim3::{Sim3Config, align_sim3};
+pub use sl4::{Sl4Config, align_sl4};
+pub use talo::{AlignStats, Outcome, TpsRefit, WindowStats, align_talo};
 
 use serde::{Deserialize, Serialize};
 

@@ -21,8 +21,8 @@ use crate::error::Result;
 use crate::run::{Alignment, RigCamera, WindowAlignment};
 use crate::window::WindowPrediction;
 
-/// The alignment and how it went.
-pub struct TaloOutcome {
+/// An alignment and how it went (TALO's and the baselines').
+pub struct Outcome {
     pub alignment: Alignment,
     pub stats: AlignStats,
 }
@@ -34,8 +34,11 @@ pub struct AlignStats {
     pub control_cell: f64,
     pub windows: Vec<WindowStats>,
     pub refits: Vec<TpsRefit>,
-    /// Submaps left with registration alone, with the reason.
-    pub fallbacks: Vec<String>,
+    /// Submaps left with registration alone because their TPS system was degenerate.
+    pub tps_fallbacks: usize,
+    /// What went wrong on the way, one line each: TPS fallbacks with their reason, degenerate
+    /// baseline estimates.
+    pub warnings: Vec<String>,
     /// Total control points (tracks) in the pool at the end.
     pub control_points: usize,
 }
@@ -50,6 +53,8 @@ pub struct WindowStats {
     pub propagated: usize,
     /// Control points created in this window's overlap.
     pub created: usize,
+    /// Inliers of a RANSAC estimate (SL(4)).
+    pub inliers: Option<usize>,
 }
 
 /// One TPS fit.
@@ -70,7 +75,7 @@ pub fn align_talo(
     reference_camera: u32,
     config: &TaloConfig,
     progress: &ProgressBar,
-) -> Result<TaloOutcome> {
+) -> Result<Outcome> {
     let mut pool = ControlPool::default();
     let mut recent: VecDeque<Placed> = VecDeque::new();
     let mut previous_overlap: Option<Overlap> = None;
@@ -138,7 +143,8 @@ pub fn align_talo(
                 refit(submap, count, &pool, config, &mut windows, &mut fitted_at, &mut stats);
             }
         }
-        stats.fallbacks = fallbacks(&pool, &windows, config);
+        stats.warnings = fallbacks(&pool, &windows, config);
+        stats.tps_fallbacks = stats.warnings.len();
     }
     stats.control_cell = cell.unwrap_or(0.0);
     stats.control_points = pool.tracks.len();
@@ -152,7 +158,7 @@ pub fn align_talo(
         rig: rig.into_iter().map(|(camera, T)| RigCamera { camera, T_reference_from_camera: T.to_rows() }).collect(),
         lattice_spacing,
     };
-    Ok(TaloOutcome { alignment, stats })
+    Ok(Outcome { alignment, stats })
 }
 
 /// Aggregation (§3.5) → smoothing → TPS (eq. 6–7) for one submap; a failed fit leaves the submap
@@ -167,7 +173,7 @@ fn refit(
     stats: &mut AlignStats,
 ) {
     let started = Instant::now();
-    let control = submap_control(pool, submap, config.mad_threshold);
+    let control = submap_control(pool, submap, config);
     windows[submap].tps = fit_submap(&control, config).ok();
     fitted_at[submap] = Some(after_window);
     stats.refits.push(TpsRefit { after_window, submap, control_points: control.sources.len(), fit_ms: started.elapsed().as_secs_f64() * 1e3 });
@@ -178,7 +184,7 @@ fn fallbacks(pool: &ControlPool, windows: &[WindowAlignment], config: &TaloConfi
     (0..windows.len())
         .filter(|&s| windows[s].tps.is_none())
         .map(|s| {
-            let control = submap_control(pool, s, config.mad_threshold);
+            let control = submap_control(pool, s, config);
             let reason = fit_submap(&control, config).err().map_or("no fit".to_string(), |e| e.to_string());
             format!("window {s}: {reason}; registration alone")
         })
@@ -186,14 +192,14 @@ fn fallbacks(pool: &ControlPool, windows: &[WindowAlignment], config: &TaloConfi
 }
 
 /// The frames a window owns in the outputs: those not in the previous window (all, for the first).
-fn owned_frames(previous: Option<&WindowPrediction>, window: &WindowPrediction) -> Vec<u32> {
+pub(super) fn owned_frames(previous: Option<&WindowPrediction>, window: &WindowPrediction) -> Vec<u32> {
     let earlier: HashSet<u32> = previous.map(|p| p.frame.iter().copied().collect()).unwrap_or_default();
     let mut frames: Vec<u32> = window.frame.iter().copied().filter(|f| !earlier.contains(f)).collect();
     frames.dedup();
     frames
 }
 
-fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
+pub(super) fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
     (0..prediction.len()).map(|s| (prediction.frame[s], prediction.camera[s], prediction.T_window_from_camera[s])).collect()
 }
 
@@ -228,7 +234,7 @@ mod tests {
         let rig = alignment.rig_transform(1);
         let truth = T_world_from_camera(3, 0).inverse() * T_world_from_camera(3, 1);
         assert!((rig.to_matrix() - truth.to_matrix()).abs().max() < 1e-6);
-        assert!(outcome.stats.fallbacks.is_empty(), "{:?}", outcome.stats.fallbacks);
+        assert_eq!(outcome.stats.tps_fallbacks, 0, "{:?}", outcome.stats.warnings);
         assert!(outcome.stats.windows[1..].iter().all(|w| w.created > 0));
         assert!(outcome.stats.windows[2..].iter().all(|w| w.propagated > 0));
     }
@@ -239,7 +245,7 @@ mod tests {
         let run = |tps_at| align_talo(3, |k| Ok(windows[k].clone()), 0, &TaloConfig { tps_at, ..TaloConfig::default() }, &ProgressBar::hidden()).unwrap();
         let never = run(TpsSchedule::Never);
         assert!(never.alignment.windows.iter().all(|w| w.tps.is_none()));
-        assert!(never.stats.refits.is_empty() && never.stats.fallbacks.is_empty());
+        assert!(never.stats.refits.is_empty() && never.stats.warnings.is_empty());
         let end = run(TpsSchedule::End);
         assert_eq!(end.stats.refits.len(), 3);
         assert!(end.stats.refits.iter().all(|r| r.after_window == 3));

@@ -3,6 +3,7 @@
 //! nearest-neighbour queries. Depends on nothing else of talo's.
 
 mod kdtree;
+mod projective;
 mod quaternion;
 mod rotation;
 mod tps;
@@ -16,6 +17,7 @@ pub use quaternion::{
 };
 pub use rotation::{chordal_mean, is_rotation, project_to_so3, rotation_angle_deg};
 pub use kdtree::{KdTree, Neighbour};
+pub use projective::{apply_projective, decompose_projection, normalise_determinant};
 pub use tps::{MIN_CONTROL_POINTS, ThinPlateSpline, TpsError};
 pub use transform::{Rigid3, Sim3};
 pub use umeyama::{umeyama, umeyama_weighted};

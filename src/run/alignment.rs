@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3};
+use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, decompose_projection, is_rotation};
 use crate::window::WindowPrediction;
 
 /// The alignment state's file name inside a run folder.
@@ -73,10 +73,23 @@ impl Alignment {
 
 impl WindowAlignment {
     /// The world pose of image `s` of `prediction` (the window's own, unscaled prediction):
-    /// `T_world_from_window · scale(T_window_from_camera)`.
+    /// `T_world_from_window · scale(T_window_from_camera)` for a rigid placement; for a projective
+    /// one (SL(4)) the pose of the projected camera `K·T_camera_from_window·inv(M)`, decomposed
+    /// into `K'·[R | t]` with K' discarded.
     pub fn T_world_from_camera(&self, prediction: &WindowPrediction, s: usize) -> Rigid3 {
         let T = prediction.T_window_from_camera[s];
-        Rigid3::from_rows(&self.T_world_from_window) * Rigid3::new(T.rotation, self.scale * T.translation)
+        let T_window_from_camera = Rigid3::new(T.rotation, self.scale * T.translation);
+        let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
+        let rigid = Rigid3::from_matrix(&M);
+        if (M - rigid.to_matrix()).abs().max() < 1e-9 && is_rotation(&rigid.rotation, 1e-6) {
+            return rigid * T_window_from_camera;
+        }
+        let projection = prediction.K[s] * T_window_from_camera.inverse().to_matrix().fixed_view::<3, 4>(0, 0);
+        let projected = M.try_inverse().map(|inverse| projection * inverse);
+        match projected.as_ref().and_then(decompose_projection) {
+            Some((_, T_camera_from_world)) => T_camera_from_world.inverse(),
+            None => rigid * T_window_from_camera,
+        }
     }
 
     /// The confident points of image `s` in the world (homogeneous map for SL(4)), deformed, as
