@@ -1,1 +1,59 @@
-fn main() {}
+//! Benchmark of the geometry metrics: accuracy, completeness and Chamfer distance between two
+//! clouds of one million points each (both kd-tree builds and both directions of queries, as
+//! `talo eval` runs them). Run with `cargo bench --bench chamfer`; `TALO_BENCH_POINTS` changes the
+//! cloud size.
+
+use std::time::Instant;
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use talo::eval::geometry_metrics;
+use talo::geom::Vec3;
+
+/// A street-like cloud: points on a ground plane and two façades along a 200 m road, with noise.
+fn street_cloud(rng: &mut ChaCha8Rng, n: usize, noise_m: f64) -> Vec<Vec3> {
+    (0..n)
+        .map(|i| {
+            let along = rng.random::<f64>() * 200.0;
+            let across = rng.random::<f64>();
+            let surface = match i % 3 {
+                0 => Vec3::new(along, -10.0 + 20.0 * across, 0.0),
+                1 => Vec3::new(along, -10.0, 12.0 * across),
+                _ => Vec3::new(along, 10.0, 12.0 * across),
+            };
+            surface + Vec3::from_fn(|_, _| noise_m * rng.sample::<f64, _>(StandardNormal))
+        })
+        .collect()
+}
+
+fn main() {
+    let n: usize = std::env::var("TALO_BENCH_POINTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1_000_000);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let gt = street_cloud(&mut rng, n, 0.02);
+    let predicted = street_cloud(&mut rng, n, 0.1);
+    println!(
+        "chamfer: {n} predicted and {n} ground-truth points, {} rayon threads",
+        rayon::current_num_threads()
+    );
+    let mut seconds = Vec::new();
+    for _ in 0..5 {
+        let start = Instant::now();
+        let metrics = geometry_metrics(&predicted, &gt, 10.0).expect("non-empty clouds");
+        seconds.push(start.elapsed().as_secs_f64());
+        std::hint::black_box(metrics);
+    }
+    let metrics = geometry_metrics(&predicted, &gt, 10.0).expect("non-empty clouds");
+    seconds.sort_by(f64::total_cmp);
+    println!(
+        "accuracy {:.4} m, completeness {:.4} m, chamfer {:.4} m",
+        metrics.accuracy_m, metrics.completeness_m, metrics.chamfer_m
+    );
+    println!(
+        "time per evaluation: min {:.3} s, median {:.3} s, max {:.3} s (5 runs)",
+        seconds[0], seconds[2], seconds[4]
+    );
+}

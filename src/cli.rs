@@ -2,6 +2,10 @@
 //! messages to stderr. Exit codes: 0 success, 1 the work failed, 2 bad usage or bad input.
 
 mod eval;
+mod ingest_mcap;
+mod ingest_nuscenes;
+mod ingest_video;
+mod ingest_waymo;
 mod reconstruct;
 
 use std::io::IsTerminal;
@@ -55,6 +59,9 @@ enum Command {
         #[arg(long)]
         no_lidar: bool,
     },
+    /// Convert a dataset's recording into a scene folder (DESIGN.md §3.1).
+    #[command(subcommand)]
+    Ingest(Ingest),
     /// Check a scene folder against the schema and its files; one line per problem.
     #[command(after_help = "Example:\n  talo validate street")]
     Validate {
@@ -75,6 +82,25 @@ enum Command {
         /// Folder for everything the demo writes.
         out_dir: PathBuf,
     },
+}
+
+/// `talo ingest SOURCE`: one subcommand per source.
+#[derive(Subcommand)]
+enum Ingest {
+    /// A Waymo Open Dataset segment: v2 parquet components or a v1 TFRecord.
+    #[command(after_help = ingest_waymo::EXAMPLES)]
+    Waymo(ingest_waymo::WaymoArgs),
+    /// A nuScenes scene (or all of a version's scenes, or their list).
+    #[command(after_help = ingest_nuscenes::EXAMPLES)]
+    Nuscenes(ingest_nuscenes::NuscenesArgs),
+    /// A folder of frames or a video file (through ffmpeg), or several synchronised cameras;
+    /// intrinsics and poses unknown unless given.
+    #[command(after_help = ingest_video::EXAMPLES)]
+    Video(ingest_video::VideoArgs),
+    /// A Foxglove (protobuf) or ROS 2 (CDR) MCAP recording: images, calibrations, TF; or --list
+    /// its topics.
+    #[command(after_help = ingest_mcap::EXAMPLES)]
+    Mcap(ingest_mcap::McapArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -143,6 +169,10 @@ fn run(cli: Cli) -> talo::Result<()> {
                 outputs.frames
             );
         }
+        Command::Ingest(Ingest::Waymo(args)) => ingest_waymo::run(args, quiet)?,
+        Command::Ingest(Ingest::Nuscenes(args)) => ingest_nuscenes::run(args, quiet)?,
+        Command::Ingest(Ingest::Video(args)) => ingest_video::run(args, quiet)?,
+        Command::Ingest(Ingest::Mcap(args)) => ingest_mcap::run(args, quiet)?,
         Command::Eval(args) => eval::run(args, quiet)?,
         Command::Reconstruct(args) => reconstruct::run(args, quiet)?,
     }

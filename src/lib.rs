@@ -3,7 +3,7 @@
 //! The library follows the data flow of DESIGN.md §4: `geom` (maths, depends on nothing of ours),
 //! `scene` (the common multi-camera frame schema), `window` (window schedule and
 //! predictions), `run` (the run folder), `synth` (synthetic scenes with ground truth),
-//! `eval` (metrics against ground truth), `model` (the window models: simulated, later ONNX),
+//! `eval` (metrics against ground truth), `ingest` (datasets and recordings into scene folders), `model` (the window models: simulated, later ONNX),
 //! `reconstruct` (schedule → predictions → alignment → run folder), `demo` (the main job on the embedded default). The binary parses arguments and calls one
 //! function here per subcommand; nothing here prints.
 // Transforms are named by their frames, `T_world_from_camera`, as in the paper and DESIGN.md §3.
@@ -15,6 +15,7 @@ pub mod demo;
 pub mod error;
 pub mod eval;
 pub mod geom;
+pub mod ingest;
 pub mod model;
 pub mod reconstruct;
 pub mod run;

@@ -1,18 +1,19 @@
 //! `talo reconstruct SCENE_DIR -o RUN_DIR`: the main pipeline, stage by stage — plan the windows
 //! (paper eq. 1), make one prediction per window (a model pass, or an import of predictions made
-//! elsewhere) cached in `RUN_DIR/windows/`, align them (the next stage, not yet here), and describe
-//! the run in `RUN_DIR/run.json`.
+//! elsewhere) cached in `RUN_DIR/windows/`, align them (TALO, or a baseline), write the
+//! trajectories, the fused map and the alignment state, and describe the run in `RUN_DIR/run.json`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use indicatif::ProgressBar;
 
+use crate::align::{Outcome, Sim3Config, Sl4Config, TaloConfig, align_sim3, align_sl4, align_talo};
 use crate::error::{Error, Result};
 use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
-    CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR, WindowCache,
+    AlignmentRecord, fuse, write_outputs, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR, WindowCache,
     WindowRecord,
 };
 use crate::scene::Scene;
@@ -28,19 +29,35 @@ pub enum PredictionSource {
     Import { dir: PathBuf, metric: bool },
 }
 
+/// Which alignment runs, with its settings.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AlignMethod {
+    Talo(TaloConfig),
+    Sim3(Sim3Config),
+    Sl4(Sl4Config),
+}
+
 /// What `talo reconstruct` is asked to do.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReconstructOptions {
+    /// The scene folder to reconstruct.
     pub scene_dir: PathBuf,
+    /// The run folder to write.
     pub run_dir: PathBuf,
+    /// Where the window predictions come from.
     pub source: PredictionSource,
+    /// How to cut the frames into windows.
     pub schedule: ScheduleOptions,
+    /// How to align the windows.
+    pub align: AlignMethod,
 }
 
 /// The window predictions of a run, cached in `RUN_DIR/windows/`: what the alignment reads, one
 /// window at a time in schedule order.
 pub struct Predictions {
+    /// The run folder's window cache, holding every window's prediction.
     pub cache: WindowCache,
+    /// What made the predictions (recorded in `run.json`).
     pub model: ModelRecord,
     /// One record per window of the schedule.
     pub windows: Vec<WindowRecord>,
@@ -65,8 +82,16 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
     let predictions = predict(&scene, &scene_dir, &schedule, options, progress)?;
     let predictions_s = predicting.elapsed().as_secs_f64();
 
-    // The alignment goes here: registration → scale → control points → propagation →
-    // aggregation → smoothing → TPS over `predictions.load(window)` for `schedule.windows`.
+    let aligning = Instant::now();
+    let load = |k: usize| predictions.load(&schedule.windows[k]);
+    let (outcome, alignment) = align(&options.align, schedule.windows.len(), load, schedule.cameras[0], predictions.model.metric, progress)?;
+    let align_s = aligning.elapsed().as_secs_f64();
+
+    let writing = Instant::now();
+    outcome.alignment.write(&options.run_dir)?;
+    let fused = fuse(&outcome.alignment, load, progress)?;
+    write_outputs(&options.run_dir, &scene, &schedule.cameras, &outcome.alignment, &fused)?;
+    let outputs_s = writing.elapsed().as_secs_f64();
 
     let manifest = RunManifest {
         tool: format!("talo {}", env!("CARGO_PKG_VERSION")),
@@ -81,14 +106,44 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
         }),
         model: Some(predictions.model),
         windows: predictions.windows,
+        alignment: Some(alignment),
         timings: Some(Timings {
             schedule_s,
             predictions_s,
+            align_s,
+            outputs_s,
             total_s: started.elapsed().as_secs_f64(),
         }),
     };
     manifest.write(&options.run_dir)?;
     Ok(manifest)
+}
+
+/// Aligns the windows with `method`; models with metric scale get no scale estimation.
+fn align(
+    method: &AlignMethod,
+    count: usize,
+    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    reference_camera: u32,
+    metric: bool,
+    progress: &ProgressBar,
+) -> Result<(Outcome, AlignmentRecord)> {
+    fn settings(config: &impl serde::Serialize) -> serde_json::Value {
+        serde_json::to_value(config).unwrap_or_default()
+    }
+    let (outcome, name, settings) = match method {
+        AlignMethod::Talo(config) => {
+            let config = TaloConfig { estimate_scale: config.estimate_scale && !metric, ..config.clone() };
+            (align_talo(count, load, reference_camera, &config, progress)?, "talo", settings(&config))
+        }
+        AlignMethod::Sim3(config) => {
+            let config = Sim3Config { estimate_scale: config.estimate_scale && !metric, ..config.clone() };
+            (align_sim3(count, load, reference_camera, &config, progress)?, "sim3", settings(&config))
+        }
+        AlignMethod::Sl4(config) => (align_sl4(count, load, reference_camera, config, progress)?, "sl4", settings(config)),
+    };
+    let stats = serde_json::to_value(&outcome.stats).map_err(|e| Error::Failed(format!("cannot record the alignment statistics: {e}")))?;
+    Ok((outcome, AlignmentRecord { method: name.into(), settings, stats }))
 }
 
 /// The windows of paper eq. (1) over the scene's frames and the chosen cameras.
@@ -150,7 +205,9 @@ pub fn predict(
                     (Some(model), _) => run_model(model.as_ref(), scene, scene_dir, window)?,
                     (None, Some(dir)) => import(dir, window)?,
                     (None, None) => {
-                        return Err(Error::Failed("no model and no predictions to import".into()));
+                        return Err(Error::Failed(
+                            "no model and no predictions to import".into(),
+                        ));
                     }
                 };
                 let writing = Instant::now();
@@ -179,17 +236,25 @@ struct Made {
     record: WindowRecord,
 }
 
-fn run_model(model: &dyn WindowModel, scene: &Scene, scene_dir: &Path, window: &Window) -> Result<Made> {
+fn run_model(
+    model: &dyn WindowModel,
+    scene: &Scene,
+    scene_dir: &Path,
+    window: &Window,
+) -> Result<Made> {
     let reading = Instant::now();
     let input = WindowInput::load(scene_dir, scene, window)?;
     let read_s = reading.elapsed().as_secs_f64();
     let predicting = Instant::now();
     let output = model.predict(&input)?;
     let model_s = predicting.elapsed().as_secs_f64();
-    output
-        .prediction
-        .check_images(window)
-        .map_err(|why| Error::Failed(format!("{} made a wrong prediction for window {}: {why}", model.name(), window.index)))?;
+    output.prediction.check_images(window).map_err(|why| {
+        Error::Failed(format!(
+            "{} made a wrong prediction for window {}: {why}",
+            model.name(),
+            window.index
+        ))
+    })?;
     Ok(Made {
         record: record(window, &output.prediction, read_s, model_s, output.truth),
         prediction: output.prediction,
@@ -209,7 +274,12 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
     }
     let reading = Instant::now();
     let prediction = window::read_prediction(&path)?;
-    prediction.check_images(window).map_err(|why| Error::input(&path, why))?;
+    prediction.check_images(window).map_err(|why| {
+        Error::input(
+            &path,
+            format!("{why}; the predictions were made for another schedule (check --window-new, --window-overlap, --cameras and --frames)"),
+        )
+    })?;
     let read_s = reading.elapsed().as_secs_f64();
     Ok(Made {
         record: record(window, &prediction, read_s, 0.0, None),
@@ -249,5 +319,6 @@ fn camera_names(scene: &Scene, schedule: &Schedule) -> Vec<String> {
 }
 
 fn absolute(path: &Path) -> Result<PathBuf> {
-    std::path::absolute(path).map_err(|e| Error::input(path, format!("cannot resolve the path: {e}")))
+    std::path::absolute(path)
+        .map_err(|e| Error::input(path, format!("cannot resolve the path: {e}")))
 }

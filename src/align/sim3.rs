@@ -59,18 +59,20 @@ mod tests {
     use super::*;
 
     #[test]
-    fn huber_weights_resist_gross_outliers() {
+    fn huber_irls_recovers_a_known_similarity_despite_20_percent_gross_outliers() {
         let truth = Sim3 { scale: 1.7, rotation: nalgebra::Rotation3::from_euler_angles(0.1, 0.4, -0.2).into_inner(), translation: Vec3::new(1.0, -2.0, 0.5) };
         let src: Vec<Vec3> = (0..500).map(|i| Vec3::new((i % 10) as f64, (i / 10 % 10) as f64 * 0.7, (i / 100) as f64 * 1.3)).collect();
         let mut dst: Vec<Vec3> = src.iter().map(|p| truth.transform_point(p)).collect();
-        for d in dst.iter_mut().step_by(10) {
-            *d += Vec3::new(5.0, 3.0, -4.0);
+        for (i, d) in dst.iter_mut().enumerate().filter(|(i, _)| i % 5 == 0) {
+            *d += Vec3::new(5.0 + (i % 3) as f64, 3.0, -4.0 - (i % 7) as f64);
         }
         let weights = vec![1.0; src.len()];
         let plain = umeyama_weighted(&src, &dst, &weights, true).unwrap();
         let robust = huber_umeyama(&src, &dst, &weights, &Sim3Config { iterations: 30, ..Sim3Config::default() }).unwrap();
         let error = |s: &Sim3| (s.translation - truth.translation).norm() + (s.scale - truth.scale).abs();
         assert!(error(&robust) < 0.1 * error(&plain), "robust {} plain {}", error(&robust), error(&plain));
+        assert!(crate::geom::rotation_angle_deg(&(robust.rotation.transpose() * truth.rotation)) < 0.5);
+        assert!((robust.scale - truth.scale).abs() < 0.02, "{}", robust.scale);
         let metric = huber_umeyama(&src, &src, &weights, &Sim3Config { estimate_scale: false, ..Sim3Config::default() }).unwrap();
         assert_eq!(metric.scale, 1.0);
     }

@@ -173,4 +173,22 @@ mod tests {
         }
         assert!(ransac(&src[..10], &dst[..10], &config, &mut ChaCha8Rng::seed_from_u64(1)).is_err(), "too few correspondences");
     }
+
+    #[test]
+    fn ransac_approximates_the_map_from_noisy_points_with_outliers() {
+        let H = projective();
+        let src = cloud();
+        let mut dst: Vec<Vec3> = src.iter().map(|p| apply_projective(&H, p).unwrap()).collect();
+        for (i, d) in dst.iter_mut().enumerate() {
+            let k = i as f64;
+            *d += 0.002 * Vec3::new((1.3 * k).sin(), (2.1 * k).cos(), (0.7 * k).sin());
+            if i % 6 == 0 {
+                *d += Vec3::new(-0.3, 0.6, 0.2);
+            }
+        }
+        let (found, inliers) = ransac(&src, &dst, &Sl4Config::default(), &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+        assert!(inliers > 300, "{inliers}");
+        let worst = src.iter().map(|p| (apply_projective(&found, p).unwrap() - apply_projective(&H, p).unwrap()).norm()).fold(0.0, f64::max);
+        assert!(worst < 0.01, "{worst}");
+    }
 }

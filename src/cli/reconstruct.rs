@@ -6,7 +6,8 @@ use clap::ArgGroup;
 
 use talo::model::NetworkSize;
 use talo::model::simulated::{Case, SimulatedSettings, Span};
-use talo::reconstruct::{PredictionSource, ReconstructOptions};
+use talo::align::{Sim3Config, Sl4Config, TaloConfig};
+use talo::reconstruct::{AlignMethod, PredictionSource, ReconstructOptions};
 use talo::window::{DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ScheduleOptions};
 
 use super::{progress_bar, say};
@@ -16,6 +17,7 @@ pub const EXAMPLES: &str = "Examples:
   talo reconstruct street -o street-run --simulate case3 --sim-seed 1
   talo reconstruct street -o front-run --simulate case1 --cameras FRONT,FRONT_LEFT --frames 0..8
   talo reconstruct street -o imported --predictions gpu-job/windows
+  talo reconstruct street -o street-sim3 --predictions street-run/windows --align sim3
 
 A re-run into the same run folder reuses its cached windows (RUN_DIR/windows/) when the scene,
 schedule and model settings are the same, and refuses, naming what differs, when they are not.
@@ -57,6 +59,92 @@ pub struct ReconstructArgs {
     metric: bool,
     #[command(flatten)]
     sim: SimArgs,
+    #[command(flatten)]
+    align: AlignArgs,
+}
+
+/// How the windows are aligned (DESIGN.md §5; defaults are the paper's).
+#[derive(clap::Args)]
+#[command(next_help_heading = "Alignment")]
+struct AlignArgs {
+    /// Alignment: talo (TPS on propagated control points), sim3 (VGGT-Long) or sl4 (VGGT-SLAM).
+    #[arg(long, value_enum, default_value = "talo")]
+    align: Method,
+    /// Points at or above this percentile of a window's non-zero confidences are used.
+    #[arg(long, value_name = "P", default_value_t = 60.0)]
+    confidence_percentile: f64,
+    /// Do not average each camera's pose relative to the reference camera over the windows.
+    #[arg(long)]
+    no_rig_averaging: bool,
+    /// TALO: when to fit the TPS deformations: online (after every window), end, every:N, or never
+    /// (registration alone).
+    #[arg(long, value_name = "WHEN", default_value = "online")]
+    tps_at: talo::align::TpsSchedule,
+    /// TALO: TPS kernel centres per submap, fitted in least squares to all its control points; 0 =
+    /// the exact solve with a centre at every control point.
+    #[arg(long, value_name = "N", default_value_t = 512)]
+    tps_centres: usize,
+    /// TALO: spacing of the lattice the deformation is applied through, in control-point cells; 0 =
+    /// evaluate the spline at every point.
+    #[arg(long, value_name = "CELLS", default_value_t = 1.0)]
+    tps_lattice: f64,
+    /// TALO: bending-energy weight λ of the TPS (paper eq. 7).
+    #[arg(long, value_name = "LAMBDA", default_value_t = 1e-3)]
+    tps_lambda: f64,
+    /// Sim(3): Huber threshold in model units.
+    #[arg(long, value_name = "D", default_value_t = 0.1)]
+    huber_delta: f64,
+    /// Sim(3): reweighting iterations.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    irls_iterations: usize,
+    /// SL(4): RANSAC hypotheses per window pair.
+    #[arg(long, value_name = "N", default_value_t = 300)]
+    ransac_hypotheses: usize,
+    /// SL(4): inlier distance in model units.
+    #[arg(long, value_name = "D", default_value_t = 0.01)]
+    inlier_threshold: f64,
+    /// SL(4): seed of the RANSAC samples.
+    #[arg(long, value_name = "SEED", default_value_t = 0)]
+    ransac_seed: u64,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Method {
+    Talo,
+    Sim3,
+    Sl4,
+}
+
+impl AlignArgs {
+    fn method(&self) -> AlignMethod {
+        let rig_averaging = !self.no_rig_averaging;
+        match self.align {
+            Method::Talo => AlignMethod::Talo(TaloConfig {
+                confidence_percentile: self.confidence_percentile,
+                tps_at: self.tps_at,
+                tps_centres: (self.tps_centres > 0).then_some(self.tps_centres),
+                tps_lattice_cells: self.tps_lattice,
+                tps_lambda: self.tps_lambda,
+                rig_averaging,
+                ..TaloConfig::default()
+            }),
+            Method::Sim3 => AlignMethod::Sim3(Sim3Config {
+                confidence_percentile: self.confidence_percentile,
+                huber_delta: self.huber_delta,
+                iterations: self.irls_iterations,
+                rig_averaging,
+                ..Sim3Config::default()
+            }),
+            Method::Sl4 => AlignMethod::Sl4(Sl4Config {
+                confidence_percentile: self.confidence_percentile,
+                hypotheses: self.ransac_hypotheses,
+                inlier_threshold: self.inlier_threshold,
+                seed: self.ransac_seed,
+                rig_averaging,
+                ..Sl4Config::default()
+            }),
+        }
+    }
 }
 
 /// The simulator's magnitudes; each defaults to the chosen case's value (DESIGN.md §6).
@@ -65,53 +153,83 @@ pub struct ReconstructArgs {
 struct SimArgs {
     /// Network resolution: auto (518 wide, the height keeping the reference camera's aspect
     /// ratio, a multiple of 14) or WxH [default: auto].
-    #[arg(long, value_name = "SIZE", requires = "simulate")]
+    #[arg(long, value_name = "SIZE")]
     network_size: Option<NetworkSize>,
-    /// Seed of every random draw of the simulator.
-    #[arg(long, value_name = "SEED", requires = "simulate", default_value_t = 0)]
-    sim_seed: u64,
+    /// Seed of every random draw of the simulator [default: 0].
+    #[arg(long, value_name = "SEED")]
+    sim_seed: Option<u64>,
     /// Window scale (model units per metre), drawn log-uniformly per window [default: 0.3..3].
-    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    #[arg(long, value_name = "MIN..MAX")]
     sim_scale: Option<Span>,
     /// Rotation error of each image's pose, degrees about a random axis [default: 0.1..0.3].
-    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    #[arg(long, value_name = "MIN..MAX")]
     sim_rotation_noise_deg: Option<Span>,
     /// Camera-centre error of each image's pose, metres [default: 0.05..0.15].
-    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    #[arg(long, value_name = "MIN..MAX")]
     sim_translation_noise_m: Option<Span>,
     /// Relative focal-length error per window and camera, random sign [default: 0 for case1,
     /// 0.03..0.08 for case2 and case3].
-    #[arg(long, value_name = "MIN..MAX", requires = "simulate")]
+    #[arg(long, value_name = "MIN..MAX")]
     sim_focal_error: Option<Span>,
     /// Largest relative depth bias, varying with distance and image position, opposite in
     /// neighbouring cameras [default: 0 for case1 and case2, 0.08 for case3].
-    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    #[arg(long, value_name = "FRACTION")]
     sim_depth_bias: Option<f64>,
     /// Rotation of the depth-bias pattern from one window to the next, degrees [default: 30].
-    #[arg(long, value_name = "DEG", requires = "simulate")]
+    #[arg(long, value_name = "DEG")]
     sim_depth_bias_drift_deg: Option<f64>,
     /// Standard deviation of the per-pixel relative depth noise [default: 0.0075].
-    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    #[arg(long, value_name = "FRACTION")]
     sim_depth_noise: Option<f64>,
     /// Fraction of pixels with a gross depth error at unchanged confidence [default: 0.005].
-    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    #[arg(long, value_name = "FRACTION")]
     sim_outliers: Option<f64>,
     /// Fraction of pixels marked invalid (confidence 0), besides the sky [default: 0].
-    #[arg(long, value_name = "FRACTION", requires = "simulate")]
+    #[arg(long, value_name = "FRACTION")]
     sim_invalid: Option<f64>,
     /// Confidence falls as exp(-depth / D) with the true depth; 0 = off [default: 50].
-    #[arg(long, value_name = "D", requires = "simulate")]
+    #[arg(long, value_name = "D")]
     sim_conf_distance_m: Option<f64>,
     /// Confidence falls as exp(-e / E) with the injected relative depth error e; 0 = off
     /// [default: 0.1].
-    #[arg(long, value_name = "E", requires = "simulate")]
+    #[arg(long, value_name = "E")]
     sim_conf_error: Option<f64>,
 }
 
 impl SimArgs {
+    /// The first simulator option given on the command line, if any.
+    fn first_given(&self) -> Option<&'static str> {
+        [
+            (self.network_size.is_some(), "--network-size"),
+            (self.sim_seed.is_some(), "--sim-seed"),
+            (self.sim_scale.is_some(), "--sim-scale"),
+            (
+                self.sim_rotation_noise_deg.is_some(),
+                "--sim-rotation-noise-deg",
+            ),
+            (
+                self.sim_translation_noise_m.is_some(),
+                "--sim-translation-noise-m",
+            ),
+            (self.sim_focal_error.is_some(), "--sim-focal-error"),
+            (self.sim_depth_bias.is_some(), "--sim-depth-bias"),
+            (
+                self.sim_depth_bias_drift_deg.is_some(),
+                "--sim-depth-bias-drift-deg",
+            ),
+            (self.sim_depth_noise.is_some(), "--sim-depth-noise"),
+            (self.sim_outliers.is_some(), "--sim-outliers"),
+            (self.sim_invalid.is_some(), "--sim-invalid"),
+            (self.sim_conf_distance_m.is_some(), "--sim-conf-distance-m"),
+            (self.sim_conf_error.is_some(), "--sim-conf-error"),
+        ]
+        .into_iter()
+        .find_map(|(given, name)| given.then_some(name))
+    }
+
     fn settings(&self, case: Case, metric: bool) -> SimulatedSettings {
         let mut s = SimulatedSettings::for_case(case);
-        s.seed = self.sim_seed;
+        s.seed = self.sim_seed.unwrap_or(0);
         s.metric = metric;
         s.network = self.network_size.unwrap_or_default();
         let set = |field: &mut f64, value: Option<f64>| {
@@ -121,7 +239,9 @@ impl SimArgs {
         };
         s.scale = self.sim_scale.unwrap_or(s.scale);
         s.rotation_noise_deg = self.sim_rotation_noise_deg.unwrap_or(s.rotation_noise_deg);
-        s.translation_noise_m = self.sim_translation_noise_m.unwrap_or(s.translation_noise_m);
+        s.translation_noise_m = self
+            .sim_translation_noise_m
+            .unwrap_or(s.translation_noise_m);
         s.focal_error = self.sim_focal_error.unwrap_or(s.focal_error);
         set(&mut s.depth_bias, self.sim_depth_bias);
         set(&mut s.depth_bias_drift_deg, self.sim_depth_bias_drift_deg);
@@ -136,6 +256,11 @@ impl SimArgs {
 
 /// Runs `talo reconstruct` and reports what it wrote on stderr.
 pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
+    if let (None, Some(option)) = (args.simulate, args.sim.first_given()) {
+        return Err(talo::Error::Input(format!(
+            "reconstruct: {option} is an option of the simulated model (expected it with --simulate)"
+        )));
+    }
     let source = match (args.simulate, args.predictions) {
         (Some(case), _) => PredictionSource::Simulate(args.sim.settings(case, args.metric)),
         (None, Some(dir)) => PredictionSource::Import {
@@ -158,6 +283,7 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
             cameras: args.cameras,
             frames: args.frames.unwrap_or_default(),
         },
+        align: args.align.method(),
     };
     let progress = progress_bar(quiet, "windows");
     let manifest = talo::reconstruct::run(&options, &progress)?;

@@ -2,9 +2,9 @@
 //! point to its nearest ground-truth point, completeness the mean distance from each ground-truth
 //! point to its nearest predicted point, each distance clamped at `max_dist_m` (10 m in the paper,
 //! so that a diverged reconstruction cannot dominate), and Chamfer their mean. Both directions use
-//! kd-trees with queries in parallel.
+//! kd-trees with queries in parallel, bounded by the clamp.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -37,36 +37,85 @@ pub struct GeometryMetrics {
     pub completeness_clamped_fraction: f64,
 }
 
-/// The mean of `min(distance to the nearest point of tree, max_dist_m)` over `queries`, and the
-/// fraction of queries that were clamped. `queries` must not be empty.
-pub fn mean_clamped_distance(tree: &KdTree, queries: &[Vec3], max_dist_m: f64) -> (f64, f64) {
-    let (sum, clamped) = queries
-        .par_iter()
-        .map(|q| {
-            let d = tree.nearest(q).distance;
-            if d > max_dist_m {
-                (max_dist_m, 1usize)
-            } else {
-                (d, 0)
-            }
+/// A cloud prepared for clamped nearest-neighbour distances: its kd-tree, and the cells it
+/// occupies in a grid whose edge is the clamp, so that a query with no occupied cell among its 27
+/// neighbours (farther than the clamp from everything, as most points of a diverged
+/// reconstruction are) is settled without a tree search.
+pub struct ClampedReference {
+    tree: KdTree,
+    grid: VoxelGrid,
+    occupied: HashSet<[i64; 3]>,
+    max_dist_m: f64,
+}
+
+impl ClampedReference {
+    /// `None` for an empty cloud or a non-finite coordinate.
+    pub fn new(points: &[Vec3], max_dist_m: f64) -> Option<ClampedReference> {
+        let grid = VoxelGrid {
+            origin: Vec3::zeros(),
+            cell: max_dist_m,
+        };
+        let (tree, occupied) = rayon::join(
+            || KdTree::new(points),
+            || points.iter().map(|p| grid.index(p)).collect(),
+        );
+        Some(ClampedReference {
+            tree: tree?,
+            grid,
+            occupied,
+            max_dist_m,
         })
-        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    let n = queries.len() as f64;
-    (sum / n, clamped as f64 / n)
+    }
+
+    /// The distance from `query` to the nearest point if it is at most the clamp.
+    pub fn distance_within_clamp(&self, query: &Vec3) -> Option<f64> {
+        let [i, j, k] = self.grid.index(query);
+        let near = self.occupied.contains(&[i, j, k])
+            || (-1..=1).any(|di| {
+                (-1..=1)
+                    .any(|dj| (-1..=1).any(|dk| self.occupied.contains(&[i + di, j + dj, k + dk])))
+            });
+        if !near {
+            return None;
+        }
+        self.tree
+            .nearest_within(query, self.max_dist_m)
+            .map(|n| n.distance)
+    }
+
+    /// The mean of `min(distance to the nearest point, clamp)` over `queries`, in parallel, and
+    /// the fraction of queries that were clamped. `queries` must not be empty.
+    pub fn mean_clamped_distance(&self, queries: &[Vec3]) -> (f64, f64) {
+        let (sum, clamped) = queries
+            .par_iter()
+            .map(|q| match self.distance_within_clamp(q) {
+                Some(distance) => (distance, 0usize),
+                None => (self.max_dist_m, 1),
+            })
+            .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        let n = queries.len() as f64;
+        (sum / n, clamped as f64 / n)
+    }
 }
 
 /// Accuracy, completeness and Chamfer of `predicted` against `gt`; `None` when either cloud is
-/// empty or holds a non-finite coordinate.
+/// empty or holds a non-finite coordinate, or the clamp is not positive.
 pub fn geometry_metrics(
     predicted: &[Vec3],
     gt: &[Vec3],
     max_dist_m: f64,
 ) -> Option<GeometryMetrics> {
-    let (gt_tree, predicted_tree) = rayon::join(|| KdTree::new(gt), || KdTree::new(predicted));
-    let (gt_tree, predicted_tree) = (gt_tree?, predicted_tree?);
+    if !(max_dist_m > 0.0) || !max_dist_m.is_finite() {
+        return None;
+    }
+    let (gt_reference, predicted_reference) = rayon::join(
+        || ClampedReference::new(gt, max_dist_m),
+        || ClampedReference::new(predicted, max_dist_m),
+    );
+    let (gt_reference, predicted_reference) = (gt_reference?, predicted_reference?);
     let ((accuracy_m, accuracy_clamped), (completeness_m, completeness_clamped)) = rayon::join(
-        || mean_clamped_distance(&gt_tree, predicted, max_dist_m),
-        || mean_clamped_distance(&predicted_tree, gt, max_dist_m),
+        || gt_reference.mean_clamped_distance(predicted),
+        || predicted_reference.mean_clamped_distance(gt),
     );
     Some(GeometryMetrics {
         accuracy_m,

@@ -15,7 +15,10 @@ pub mod trajectory;
 
 pub use geometry::{DEFAULT_MAX_DIST_M, GeometryMetrics, geometry_metrics, voxel_downsample};
 pub use report::{ComparisonRow, TableFormat, comparison_table, format_report};
-pub use trajectory::{TrajAlign, TrajectoryMetrics, match_by_timestamp, trajectory_errors};
+pub use trajectory::{
+    Alignment, TrajAlign, TrajectoryMetrics, align_trajectory, match_by_timestamp,
+    trajectory_errors,
+};
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -213,7 +216,13 @@ pub fn evaluate_run(
         .map(|(frame, _)| ground_truth::T_world_from_camera(frame, reference))
         .collect();
     let est: Vec<Rigid3> = matched.iter().map(|(_, pose)| *pose).collect();
-    let alignment = align_or_fail(&gt, &est, options.traj_align, &trajectory_path)?;
+    let alignment = align_or_fail(
+        &gt,
+        &est,
+        options.traj_align,
+        &trajectory_path,
+        &mut report.notes,
+    )?;
     let errors = trajectory::errors_after_alignment(&gt, &est, &alignment);
     report.trajectory = Some(TrajectoryMetrics::new(
         &reference.name,
@@ -362,7 +371,7 @@ pub fn evaluate_files(
             .iter()
             .map(|&(_, e)| est_poses[e].T_world_from_camera)
             .collect();
-        alignment = align_or_fail(&gt, &est, options.traj_align, est_path)?;
+        alignment = align_or_fail(&gt, &est, options.traj_align, est_path, &mut report.notes)?;
         let errors = trajectory::errors_after_alignment(&gt, &est, &alignment);
         let unmatched = est_poses.len() - pairs.len();
         if unmatched > 0 {
@@ -411,7 +420,7 @@ pub fn write_metrics(run_dir: &Path, report: &Report) -> Result<()> {
 }
 
 fn check_options(options: &EvalOptions) -> Result<()> {
-    if !(options.max_dist_m > 0.0) {
+    if !(options.max_dist_m > 0.0 && options.max_dist_m.is_finite()) {
         return Err(Error::Input(format!(
             "eval: --max-dist must be positive, got {}",
             options.max_dist_m
@@ -491,8 +500,15 @@ fn match_run_poses<'a>(
     Ok(matched)
 }
 
-fn align_or_fail(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign, path: &Path) -> Result<Sim3> {
-    trajectory::align_trajectory(gt, est, align).ok_or_else(|| {
+/// The alignment, with a note in `notes` when the centres were collinear.
+fn align_or_fail(
+    gt: &[Rigid3],
+    est: &[Rigid3],
+    align: TrajAlign,
+    path: &Path,
+    notes: &mut Vec<String>,
+) -> Result<Sim3> {
+    let alignment = trajectory::align_trajectory(gt, est, align).ok_or_else(|| {
         Error::input(
             path,
             format!(
@@ -501,7 +517,14 @@ fn align_or_fail(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign, path: &Path) -
                 align.as_str()
             ),
         )
-    })
+    })?;
+    if alignment.collinear {
+        notes.push(format!(
+            "the camera centres of {} lie on a line: the rotation about it was taken from the camera orientations",
+            path.display()
+        ));
+    }
+    Ok(alignment.T_world_from_estimate)
 }
 
 fn aligned_centres(gt: &[Rigid3], est: &[Rigid3], alignment: &Sim3) -> AlignedCentres {

@@ -75,18 +75,80 @@ pub struct TrajectoryErrors {
     pub T_world_from_estimate: Sim3,
 }
 
-/// The alignment of `est` to `gt` (paired poses) by camera centres; `None` when it is
-/// undetermined (fewer than 3 pairs, or centres that all coincide).
-pub fn align_trajectory(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign) -> Option<Sim3> {
+/// An alignment of estimated camera centres to the ground truth.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Alignment {
+    /// Estimate to ground-truth world.
+    pub T_world_from_estimate: Sim3,
+    /// The centres lie on a line, which leaves Umeyama's rotation about it free; it was then
+    /// taken from the camera orientations instead (see [`align_trajectory`]).
+    pub collinear: bool,
+}
+
+/// Ratio of the second to the first singular value of the centres' cross-covariance below which
+/// they count as collinear (a lateral spread of about 0.1% of the path's length).
+pub const COLLINEAR_RATIO: f64 = 1e-6;
+
+/// The alignment of `est` to `gt` (paired poses) by Umeyama on the camera centres, as evo
+/// computes it; `None` when it is undetermined (fewer than 3 pairs, or centres that all coincide).
+/// Centres on a straight line (a straight drive) fix every degree of freedom but the rotation about
+/// that line; then the rotation about it is the one that best aligns the camera orientations
+/// (least squares in the chordal metric), so that a map carried by the alignment is not spun
+/// around the road.
+pub fn align_trajectory(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign) -> Option<Alignment> {
     if gt.len() != est.len() || gt.len() < 2 {
         return None;
     }
+    let with_scale = match align {
+        TrajAlign::None => {
+            return Some(Alignment {
+                T_world_from_estimate: Sim3::identity(),
+                collinear: false,
+            });
+        }
+        TrajAlign::Sim3 => true,
+        TrajAlign::Se3 => false,
+    };
     let centres = |poses: &[Rigid3]| poses.iter().map(|p| p.translation).collect::<Vec<_>>();
-    match align {
-        TrajAlign::None => Some(Sim3::identity()),
-        TrajAlign::Sim3 => umeyama(&centres(est), &centres(gt), true),
-        TrajAlign::Se3 => umeyama(&centres(est), &centres(gt), false),
-    }
+    let (src, dst) = (centres(est), centres(gt));
+    let found = umeyama(&src, &dst, with_scale)?;
+    let n = src.len() as f64;
+    let (mean_src, mean_dst) = (src.iter().sum::<Vec3>() / n, dst.iter().sum::<Vec3>() / n);
+    let covariance: Mat3 = src
+        .iter()
+        .zip(&dst)
+        .map(|(s, d)| (d - mean_dst) * (s - mean_src).transpose())
+        .sum();
+    let svd = covariance.svd(true, false);
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
+    let (first, second) = (svd.singular_values[order[0]], svd.singular_values[order[1]]);
+    let Some(u) = svd.u.filter(|_| second <= COLLINEAR_RATIO * first) else {
+        return Some(Alignment {
+            T_world_from_estimate: found,
+            collinear: false,
+        });
+    };
+    // Rotations Rot(a, θ)·R₀ about the ground-truth line direction a all fit the centres equally;
+    // θ maximises tr(Rot(a, θ)·B), B = Σ R₀·R_est_i·R_gt_iᵀ (Rodrigues' formula, closed form).
+    let axis: Vec3 = u.column(order[0]).into();
+    let b: Mat3 = est
+        .iter()
+        .zip(gt)
+        .map(|(e, g)| found.rotation * e.rotation * g.rotation.transpose())
+        .sum();
+    let along = axis.dot(&(b * axis));
+    let theta = (axis.cross_matrix() * b).trace().atan2(b.trace() - along);
+    let spin = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), theta);
+    let rotation = spin.into_inner() * found.rotation;
+    Some(Alignment {
+        T_world_from_estimate: Sim3 {
+            scale: found.scale,
+            rotation,
+            translation: mean_dst - found.scale * (rotation * mean_src),
+        },
+        collinear: true,
+    })
 }
 
 /// ATE, RTE, RRE and the path length of paired poses after `alignment` (estimate to ground
@@ -131,7 +193,11 @@ pub fn trajectory_errors(
     align: TrajAlign,
 ) -> Option<TrajectoryErrors> {
     let alignment = align_trajectory(gt, est, align)?;
-    Some(errors_after_alignment(gt, est, &alignment))
+    Some(errors_after_alignment(
+        gt,
+        est,
+        &alignment.T_world_from_estimate,
+    ))
 }
 
 impl TrajectoryMetrics {
@@ -296,6 +362,35 @@ mod tests {
                 "{degrees}: {found}"
             );
         }
+    }
+
+    #[test]
+    fn a_straight_drive_takes_the_rotation_about_the_road_from_the_orientations() {
+        // Centres on a line: Umeyama alone may spin the estimate about it; the orientations fix it.
+        let gt: Vec<Rigid3> = circle(8)
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| Rigid3::new(p.rotation, Vec3::new(2.0 * i as f64, -1.0, 0.5)))
+            .collect();
+        let s = similarity();
+        let est: Vec<Rigid3> = gt.iter().map(|p| s.transform_pose(p)).collect();
+        let found = align_trajectory(&gt, &est, TrajAlign::Sim3).unwrap();
+        assert!(found.collinear);
+        let truth = s.inverse();
+        let T = found.T_world_from_estimate;
+        assert!((T.rotation - truth.rotation).abs().max() < 1e-9, "{T:?}");
+        assert!((T.translation - truth.translation).norm() < 1e-9);
+        assert!((T.scale - truth.scale).abs() < 1e-12);
+        // A curved drive is not collinear, and Umeyama's own answer is kept.
+        let curved = circle(8);
+        let est: Vec<Rigid3> = curved.iter().map(|p| s.transform_pose(p)).collect();
+        let found = align_trajectory(&curved, &est, TrajAlign::Se3).unwrap();
+        assert!(!found.collinear);
+        let centres = |poses: &[Rigid3]| poses.iter().map(|p| p.translation).collect::<Vec<_>>();
+        assert_eq!(
+            found.T_world_from_estimate,
+            umeyama(&centres(&est), &centres(&curved), false).unwrap()
+        );
     }
 
     #[test]

@@ -73,6 +73,23 @@ impl KdTree {
         }
     }
 
+    /// The nearest point to `query` if one lies within `max_distance` (inclusive). Much faster
+    /// than [`KdTree::nearest`] for queries far from every point, whose unbounded search visits
+    /// most of the tree.
+    pub fn nearest_within(&self, query: &Vec3, max_distance: f64) -> Option<Neighbour> {
+        let one = NonZeroUsize::MIN;
+        self.tree
+            .query(&[query.x, query.y, query.z])
+            .nearest_n::<SquaredEuclidean<f64>>(one)
+            .within(max_distance * max_distance)
+            .execute()
+            .first()
+            .map(|found| Neighbour {
+                index: found.item as usize,
+                distance: found.distance.sqrt(),
+            })
+    }
+
     /// The `k` nearest points to `query`, nearest first (fewer when the tree holds fewer than
     /// `k`; none for `k = 0`).
     pub fn nearest_k(&self, query: &Vec3, k: usize) -> Vec<Neighbour> {
@@ -160,6 +177,30 @@ mod tests {
             }
             assert!(found.windows(2).all(|w| w[0].distance <= w[1].distance));
         }
+    }
+
+    #[test]
+    fn bounded_nearest_matches_brute_force_inside_the_bound() {
+        let mut rng = rng(42);
+        let points: Vec<Vec3> = (0..2000).map(|_| random_vector(&mut rng, 3.0)).collect();
+        let tree = KdTree::new(&points).unwrap();
+        for _ in 0..300 {
+            let q = random_vector(&mut rng, 8.0);
+            let truth = brute_force(&points, &q)[0];
+            match tree.nearest_within(&q, 2.0) {
+                Some(found) => {
+                    assert_eq!(found.index, truth.index);
+                    assert!((found.distance - truth.distance).abs() < 1e-12);
+                }
+                None => assert!(truth.distance > 2.0),
+            }
+        }
+        let far = Vec3::new(100.0, 0.0, 0.0);
+        assert!(tree.nearest_within(&far, 10.0).is_none());
+        assert_eq!(
+            tree.nearest_within(&points[5], 0.0).map(|n| n.index),
+            Some(5)
+        );
     }
 
     #[test]

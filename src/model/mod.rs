@@ -34,6 +34,7 @@ pub trait WindowModel: Sync {
 /// What a model returns for a window.
 #[derive(Clone, Debug)]
 pub struct ModelOutput {
+    /// The window's intrinsics, poses, pointmaps and confidences.
     pub prediction: WindowPrediction,
     /// What a simulated model knows about its prediction; `None` for real models.
     pub truth: Option<SimulationTruth>,
@@ -42,7 +43,9 @@ pub struct ModelOutput {
 /// An RGB image, 8 bits per channel, rows top to bottom.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RgbImage {
+    /// Size in pixels.
     pub width: u32,
+    /// See [`RgbImage::width`].
     pub height: u32,
     /// `[height, width, 3]` flattened.
     pub data: Vec<u8>,
@@ -51,8 +54,11 @@ pub struct RgbImage {
 /// The input of one model pass: the window, its images in the window's order, and the scene they
 /// come from (cameras, poses, ground truth where a synthetic scene has it).
 pub struct WindowInput<'a> {
+    /// The scene's manifest.
     pub scene: &'a Scene,
+    /// The scene folder, which the manifest's paths are relative to.
     pub scene_dir: &'a Path,
+    /// The window to predict.
     pub window: &'a Window,
     /// One image per entry of `window.images`, at the camera's full resolution.
     pub images: Vec<RgbImage>,
@@ -87,7 +93,14 @@ pub fn scene_image<'s>(
 ) -> Result<(&'s Frame, &'s CameraSample, &'s Camera)> {
     let manifest = scene_dir.join(crate::scene::MANIFEST);
     let camera = scene.cameras.get(id.camera as usize).ok_or_else(|| {
-        Error::input(&manifest, format!("no camera {} (the scene has {})", id.camera, scene.cameras.len()))
+        Error::input(
+            &manifest,
+            format!(
+                "no camera {} (the scene has {})",
+                id.camera,
+                scene.cameras.len()
+            ),
+        )
     })?;
     let frame = scene
         .frames
@@ -99,7 +112,10 @@ pub fn scene_image<'s>(
         .iter()
         .find(|s| s.camera == camera.name)
         .ok_or_else(|| {
-            Error::input(&manifest, format!("frame {}: no sample of camera {:?}", id.frame, camera.name))
+            Error::input(
+                &manifest,
+                format!("frame {}: no sample of camera {:?}", id.frame, camera.name),
+            )
         })?;
     Ok((frame, sample, camera))
 }
@@ -114,7 +130,12 @@ fn read_rgb(path: &Path, camera: &Camera) -> Result<RgbImage> {
         .and_then(|r| r.with_guessed_format())
         .map_err(|e| Error::input(path, format!("cannot open the image: {e}")))?
         .decode()
-        .map_err(|e| Error::input(path, format!("cannot decode the image: {e} (expected JPEG or PNG)")))?
+        .map_err(|e| {
+            Error::input(
+                path,
+                format!("cannot decode the image: {e} (expected JPEG or PNG)"),
+            )
+        })?
         .to_rgb8();
     if (image.width(), image.height()) != (camera.width, camera.height) {
         return Err(Error::input(
@@ -143,7 +164,10 @@ fn read_rgb(path: &Path, camera: &Camera) -> Result<RgbImage> {
 pub enum NetworkSize {
     #[default]
     Auto,
-    Fixed { width: usize, height: usize },
+    Fixed {
+        width: usize,
+        height: usize,
+    },
 }
 
 /// VGGT's network width, pixels.
@@ -172,9 +196,13 @@ impl FromStr for NetworkSize {
         if text == "auto" {
             return Ok(NetworkSize::Auto);
         }
-        let expected = || format!("{text:?} is not a network size (expected auto or WxH, e.g. 518x350)");
+        let expected =
+            || format!("{text:?} is not a network size (expected auto or WxH, e.g. 518x350)");
         let (w, h) = text.split_once(['x', '×']).ok_or_else(expected)?;
-        let (width, height): (usize, usize) = (w.parse().map_err(|_| expected())?, h.parse().map_err(|_| expected())?);
+        let (width, height): (usize, usize) = (
+            w.parse().map_err(|_| expected())?,
+            h.parse().map_err(|_| expected())?,
+        );
         if width == 0 || height == 0 {
             return Err(expected());
         }
@@ -216,13 +244,29 @@ mod tests {
     #[test]
     fn network_sizes_parse_and_resolve() {
         assert_eq!("auto".parse::<NetworkSize>().unwrap(), NetworkSize::Auto);
-        assert_eq!("518x350".parse::<NetworkSize>().unwrap(), NetworkSize::Fixed { width: 518, height: 350 });
+        assert_eq!(
+            "518x350".parse::<NetworkSize>().unwrap(),
+            NetworkSize::Fixed {
+                width: 518,
+                height: 350
+            }
+        );
         assert!("518".parse::<NetworkSize>().is_err());
         assert!("0x3".parse::<NetworkSize>().is_err());
         // Waymo's 1920×1280 front camera gives VGGT's 518×350 (345.3 → 25 patches).
         assert_eq!(NetworkSize::Auto.resolve(1920, 1280), (518, 350));
         assert_eq!(NetworkSize::Auto.resolve(320, 192), (518, 308));
-        assert_eq!("64x48".parse::<NetworkSize>().unwrap().resolve(320, 192), (64, 48));
-        assert_eq!(NetworkSize::Fixed { width: 64, height: 48 }.to_string(), "64x48");
+        assert_eq!(
+            "64x48".parse::<NetworkSize>().unwrap().resolve(320, 192),
+            (64, 48)
+        );
+        assert_eq!(
+            NetworkSize::Fixed {
+                width: 64,
+                height: 48
+            }
+            .to_string(),
+            "64x48"
+        );
     }
 }

@@ -31,7 +31,9 @@ use rand_distr::StandardNormal;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::{ModelOutput, NetworkSize, RgbImage, T_world_from_camera, WindowInput, WindowModel, scene_image};
+use super::{
+    ModelOutput, NetworkSize, RgbImage, T_world_from_camera, WindowInput, WindowModel, scene_image,
+};
 use crate::error::{Error, Result};
 use crate::geom::{Mat3, Rigid3, Vec3};
 use crate::scene::{Camera, Scene};
@@ -55,11 +57,14 @@ pub enum Case {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(into = "[f64; 2]", from = "[f64; 2]")]
 pub struct Span {
+    /// Smallest value.
     pub min: f64,
+    /// Largest value.
     pub max: f64,
 }
 
 impl Span {
+    /// `[min, max]`.
     pub const fn new(min: f64, max: f64) -> Self {
         Span { min, max }
     }
@@ -232,17 +237,27 @@ impl SimulatedSettings {
     /// An input error (exit 2) naming the option of the first invalid magnitude.
     pub fn validate(&self) -> Result<()> {
         let bad = |option: &str, value: &dyn fmt::Display, expected: &str| {
-            Err(Error::Input(format!("{option} {value}: expected {expected}")))
+            Err(Error::Input(format!(
+                "{option} {value}: expected {expected}"
+            )))
         };
         let fraction = |x: f64| (0.0..=1.0).contains(&x);
         if !(self.scale.is_ordered(0.0) && self.scale.min > 0.0) {
             return bad("--sim-scale", &self.scale, "0 < min ≤ max");
         }
         if !(self.rotation_noise_deg.is_ordered(0.0) && self.rotation_noise_deg.max <= 180.0) {
-            return bad("--sim-rotation-noise-deg", &self.rotation_noise_deg, "0 ≤ min ≤ max ≤ 180");
+            return bad(
+                "--sim-rotation-noise-deg",
+                &self.rotation_noise_deg,
+                "0 ≤ min ≤ max ≤ 180",
+            );
         }
         if !self.translation_noise_m.is_ordered(0.0) {
-            return bad("--sim-translation-noise-m", &self.translation_noise_m, "0 ≤ min ≤ max");
+            return bad(
+                "--sim-translation-noise-m",
+                &self.translation_noise_m,
+                "0 ≤ min ≤ max",
+            );
         }
         if !(self.focal_error.is_ordered(0.0) && self.focal_error.max < 1.0) {
             return bad("--sim-focal-error", &self.focal_error, "0 ≤ min ≤ max < 1");
@@ -251,22 +266,42 @@ impl SimulatedSettings {
             return bad("--sim-depth-bias", &self.depth_bias, "0 ≤ bias < 1");
         }
         if !self.depth_bias_drift_deg.is_finite() {
-            return bad("--sim-depth-bias-drift-deg", &self.depth_bias_drift_deg, "a finite angle");
+            return bad(
+                "--sim-depth-bias-drift-deg",
+                &self.depth_bias_drift_deg,
+                "a finite angle",
+            );
         }
         if !(0.0..1.0).contains(&self.depth_noise) {
             return bad("--sim-depth-noise", &self.depth_noise, "0 ≤ noise < 1");
         }
         if !fraction(self.outlier_fraction) {
-            return bad("--sim-outliers", &self.outlier_fraction, "a fraction in [0, 1]");
+            return bad(
+                "--sim-outliers",
+                &self.outlier_fraction,
+                "a fraction in [0, 1]",
+            );
         }
         if !fraction(self.invalid_fraction) {
-            return bad("--sim-invalid", &self.invalid_fraction, "a fraction in [0, 1]");
+            return bad(
+                "--sim-invalid",
+                &self.invalid_fraction,
+                "a fraction in [0, 1]",
+            );
         }
         if !(self.conf_distance_m >= 0.0 && self.conf_distance_m.is_finite()) {
-            return bad("--sim-conf-distance-m", &self.conf_distance_m, "a distance ≥ 0 (0 = off)");
+            return bad(
+                "--sim-conf-distance-m",
+                &self.conf_distance_m,
+                "a distance ≥ 0 (0 = off)",
+            );
         }
         if !(self.conf_error >= 0.0 && self.conf_error.is_finite()) {
-            return bad("--sim-conf-error", &self.conf_error, "a value ≥ 0 (0 = off)");
+            return bad(
+                "--sim-conf-error",
+                &self.conf_error,
+                "a value ≥ 0 (0 = off)",
+            );
         }
         Ok(())
     }
@@ -385,6 +420,7 @@ impl WindowModel for SimulatedModel {
 
         let mut cameras: Vec<CameraTruth> = Vec::new();
         for image in &window.images {
+            scene_image(scene, scene_dir, *image)?;
             if !cameras.iter().any(|c| c.camera == image.camera) {
                 cameras.push(self.camera_truth(k, image.camera));
             }
@@ -549,7 +585,9 @@ impl<'a> ImagePlan<'a> {
         let K_predicted = Mat3::new(phi * fx, 0.0, cx, 0.0, phi * fy, cy, 0.0, 0.0, 1.0);
         let nearest = |n: usize, s: f64, limit: u32| -> Vec<usize> {
             (0..n)
-                .map(|p| (((p as f64 + 0.5) / s - 0.5).round().max(0.0) as usize).min(limit as usize - 1))
+                .map(|p| {
+                    (((p as f64 + 0.5) / s - 0.5).round().max(0.0) as usize).min(limit as usize - 1)
+                })
                 .collect()
         };
         ImagePlan {
@@ -587,7 +625,13 @@ impl<'a> ImagePlan<'a> {
     ) {
         let mut rng = stream(
             settings.seed,
-            &[STREAM_PIXELS, k, self.frame as u64, self.camera as u64, v as u64],
+            &[
+                STREAM_PIXELS,
+                k,
+                self.frame as u64,
+                self.camera as u64,
+                v as u64,
+            ],
         );
         let K = &self.K_predicted;
         let (fx, fy, skew, cx_p, cy_p) = (K[(0, 0)], K[(1, 1)], K[(0, 1)], K[(0, 2)], K[(1, 2)]);
@@ -621,7 +665,8 @@ impl<'a> ImagePlan<'a> {
                 } else {
                     0.0
                 };
-                let predicted = (d * (1.0 + b) * (1.0 + settings.depth_noise * noise)).max(0.05 * d);
+                let predicted =
+                    (d * (1.0 + b) * (1.0 + settings.depth_noise * noise)).max(0.05 * d);
                 let error = (predicted / d - 1.0).abs();
                 let mut confidence = 1.0;
                 if settings.conf_distance_m > 0.0 {
@@ -649,7 +694,8 @@ impl<'a> ImagePlan<'a> {
             points[3 * u + 1] = point.y as f32;
             points[3 * u + 2] = point.z as f32;
             conf[u] = confidence as f32;
-            rgb[3 * u..3 * u + 3].copy_from_slice(&self.image.data[3 * scene_pixel..3 * scene_pixel + 3]);
+            rgb[3 * u..3 * u + 3]
+                .copy_from_slice(&self.image.data[3 * scene_pixel..3 * scene_pixel + 3]);
         }
     }
 }
@@ -696,16 +742,22 @@ fn random_direction(rng: &mut ChaCha8Rng) -> Vec3 {
 
 /// A ground-truth z-depth map, f32 `[height, width]` metres.
 fn read_depth(path: &Path, camera: &Camera) -> Result<Vec<f32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::input(path, format!("cannot read the depth map: {e}")))?;
-    let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| Error::input(path, format!("not a .npy depth map: {e}")))?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| Error::input(path, format!("cannot read the depth map: {e}")))?;
+    let npy = npyz::NpyFile::new(&bytes[..])
+        .map_err(|e| Error::input(path, format!("not a .npy depth map: {e}")))?;
     let expected = [camera.height as u64, camera.width as u64];
     if npy.shape() != expected || npy.order() != npyz::Order::C {
         return Err(Error::input(
             path,
-            format!("depth map of shape {:?} (expected f32 {expected:?} in C order)", npy.shape()),
+            format!(
+                "depth map of shape {:?} (expected f32 {expected:?} in C order)",
+                npy.shape()
+            ),
         ));
     }
-    npy.into_vec::<f32>().map_err(|e| Error::input(path, format!("depth map: {e} (expected f32 values)")))
+    npy.into_vec::<f32>()
+        .map_err(|e| Error::input(path, format!("depth map: {e} (expected f32 values)")))
 }
 
 #[cfg(test)]
@@ -718,7 +770,10 @@ mod tests {
         assert_eq!("0.5".parse::<Span>().unwrap(), Span::new(0.5, 0.5));
         assert!("a..1".parse::<Span>().is_err());
         assert_eq!(Span::new(0.3, 3.0).to_string(), "0.3..3");
-        assert_eq!(serde_json::to_string(&Span::new(1.0, 2.0)).unwrap(), "[1.0,2.0]");
+        assert_eq!(
+            serde_json::to_string(&Span::new(1.0, 2.0)).unwrap(),
+            "[1.0,2.0]"
+        );
     }
 
     #[test]
@@ -731,8 +786,22 @@ mod tests {
         assert_eq!(one.focal_error, Span::ZERO);
         assert_eq!(one.depth_bias, 0.0);
         assert!(one.rotation_noise_deg.min > 0.0 && one.translation_noise_m.min > 0.0);
-        assert_eq!(SimulatedSettings { case: Case::Case1, focal_error: two.focal_error, ..two.clone() }, one);
-        assert_eq!(SimulatedSettings { case: Case::Case2, depth_bias: 0.0, ..three.clone() }, two);
+        assert_eq!(
+            SimulatedSettings {
+                case: Case::Case1,
+                focal_error: Span::ZERO,
+                ..two.clone()
+            },
+            one
+        );
+        assert_eq!(
+            SimulatedSettings {
+                case: Case::Case2,
+                depth_bias: 0.0,
+                ..three.clone()
+            },
+            two
+        );
         for settings in [one, two, three, SimulatedSettings::exact(Case::Case3)] {
             settings.validate().unwrap();
         }
@@ -742,10 +811,34 @@ mod tests {
     fn invalid_magnitudes_name_their_option() {
         let base = SimulatedSettings::for_case(Case::Case3);
         let error = |s: SimulatedSettings| s.validate().unwrap_err().to_string();
-        assert!(error(SimulatedSettings { scale: Span::new(0.0, 1.0), ..base.clone() }).starts_with("--sim-scale"));
-        assert!(error(SimulatedSettings { focal_error: Span::new(0.2, 0.1), ..base.clone() }).starts_with("--sim-focal-error"));
-        assert!(error(SimulatedSettings { outlier_fraction: 1.5, ..base.clone() }).starts_with("--sim-outliers"));
-        assert!(error(SimulatedSettings { depth_noise: f64::NAN, ..base }).starts_with("--sim-depth-noise"));
+        assert!(
+            error(SimulatedSettings {
+                scale: Span::new(0.0, 1.0),
+                ..base.clone()
+            })
+            .starts_with("--sim-scale")
+        );
+        assert!(
+            error(SimulatedSettings {
+                focal_error: Span::new(0.2, 0.1),
+                ..base.clone()
+            })
+            .starts_with("--sim-focal-error")
+        );
+        assert!(
+            error(SimulatedSettings {
+                outlier_fraction: 1.5,
+                ..base.clone()
+            })
+            .starts_with("--sim-outliers")
+        );
+        assert!(
+            error(SimulatedSettings {
+                depth_noise: f64::NAN,
+                ..base
+            })
+            .starts_with("--sim-depth-noise")
+        );
     }
 
     /// A camera looking horizontally at `yaw_deg` (left positive) in the ego frame.
@@ -757,7 +850,12 @@ mod tests {
             name: name.into(),
             width: 64,
             height: 48,
-            intrinsics: crate::scene::Intrinsics { fx: 50.0, fy: 50.0, cx: 31.5, cy: 23.5 },
+            intrinsics: crate::scene::Intrinsics {
+                fx: 50.0,
+                fy: 50.0,
+                cx: 31.5,
+                cy: 23.5,
+            },
             distortion: crate::scene::Distortion::none(),
             T_ego_from_camera: Rigid3::new(rotation, Vec3::zeros()).to_rows(),
         }
@@ -766,8 +864,17 @@ mod tests {
     #[test]
     fn neighbouring_cameras_get_opposite_bias_signs() {
         // Waymo's five cameras, in the paper's order.
-        let waymo = [("FRONT", 0.0), ("FRONT_LEFT", 45.0), ("FRONT_RIGHT", -45.0), ("SIDE_LEFT", 90.0), ("SIDE_RIGHT", -90.0)];
-        let cameras: Vec<Camera> = waymo.iter().map(|&(n, yaw)| camera_at_yaw(n, yaw)).collect();
+        let waymo = [
+            ("FRONT", 0.0),
+            ("FRONT_LEFT", 45.0),
+            ("FRONT_RIGHT", -45.0),
+            ("SIDE_LEFT", 90.0),
+            ("SIDE_RIGHT", -90.0),
+        ];
+        let cameras: Vec<Camera> = waymo
+            .iter()
+            .map(|&(n, yaw)| camera_at_yaw(n, yaw))
+            .collect();
         let signs = alternating_signs(&cameras);
         for (a, b) in [(0, 1), (0, 2), (1, 3), (2, 4)] {
             assert_eq!(signs[a], -signs[b], "{} and {}", waymo[a].0, waymo[b].0);
@@ -780,7 +887,12 @@ mod tests {
             .collect();
         let signs = alternating_signs(&ring);
         for i in 0..6 {
-            assert_eq!(signs[i], -signs[(i + 1) % 6], "ring cameras {i} and {}", (i + 1) % 6);
+            assert_eq!(
+                signs[i],
+                -signs[(i + 1) % 6],
+                "ring cameras {i} and {}",
+                (i + 1) % 6
+            );
         }
     }
 

@@ -118,3 +118,41 @@ impl WindowAlignment {
 
 /// Upper bound on the lattice a window's deformation is evaluated on.
 pub const LATTICE_MAX_NODES: usize = 1 << 24;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::{Mat3, Sim3};
+
+    fn prediction() -> WindowPrediction {
+        WindowPrediction {
+            frame: vec![0],
+            camera: vec![0],
+            K: vec![Mat3::new(300.0, 0.0, 160.0, 0.0, 300.0, 90.0, 0.0, 0.0, 1.0)],
+            T_window_from_camera: vec![Rigid3::new(nalgebra::Rotation3::from_euler_angles(0.1, -0.3, 0.2).into_inner(), Vec3::new(1.0, 2.0, -0.5))],
+            height: 1,
+            width: 1,
+            points: vec![0.0, 0.0, 5.0],
+            conf: vec![1.0],
+            rgb: None,
+        }
+    }
+
+    #[test]
+    fn pose_decomposition_returns_the_rigid_pose_of_a_camera_moved_by_a_known_similarity() {
+        let similarity = Sim3 { scale: 2.5, rotation: nalgebra::Rotation3::from_euler_angles(0.3, 0.2, -0.4).into_inner(), translation: Vec3::new(3.0, -1.0, 2.0) };
+        let M = similarity.to_matrix();
+        // As a general 4×4 (the SL(4) path): the projected camera's pose.
+        let projective = WindowAlignment { scale: 1.0, T_world_from_window: std::array::from_fn(|r| std::array::from_fn(|c| M[(r, c)])), confidence_threshold: 0.0, owned_frames: vec![0], tps: None };
+        let prediction = prediction();
+        let expected = similarity.transform_pose(&prediction.T_window_from_camera[0]);
+        let found = projective.T_world_from_camera(&prediction, 0);
+        assert!((found.to_matrix() - expected.to_matrix()).abs().max() < 1e-9, "{found:?} vs {expected:?}");
+        // As scale and rigid part (the TALO and Sim(3) path): the same pose.
+        let split = WindowAlignment { scale: 2.5, T_world_from_window: Rigid3::new(similarity.rotation, similarity.translation).to_rows(), ..projective.clone() };
+        assert!((split.T_world_from_camera(&prediction, 0).to_matrix() - expected.to_matrix()).abs().max() < 1e-9);
+        let (points, _) = split.world_points(&prediction, 0, 0.0);
+        let point = similarity.transform_point(&Vec3::new(0.0, 0.0, 5.0));
+        assert!((Vec3::new(points[0] as f64, points[1] as f64, points[2] as f64) - point).norm() < 1e-4);
+    }
+}

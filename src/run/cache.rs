@@ -23,8 +23,9 @@ pub const CACHE_KEY: &str = "cache.json";
 pub struct CacheKey {
     /// The scene folder (absolute).
     pub scene_dir: PathBuf,
-    /// `L` and `O` of paper eq. (1).
+    /// `L` of paper eq. (1).
     pub window_new: usize,
+    /// `O` of paper eq. (1).
     pub window_overlap: usize,
     /// Names of the cameras, reference camera first.
     pub cameras: Vec<String>,
@@ -141,23 +142,42 @@ fn differences(found: &serde_json::Value, wanted: &serde_json::Value) -> Vec<Str
     fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
         use serde_json::Value::Object;
         match (a, b) {
-            (Object(x), Object(y)) => {
+            (Object(x), Object(y)) if !x.is_empty() && !y.is_empty() => {
                 let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
                 keys.sort();
                 keys.dedup();
                 let null = serde_json::Value::Null;
                 for key in keys {
-                    let child = if path.is_empty() { key.clone() } else { format!("{path}.{key}") };
-                    walk(&child, x.get(key).unwrap_or(&null), y.get(key).unwrap_or(&null), out);
+                    let child = if path.is_empty() {
+                        key.clone()
+                    } else {
+                        format!("{path}.{key}")
+                    };
+                    walk(
+                        &child,
+                        x.get(key).unwrap_or(&null),
+                        y.get(key).unwrap_or(&null),
+                        out,
+                    );
                 }
             }
-            _ if a != b => out.push(format!("{path}: {a} → {b}")),
+            _ if a != b => out.push(format!("{path}: {} → {}", brief(a), brief(b))),
             _ => {}
         }
     }
     let mut out = Vec::new();
     walk("", found, wanted, &mut out);
     out
+}
+
+/// A JSON value for a message: in full if short, else its kind and size.
+fn brief(value: &serde_json::Value) -> String {
+    let text = value.to_string();
+    match value {
+        serde_json::Value::Object(map) if text.len() > 60 => format!("{{{} fields}}", map.len()),
+        serde_json::Value::Array(items) if text.len() > 60 => format!("[{} values]", items.len()),
+        _ => text,
+    }
 }
 
 #[cfg(test)]
@@ -171,7 +191,10 @@ mod tests {
         let b = json!({"model": {"settings": {"case": "case2", "seed": 0}, "name": "simulated"}, "frames": [0, 1, 2]});
         assert_eq!(
             differences(&a, &b),
-            vec!["frames: [0,1] → [0,1,2]".to_string(), "model.settings.case: \"case1\" → \"case2\"".to_string()]
+            vec![
+                "frames: [0,1] → [0,1,2]".to_string(),
+                "model.settings.case: \"case1\" → \"case2\"".to_string()
+            ]
         );
         assert!(differences(&a, &a).is_empty());
     }

@@ -43,9 +43,24 @@ pub struct RunManifest {
     /// One record per window, in schedule order.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub windows: Vec<WindowRecord>,
+    /// Which alignment ran, with every setting, its per-window timings and control-point
+    /// statistics.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<AlignmentRecord>,
     /// Wall-clock time of the stages of this run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timings: Option<Timings>,
+}
+
+/// What aligned the windows (the state itself is in `alignment.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentRecord {
+    /// `talo`, `sim3` or `sl4`.
+    pub method: String,
+    /// The method's settings as used.
+    pub settings: serde_json::Value,
+    /// Per-window timings and counts, TPS refits, warnings.
+    pub stats: serde_json::Value,
 }
 
 /// The window schedule's parameters (paper eq. 1); the cameras and frames are the manifest's.
@@ -85,10 +100,13 @@ pub struct WindowRecord {
     pub file: String,
     /// Scene frame indices, the first `overlap` shared with the previous window.
     pub frames: Vec<u32>,
+    /// Number of leading frames shared with the previous window.
     pub overlap: usize,
-    /// Images in the window (`S`) and the network resolution (`H × W`).
+    /// Images in the window, `S`.
     pub images: usize,
+    /// Network resolution of the prediction, pixels.
     pub height: usize,
+    /// See [`WindowRecord::height`].
     pub width: usize,
     /// Whether this run reused the window from the cache instead of making it.
     #[serde(default)]
@@ -112,6 +130,12 @@ pub struct Timings {
     pub schedule_s: f64,
     /// Making, importing or reusing the window predictions.
     pub predictions_s: f64,
+    /// Aligning the windows (including every TPS refit).
+    #[serde(default)]
+    pub align_s: f64,
+    /// Writing the trajectories and the fused, deformed map.
+    #[serde(default)]
+    pub outputs_s: f64,
     /// The whole run.
     pub total_s: f64,
 }

@@ -19,10 +19,51 @@ pub struct Scene {
     pub cameras: Vec<Camera>,
     /// The frames in time order.
     pub frames: Vec<Frame>,
+    /// Which values the recording did not give (a phone video has no calibration and no poses);
+    /// empty, and absent from the file, when everything is known.
+    #[serde(default, skip_serializing_if = "Unknown::is_empty")]
+    pub unknown: Unknown,
 }
 
 /// Current [`Scene::schema_version`].
 pub const SCHEMA_VERSION: u32 = 1;
+
+/// The values of a manifest that are placeholders because the recording did not give them
+/// (`talo ingest video`, an MCAP without calibration or TF). Every field of the manifest still
+/// holds a value, so every reader works unchanged; the placeholders are documented values to be
+/// estimated (by the model) or ignored, never trusted as calibration or ground truth.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Unknown {
+    /// Cameras whose `intrinsics` are the prior [`Intrinsics::prior`] and whose distortion is
+    /// `none`, not a calibration.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub intrinsics: Vec<String>,
+    /// Cameras whose `T_ego_from_camera` is the placeholder [`T_EGO_FROM_CAMERA_UNKNOWN`] (at the
+    /// ego origin, looking along the ego's x axis), not a calibration.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub T_ego_from_camera: Vec<String>,
+    /// Every `T_world_from_ego` of the frames is the identity placeholder, and the samples have
+    /// none of their own: the ego poses are not known.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub T_world_from_ego: bool,
+}
+
+impl Unknown {
+    /// Whether every value of the manifest is known.
+    pub fn is_empty(&self) -> bool {
+        self.intrinsics.is_empty() && self.T_ego_from_camera.is_empty() && !self.T_world_from_ego
+    }
+}
+
+/// The placeholder `T_ego_from_camera` of a camera whose mounting is unknown: at the ego origin,
+/// looking forward along the ego's x axis, image right = ego −y, image down = ego −z.
+pub const T_EGO_FROM_CAMERA_UNKNOWN: Rows4 = [
+    [0.0, 0.0, 1.0, 0.0],
+    [-1.0, 0.0, 0.0, 0.0],
+    [0.0, -1.0, 0.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
 
 /// Where a scene came from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -65,6 +106,20 @@ pub struct Intrinsics {
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
+}
+
+impl Intrinsics {
+    /// The prior of a camera whose intrinsics are unknown (see [`Unknown::intrinsics`]): the focal
+    /// length COLMAP assumes, `fx = fy = 1.2·max(width, height)`, principal point at the image centre.
+    pub fn prior(width: u32, height: u32) -> Self {
+        let f = 1.2 * width.max(height) as f64;
+        Self {
+            fx: f,
+            fy: f,
+            cx: (width as f64 - 1.0) / 2.0,
+            cy: (height as f64 - 1.0) / 2.0,
+        }
+    }
 }
 
 /// Lens distortion.

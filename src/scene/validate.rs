@@ -90,6 +90,18 @@ fn content_problems(scene: &Scene, scene_dir: &Path) -> Vec<String> {
             &camera.T_ego_from_camera,
         );
     }
+    for (field, cameras) in [
+        ("intrinsics", &scene.unknown.intrinsics),
+        ("T_ego_from_camera", &scene.unknown.T_ego_from_camera),
+    ] {
+        for (i, name) in cameras.iter().enumerate() {
+            if scene.camera(name).is_none() {
+                problems.push(format!(
+                    "unknown.{field}[{i}]: unknown camera {name:?} (expected one of the manifest's cameras)"
+                ));
+            }
+        }
+    }
     for (f, frame) in scene.frames.iter().enumerate() {
         let at = format!("frames[{f}]");
         if let Some(previous) = f.checked_sub(1).map(|p| &scene.frames[p]) {

@@ -164,6 +164,7 @@ pub fn synthesize(
         },
         cameras,
         frames,
+        unknown: Default::default(),
     };
     scene.write(scene_dir)?;
     Ok(scene)

@@ -77,7 +77,11 @@ impl WindowPrediction {
             ("T_window_from_camera", self.T_window_from_camera.len(), s),
             ("points", self.points.len(), 3 * s * n),
             ("conf", self.conf.len(), s * n),
-            ("rgb", self.rgb.as_ref().map_or(3 * s * n, Vec::len), 3 * s * n),
+            (
+                "rgb",
+                self.rgb.as_ref().map_or(3 * s * n, Vec::len),
+                3 * s * n,
+            ),
         ];
         for (name, found, expected) in sizes {
             if found != expected {

@@ -21,7 +21,15 @@ use crate::geom::{Mat3, Mat4, Rigid3, is_rotation};
 pub const ROTATION_TOLERANCE: f64 = 1e-4;
 
 /// The names of the arrays, in file order.
-pub const ARRAYS: [&str; 7] = ["frame", "camera", "K", "T_window_from_camera", "points", "conf", "rgb"];
+pub const ARRAYS: [&str; 7] = [
+    "frame",
+    "camera",
+    "K",
+    "T_window_from_camera",
+    "points",
+    "conf",
+    "rgb",
+];
 
 /// The file name of window `k` in a run's `windows/` folder: `w00000.npz`.
 pub fn window_file_name(k: usize) -> String {
@@ -52,7 +60,12 @@ pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
     let (shape, frame) = read_ints(&mut archive, "frame").map_err(|why| bad("frame", why))?;
     let s = match shape[..] {
         [s] if s > 0 => s,
-        _ => return Err(bad("frame", format!("shape {shape:?} (expected [S] with S ≥ 1 images)"))),
+        _ => {
+            return Err(bad(
+                "frame",
+                format!("shape {shape:?} (expected [S] with S ≥ 1 images)"),
+            ));
+        }
     };
     let (shape, camera) = read_ints(&mut archive, "camera").map_err(|why| bad("camera", why))?;
     expect_shape("camera", &shape, &[s]).map_err(|why| bad("camera", why))?;
@@ -95,7 +108,11 @@ pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
     if let Some(i) = conf.iter().position(|c| !(c.is_finite() && *c >= 0.0)) {
         return Err(bad(
             "conf",
-            format!("value {} at {} (expected finite values ≥ 0)", conf[i], pixel(i, height, width)),
+            format!(
+                "value {} at {} (expected finite values ≥ 0)",
+                conf[i],
+                pixel(i, height, width)
+            ),
         ));
     }
     for (i, c) in conf.iter().enumerate() {
@@ -142,7 +159,10 @@ fn encode(p: &WindowPrediction) -> std::io::Result<Vec<u8>> {
     let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
     let frame: Vec<i32> = p.frame.iter().map(|&f| f as i32).collect();
     let camera: Vec<i32> = p.camera.iter().map(|&c| c as i32).collect();
-    let k: Vec<f64> = p.K.iter().flat_map(|m| (0..9).map(move |i| m[(i / 3, i % 3)])).collect();
+    let k: Vec<f64> =
+        p.K.iter()
+            .flat_map(|m| (0..9).map(move |i| m[(i / 3, i % 3)]))
+            .collect();
     let t: Vec<f64> = p
         .T_window_from_camera
         .iter()
@@ -192,9 +212,13 @@ fn open_array(
 ) -> std::result::Result<NpyFile<Cursor<Vec<u8>>>, String> {
     let mut entry = archive
         .by_name(&npyz::npz::file_name_from_array_name(name))
-        .map_err(|_| "missing (expected it in every window file, see schemas/predictions.md)".to_string())?;
+        .map_err(|_| {
+            "missing (expected it in every window file, see schemas/predictions.md)".to_string()
+        })?;
     let mut bytes = Vec::with_capacity(entry.size() as usize);
-    entry.read_to_end(&mut bytes).map_err(|e| format!("cannot read: {e}"))?;
+    entry
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read: {e}"))?;
     let npy = NpyFile::new(Cursor::new(bytes)).map_err(|e| format!("not a .npy array: {e}"))?;
     if npy.uses_pickled_array() {
         return Err("holds Python objects (expected a plain numeric array)".into());
@@ -213,10 +237,14 @@ fn dims(npy: &NpyFile<Cursor<Vec<u8>>>) -> Vec<usize> {
     npy.shape().iter().map(|&d| d as usize).collect()
 }
 
-fn values<T: npyz::Deserialize + Copy>(npy: NpyFile<Cursor<Vec<u8>>>) -> std::result::Result<Vec<T>, String> {
+fn values<T: npyz::Deserialize + Copy>(
+    npy: NpyFile<Cursor<Vec<u8>>>,
+) -> std::result::Result<Vec<T>, String> {
     let shape = dims(&npy);
     let fortran = npy.order() == Order::Fortran;
-    let data = npy.into_vec::<T>().map_err(|e| format!("cannot read the values: {e}"))?;
+    let data = npy
+        .into_vec::<T>()
+        .map_err(|e| format!("cannot read the values: {e}"))?;
     Ok(if fortran { c_order(data, &shape) } else { data })
 }
 
@@ -303,13 +331,21 @@ fn read_u8(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<u8> {
     }
 }
 
-fn expect_shape(name: &str, shape: &[usize], expected: &[usize]) -> std::result::Result<(), String> {
+fn expect_shape(
+    name: &str,
+    shape: &[usize],
+    expected: &[usize],
+) -> std::result::Result<(), String> {
     if shape == expected {
         Ok(())
     } else {
         Err(format!(
             "shape {shape:?} (expected {expected:?}, S = the length of `frame`{})",
-            if name == "conf" || name == "rgb" { ", H and W those of `points`" } else { "" }
+            if name == "conf" || name == "rgb" {
+                ", H and W those of `points`"
+            } else {
+                ""
+            }
         ))
     }
 }
@@ -432,7 +468,10 @@ mod tests {
     #[test]
     fn fortran_order_is_rearranged() {
         // A 2×3 array [[0, 1, 2], [3, 4, 5]] stored column by column.
-        assert_eq!(c_order(vec![0, 3, 1, 4, 2, 5], &[2, 3]), vec![0, 1, 2, 3, 4, 5]);
+        assert_eq!(
+            c_order(vec![0, 3, 1, 4, 2, 5], &[2, 3]),
+            vec![0, 1, 2, 3, 4, 5]
+        );
         let data: Vec<u32> = (0..24).collect();
         let f: Vec<u32> = (0..24)
             .map(|i| {
@@ -445,9 +484,15 @@ mod tests {
 
     #[test]
     fn intrinsics_and_poses_are_checked() {
-        assert!(check_intrinsics(&Mat3::new(10.0, 0.0, 1.0, 0.0, 10.0, 1.0, 0.0, 0.0, 1.0)).is_ok());
-        assert!(check_intrinsics(&Mat3::new(-10.0, 0.0, 1.0, 0.0, 10.0, 1.0, 0.0, 0.0, 1.0)).is_err());
-        assert!(check_intrinsics(&Mat3::new(10.0, 0.0, 1.0, 0.0, 10.0, 1.0, 0.0, 0.0, 2.0)).is_err());
+        assert!(
+            check_intrinsics(&Mat3::new(10.0, 0.0, 1.0, 0.0, 10.0, 1.0, 0.0, 0.0, 1.0)).is_ok()
+        );
+        assert!(
+            check_intrinsics(&Mat3::new(-10.0, 0.0, 1.0, 0.0, 10.0, 1.0, 0.0, 0.0, 1.0)).is_err()
+        );
+        assert!(
+            check_intrinsics(&Mat3::new(10.0, 0.0, 1.0, 0.0, 10.0, 1.0, 0.0, 0.0, 2.0)).is_err()
+        );
         let mut m = Mat4::identity();
         assert!(check_rigid(&m).is_ok());
         m[(0, 0)] = 1.1;

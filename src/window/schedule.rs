@@ -32,6 +32,7 @@ impl FrameRange {
         Self::default()
     }
 
+    /// Whether scene frame index `frame` is in the range.
     pub fn contains(&self, frame: u32) -> bool {
         self.start.is_none_or(|s| frame >= s) && self.end.is_none_or(|e| frame < e)
     }
@@ -41,7 +42,8 @@ impl FromStr for FrameRange {
     type Err = String;
 
     fn from_str(text: &str) -> std::result::Result<Self, String> {
-        let expected = || format!("{text:?} is not a frame range (expected A..B, A..=B, A.. or ..B)");
+        let expected =
+            || format!("{text:?} is not a frame range (expected A..B, A..=B, A.. or ..B)");
         let (start, end, inclusive) = if let Some((a, b)) = text.split_once("..=") {
             (a, b, true)
         } else if let Some((a, b)) = text.split_once("..") {
@@ -60,7 +62,11 @@ impl FromStr for FrameRange {
         let start = number(start)?;
         let mut end = number(end)?;
         if inclusive {
-            end = Some(end.ok_or_else(expected)?.checked_add(1).ok_or_else(expected)?);
+            end = Some(
+                end.ok_or_else(expected)?
+                    .checked_add(1)
+                    .ok_or_else(expected)?,
+            );
         }
         Ok(FrameRange { start, end })
     }
@@ -107,7 +113,9 @@ impl Default for ScheduleOptions {
 /// One image of a window: a scene frame index and an index into the scene's cameras.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct ImageId {
+    /// Scene frame index.
     pub frame: u32,
+    /// Index into the scene's cameras.
     pub camera: u32,
 }
 
@@ -143,6 +151,7 @@ pub struct Schedule {
     pub cameras: Vec<u32>,
     /// Scene frame indices used, in time order.
     pub frames: Vec<u32>,
+    /// The windows in order, `windows[k].index == k`.
     pub windows: Vec<Window>,
 }
 
@@ -230,12 +239,15 @@ fn select_cameras(scene_cameras: &[&str], wanted: Option<&[String]>) -> Result<V
     }
     let mut selected = Vec::with_capacity(wanted.len());
     for name in wanted {
-        let index = scene_cameras.iter().position(|c| c == name).ok_or_else(|| {
-            Error::Input(format!(
-                "--cameras: no camera {name:?} in the scene (expected some of {})",
-                scene_cameras.join(", ")
-            ))
-        })? as u32;
+        let index = scene_cameras
+            .iter()
+            .position(|c| c == name)
+            .ok_or_else(|| {
+                Error::Input(format!(
+                    "--cameras: no camera {name:?} in the scene (expected some of {})",
+                    scene_cameras.join(", ")
+                ))
+            })? as u32;
         if selected.contains(&index) {
             return Err(Error::Input(format!(
                 "--cameras: camera {name:?} named twice (expected each camera once)"
@@ -264,16 +276,41 @@ mod tests {
     fn windows_follow_equation_1() {
         let schedule = plan(8, 2, 2);
         let frames: Vec<Vec<u32>> = schedule.windows.iter().map(|w| w.frames.clone()).collect();
-        assert_eq!(frames, vec![vec![0, 1], vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 7]]);
-        assert_eq!(schedule.windows.iter().map(|w| w.overlap).collect::<Vec<_>>(), [0, 2, 2, 2]);
+        assert_eq!(
+            frames,
+            vec![
+                vec![0, 1],
+                vec![0, 1, 2, 3],
+                vec![2, 3, 4, 5],
+                vec![4, 5, 6, 7]
+            ]
+        );
+        assert_eq!(
+            schedule
+                .windows
+                .iter()
+                .map(|w| w.overlap)
+                .collect::<Vec<_>>(),
+            [0, 2, 2, 2]
+        );
         let schedule = plan(9, 3, 1);
         let frames: Vec<Vec<u32>> = schedule.windows.iter().map(|w| w.frames.clone()).collect();
-        assert_eq!(frames, vec![vec![0, 1, 2], vec![2, 3, 4, 5], vec![5, 6, 7, 8]]);
+        assert_eq!(
+            frames,
+            vec![vec![0, 1, 2], vec![2, 3, 4, 5], vec![5, 6, 7, 8]]
+        );
     }
 
     #[test]
     fn every_frame_is_new_in_exactly_one_window_and_overlaps_are_the_previous_tail() {
-        for (n, l, o) in [(1, 2, 2), (7, 2, 2), (10, 3, 2), (11, 4, 1), (5, 5, 5), (3, 1, 1)] {
+        for (n, l, o) in [
+            (1, 2, 2),
+            (7, 2, 2),
+            (10, 3, 2),
+            (11, 4, 1),
+            (5, 5, 5),
+            (3, 1, 1),
+        ] {
             let schedule = plan(n, l, o);
             let mut new_frames = Vec::new();
             for (k, window) in schedule.windows.iter().enumerate() {
@@ -308,11 +345,33 @@ mod tests {
         let schedule = Schedule::plan(&frames, &["A", "B", "C"], &options).unwrap();
         assert_eq!(schedule.cameras, vec![2, 0]);
         assert_eq!(schedule.frames, vec![3, 4, 5, 6]);
-        let ids: Vec<(u32, u32)> = schedule.windows[1].images.iter().map(|i| (i.frame, i.camera)).collect();
-        assert_eq!(ids, vec![(3, 2), (3, 0), (4, 2), (4, 0), (5, 2), (5, 0), (6, 2), (6, 0)]);
-        assert_eq!(schedule.shared_images(1), vec![(0, 0), (1, 1), (2, 2), (3, 3)]);
+        let ids: Vec<(u32, u32)> = schedule.windows[1]
+            .images
+            .iter()
+            .map(|i| (i.frame, i.camera))
+            .collect();
+        assert_eq!(
+            ids,
+            vec![
+                (3, 2),
+                (3, 0),
+                (4, 2),
+                (4, 0),
+                (5, 2),
+                (5, 0),
+                (6, 2),
+                (6, 0)
+            ]
+        );
+        assert_eq!(
+            schedule.shared_images(1),
+            vec![(0, 0), (1, 1), (2, 2), (3, 3)]
+        );
         let schedule = plan(8, 2, 2);
-        assert_eq!(schedule.shared_images(2), vec![(4, 0), (5, 1), (6, 2), (7, 3)]);
+        assert_eq!(
+            schedule.shared_images(2),
+            vec![(4, 0), (5, 1), (6, 2), (7, 3)]
+        );
     }
 
     #[test]
@@ -323,18 +382,54 @@ mod tests {
             assert_eq!(error.exit_code(), 2);
             error.to_string()
         };
-        assert!(bad(ScheduleOptions { window_overlap: 3, ..Default::default() }).contains("overlap"));
-        assert!(bad(ScheduleOptions { cameras: Some(vec!["Z".into()]), ..Default::default() }).contains("\"Z\""));
-        assert!(bad(ScheduleOptions { cameras: Some(vec!["A".into(), "A".into()]), ..Default::default() }).contains("twice"));
-        assert!(bad(ScheduleOptions { frames: "10..".parse().unwrap(), ..Default::default() }).contains("--frames"));
+        assert!(
+            bad(ScheduleOptions {
+                window_overlap: 3,
+                ..Default::default()
+            })
+            .contains("overlap")
+        );
+        assert!(
+            bad(ScheduleOptions {
+                cameras: Some(vec!["Z".into()]),
+                ..Default::default()
+            })
+            .contains("\"Z\"")
+        );
+        assert!(
+            bad(ScheduleOptions {
+                cameras: Some(vec!["A".into(), "A".into()]),
+                ..Default::default()
+            })
+            .contains("twice")
+        );
+        assert!(
+            bad(ScheduleOptions {
+                frames: "10..".parse().unwrap(),
+                ..Default::default()
+            })
+            .contains("--frames")
+        );
     }
 
     #[test]
     fn frame_ranges_parse_and_print() {
         let range: FrameRange = "2..5".parse().unwrap();
-        assert_eq!(range, FrameRange { start: Some(2), end: Some(5) });
+        assert_eq!(
+            range,
+            FrameRange {
+                start: Some(2),
+                end: Some(5)
+            }
+        );
         assert_eq!("2..=5".parse::<FrameRange>().unwrap().end, Some(6));
-        assert_eq!("..5".parse::<FrameRange>().unwrap(), FrameRange { start: None, end: Some(5) });
+        assert_eq!(
+            "..5".parse::<FrameRange>().unwrap(),
+            FrameRange {
+                start: None,
+                end: Some(5)
+            }
+        );
         assert_eq!("3..".parse::<FrameRange>().unwrap().to_string(), "3..");
         assert!("3-5".parse::<FrameRange>().is_err());
         assert!("a..4".parse::<FrameRange>().is_err());

@@ -1,0 +1,600 @@
+//! `talo eval` end to end: the trajectory metrics against evo (the standard tool), the geometry
+//! metrics against a brute-force nearest-neighbour computation through PLY and LAS files, the
+//! ground truth scoring zero on a synthetic scene (also after a similarity), comparison tables,
+//! the plot, and bad inputs failing with exit code 2 and a message naming the file and line.
+// Transforms are named by their frames, `T_world_from_camera`, as in the library.
+#![allow(non_snake_case)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{describe, python, python_has, scratch, talo};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde_json::Value;
+use talo::geom::{Mat3, Rigid3, Sim3, Vec3, rotation_from_quat_wxyz};
+use talo::run::ply::{PointCloud, write_ply};
+use talo::run::tum::{TumPose, timestamp_s_from_ns, write_tum};
+use talo::scene::Scene;
+
+fn s(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+fn json_of(output: &std::process::Output) -> Value {
+    assert!(output.status.success(), "{}", describe(output));
+    serde_json::from_slice(&output.stdout)
+        .unwrap_or_else(|e| panic!("not JSON ({e}):\n{}", describe(output)))
+}
+
+fn number(value: &Value, pointer: &str) -> f64 {
+    value
+        .pointer(pointer)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("no number at {pointer} in {value}"))
+}
+
+fn small_rotation(rng: &mut ChaCha8Rng, sigma_deg: f64) -> Mat3 {
+    let axis = Vec3::from_fn(|_, _| rng.sample::<f64, _>(StandardNormal));
+    let angle = sigma_deg.to_radians() * rng.sample::<f64, _>(StandardNormal);
+    let half = 0.5 * angle;
+    let axis = axis.normalize() * half.sin();
+    rotation_from_quat_wxyz([half.cos(), axis.x, axis.y, axis.z])
+}
+
+/// A ground-truth drive of `n` poses at 2 Hz and a noisy estimate of it in another similarity frame.
+fn drive_and_noisy_estimate(n: usize) -> (Vec<TumPose>, Vec<TumPose>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let T_estimate_from_world = Sim3 {
+        scale: 0.4,
+        rotation: rotation_from_quat_wxyz([0.8, 0.3, -0.4, 0.33]),
+        translation: Vec3::new(12.0, -40.0, 3.5),
+    };
+    let mut gt = Vec::new();
+    let mut estimate = Vec::new();
+    for i in 0..n {
+        let t = 1_700_000_000.0 + 0.5 * i as f64;
+        let a = i as f64 * 0.08;
+        let heading = 0.3 * (2.0 * a).cos();
+        let yaw = rotation_from_quat_wxyz([(heading / 2.0).cos(), 0.0, 0.0, (heading / 2.0).sin()]);
+        // OpenCV camera looking along the heading: camera z forward = world x.
+        let camera_axes = Mat3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        let pose = Rigid3::new(
+            yaw * camera_axes,
+            Vec3::new(4.0 * i as f64, 15.0 * (2.0 * a).sin(), 1.6 + 0.2 * a.sin()),
+        );
+        let noisy = Rigid3::new(
+            pose.rotation * small_rotation(&mut rng, 0.4),
+            pose.translation + Vec3::from_fn(|_, _| 0.05 * rng.sample::<f64, _>(StandardNormal)),
+        );
+        gt.push(TumPose::new(t, pose));
+        estimate.push(TumPose::new(
+            t,
+            T_estimate_from_world.transform_pose(&noisy),
+        ));
+    }
+    (gt, estimate)
+}
+
+/// The rmse in `stats.json` of an evo results archive.
+fn evo_rmse(zip: &Path) -> f64 {
+    let script = "import json, sys, zipfile\nprint(json.load(zipfile.ZipFile(sys.argv[1]).open('stats.json'))['rmse'])";
+    python(script, &[s(zip)])
+        .trim()
+        .parse()
+        .expect("a number from evo's stats.json")
+}
+
+fn run_evo(dir: &Path, tool: &str, args: &[&str]) {
+    let output = Command::new(tool)
+        .args(args)
+        .current_dir(dir)
+        .env("MPLBACKEND", "Agg")
+        .output()
+        .unwrap_or_else(|e| panic!("{tool} runs (evo from tools/requirements-test.txt): {e}"));
+    assert!(output.status.success(), "{tool}: {}", describe(&output));
+}
+
+#[test]
+fn trajectory_metrics_agree_with_evo_ape_and_rpe() {
+    if !python_has("evo") {
+        return;
+    }
+    let dir = scratch("eval-evo");
+    let (gt, estimate) = drive_and_noisy_estimate(50);
+    let (gt_path, est_path) = (dir.join("gt.tum"), dir.join("est.tum"));
+    write_tum(&gt_path, &gt).unwrap();
+    write_tum(&est_path, &estimate).unwrap();
+
+    let talo_json = |align: &str| {
+        json_of(&talo(&[
+            "eval",
+            "--traj",
+            s(&est_path),
+            "--gt-traj",
+            s(&gt_path),
+            "--traj-align",
+            align,
+            "--json",
+            "-q",
+        ]))
+    };
+    let sim3 = talo_json("sim3");
+    let se3 = talo_json("se3");
+
+    let evo = |tool: &str, name: &str, extra: &[&str]| {
+        let zip = dir.join(format!("{name}.zip"));
+        let mut args = vec![
+            "tum",
+            "gt.tum",
+            "est.tum",
+            "--save_results",
+            s(&zip),
+            "--no_warnings",
+        ];
+        args.extend_from_slice(extra);
+        run_evo(&dir, tool, &args);
+        evo_rmse(&zip)
+    };
+    let rpe = ["--delta", "1", "--delta_unit", "f"];
+    let ape_sim3 = evo("evo_ape", "ape-sim3", &["-as"]);
+    let rte_sim3 = evo(
+        "evo_rpe",
+        "rte-sim3",
+        &[&["-as", "--pose_relation", "trans_part"][..], &rpe].concat(),
+    );
+    let rre_sim3 = evo(
+        "evo_rpe",
+        "rre-sim3",
+        &[&["-as", "--pose_relation", "angle_deg"][..], &rpe].concat(),
+    );
+    let ape_se3 = evo("evo_ape", "ape-se3", &["-a"]);
+
+    let ate = number(&sim3, "/trajectory/ate_m");
+    let rte = number(&sim3, "/trajectory/rte_m");
+    let rre = number(&sim3, "/trajectory/rre_deg");
+    assert!(
+        (ate - ape_sim3).abs() < 1e-6,
+        "ATE talo {ate} evo {ape_sim3}"
+    );
+    assert!(
+        (rte - rte_sim3).abs() < 1e-6,
+        "RTE talo {rte} evo {rte_sim3}"
+    );
+    assert!(
+        (rre - rre_sim3).abs() < 1e-6,
+        "RRE talo {rre} evo {rre_sim3}"
+    );
+    assert!((number(&se3, "/trajectory/ate_m") - ape_se3).abs() < 1e-6);
+    // The estimate is noisy and scaled: the metrics are far from zero, so the agreement means
+    // something, and the scale is recovered.
+    assert!(ate > 0.03 && rte > 0.03 && rre > 0.2, "{ate} {rte} {rre}");
+    assert!((number(&sim3, "/trajectory/scale") - 2.5).abs() < 0.05);
+    assert_eq!(sim3["trajectory"]["poses"], 50);
+    assert_eq!(sim3["trajectory"]["failure"], false);
+}
+
+/// A random cloud on a 1/1024 m grid, so that f32 PLY and LAS with scale 1/1024 hold it exactly.
+fn grid_cloud(rng: &mut ChaCha8Rng, n: usize, spread_m: f64, far_fraction: f64) -> Vec<Vec3> {
+    (0..n)
+        .map(|_| {
+            let spread = if rng.random::<f64>() < far_fraction {
+                6.0 * spread_m
+            } else {
+                spread_m
+            };
+            Vec3::from_fn(|_, _| {
+                (spread * rng.sample::<f64, _>(StandardNormal) * 1024.0).round() / 1024.0
+            })
+        })
+        .collect()
+}
+
+fn brute_force_mean(from: &[Vec3], to: &[Vec3], max_dist_m: f64) -> f64 {
+    let sum: f64 = from
+        .iter()
+        .map(|p| {
+            to.iter()
+                .map(|q| (p - q).norm())
+                .fold(f64::INFINITY, f64::min)
+                .min(max_dist_m)
+        })
+        .sum();
+    sum / from.len() as f64
+}
+
+fn write_las(path: &Path, points: &[Vec3]) {
+    let mut builder = las::Builder::from((1, 2));
+    let transform = las::Transform {
+        scale: 1.0 / 1024.0,
+        offset: 0.0,
+    };
+    builder.transforms = las::Vector {
+        x: transform,
+        y: transform,
+        z: transform,
+    };
+    let mut writer = las::Writer::from_path(path, builder.into_header().unwrap()).unwrap();
+    for p in points {
+        writer
+            .write_point(las::Point {
+                x: p.x,
+                y: p.y,
+                z: p.z,
+                ..Default::default()
+            })
+            .unwrap();
+    }
+    writer.close().unwrap();
+}
+
+#[test]
+fn accuracy_and_completeness_equal_brute_force_through_ply_and_las_files() {
+    let dir = scratch("eval-clouds");
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let gt = grid_cloud(&mut rng, 3000, 4.0, 0.0);
+    let predicted = grid_cloud(&mut rng, 2500, 4.0, 0.3);
+    let (predicted_path, gt_ply, gt_las) =
+        (dir.join("est.ply"), dir.join("gt.ply"), dir.join("gt.las"));
+    write_ply(
+        &predicted_path,
+        &PointCloud::from_positions(predicted.clone()),
+    )
+    .unwrap();
+    write_ply(&gt_ply, &PointCloud::from_positions(gt.clone())).unwrap();
+    write_las(&gt_las, &gt);
+
+    for (gt_path, max_dist) in [(&gt_ply, "10"), (&gt_las, "10"), (&gt_ply, "2.5")] {
+        let max_dist_m: f64 = max_dist.parse().unwrap();
+        let report = json_of(&talo(&[
+            "eval",
+            "--cloud",
+            s(&predicted_path),
+            "--gt-cloud",
+            s(gt_path),
+            "--max-dist",
+            max_dist,
+            "--json",
+            "-q",
+        ]));
+        let accuracy = brute_force_mean(&predicted, &gt, max_dist_m);
+        let completeness = brute_force_mean(&gt, &predicted, max_dist_m);
+        let found = |key: &str| number(&report, &format!("/geometry/{key}"));
+        assert!(
+            (found("accuracy_m") - accuracy).abs() < 1e-9,
+            "{} vs {accuracy}",
+            found("accuracy_m")
+        );
+        assert!((found("completeness_m") - completeness).abs() < 1e-9);
+        assert!((found("chamfer_m") - 0.5 * (accuracy + completeness)).abs() < 1e-9);
+        assert!(
+            found("accuracy_clamped_fraction") > 0.02,
+            "the clamp is exercised at {max_dist} m"
+        );
+        assert_eq!(report["geometry"]["gt_points"], 3000);
+    }
+    let unclamped = brute_force_mean(&predicted, &gt, f64::INFINITY);
+    assert!(
+        unclamped > brute_force_mean(&predicted, &gt, 10.0) + 0.1,
+        "the clamp changes the result"
+    );
+
+    let voxel = json_of(&talo(&[
+        "eval",
+        "--cloud",
+        s(&predicted_path),
+        "--gt-cloud",
+        s(&gt_ply),
+        "--voxel",
+        "2",
+        "--json",
+        "-q",
+    ]));
+    let points = voxel["geometry"]["gt_points"].as_u64().unwrap();
+    assert!(
+        points > 10 && points < 3000,
+        "voxel downsampling keeps one point per cell: {points}"
+    );
+    assert_eq!(number(&voxel, "/geometry/voxel_m"), 2.0);
+}
+
+/// A run folder holding a scene's own ground truth, carried by `T_estimate_from_world`: the
+/// reference and every camera's trajectory, and as map the LiDAR points the cameras see.
+fn ground_truth_run(scene_dir: &Path, run_dir: &Path, T_estimate_from_world: &Sim3) -> usize {
+    let scene = Scene::read(scene_dir).unwrap();
+    let cameras: Vec<&talo::scene::Camera> = scene.cameras.iter().collect();
+    let frames: Vec<&talo::scene::Frame> = scene.frames.iter().collect();
+    std::fs::create_dir_all(run_dir).unwrap();
+    let manifest = serde_json::json!({
+        "tool": "talo test",
+        "scene_dir": std::fs::canonicalize(scene_dir).unwrap(),
+        "cameras": cameras.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
+        "frames": frames.iter().map(|f| f.index).collect::<Vec<_>>(),
+    });
+    std::fs::write(
+        run_dir.join("run.json"),
+        serde_json::to_vec_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
+    for (k, camera) in cameras.iter().enumerate() {
+        let poses: Vec<TumPose> = frames
+            .iter()
+            .map(|f| {
+                let T_world_from_camera = f.T_world_from_ego() * camera.T_ego_from_camera();
+                TumPose::new(
+                    timestamp_s_from_ns(f.timestamp_ns),
+                    T_estimate_from_world.transform_pose(&T_world_from_camera),
+                )
+            })
+            .collect();
+        if k == 0 {
+            write_tum(&run_dir.join("trajectory.tum"), &poses).unwrap();
+        }
+        write_tum(
+            &run_dir.join("cameras").join(format!("{}.tum", camera.name)),
+            &poses,
+        )
+        .unwrap();
+    }
+    let visible =
+        talo::eval::ground_truth::visible_lidar_points(scene_dir, &cameras, &frames).unwrap();
+    let map: Vec<Vec3> = visible
+        .iter()
+        .map(|p| T_estimate_from_world.transform_point(p))
+        .collect();
+    write_ply(&run_dir.join("map.ply"), &PointCloud::from_positions(map)).unwrap();
+    frames
+        .iter()
+        .map(|f| f.lidar.as_ref().map_or(0, |l| l.num_points as usize))
+        .sum()
+}
+
+fn synth_scene(dir: &Path) -> PathBuf {
+    let scene_dir = dir.join("scene");
+    let output = talo(&[
+        "synth",
+        "-o",
+        s(&scene_dir),
+        "--rig",
+        "waymo5",
+        "--frames",
+        "6",
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "-q",
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    scene_dir
+}
+
+fn assert_zero_errors(report: &Value) {
+    let t = &report["trajectory"];
+    assert!(
+        number(t, "/ate_m") < 1e-9 && number(t, "/rte_m") < 1e-9,
+        "{t}"
+    );
+    assert!(number(t, "/rre_deg") < 1e-6, "{t}");
+    let g = &report["geometry"];
+    // The map is stored as f32: world coordinates of up to ~100 m round to a few micrometres.
+    assert!(number(g, "/chamfer_m") < 1e-5, "{g}");
+    assert!(
+        number(g, "/accuracy_m") < 1e-5 && number(g, "/completeness_m") < 1e-5,
+        "{g}"
+    );
+}
+
+#[test]
+fn the_ground_truth_itself_scores_zero_also_after_a_similarity() {
+    let dir = scratch("eval-ground-truth");
+    let scene_dir = synth_scene(&dir);
+    let exact = dir.join("exact");
+    let lidar_points = ground_truth_run(&scene_dir, &exact, &Sim3::identity());
+    let moved = dir.join("moved");
+    let T_estimate_from_world = Sim3 {
+        scale: 0.5,
+        rotation: rotation_from_quat_wxyz([0.9, -0.2, 0.3, 0.1]),
+        translation: Vec3::new(-3.0, 8.0, 1.0),
+    };
+    ground_truth_run(&scene_dir, &moved, &T_estimate_from_world);
+
+    let plot = dir.join("plot.png");
+    let report = json_of(&talo(&[
+        "eval",
+        s(&exact),
+        "--all-cameras",
+        "--plot",
+        s(&plot),
+        "--json",
+        "-q",
+    ]));
+    assert_zero_errors(&report);
+    assert_eq!(report["trajectory"]["poses"], 6);
+    assert_eq!(report["trajectory"]["camera"], "FRONT");
+    let cameras = report["cameras"].as_array().unwrap();
+    assert_eq!(cameras.len(), 5);
+    assert!(
+        cameras
+            .iter()
+            .all(|c| number(c, "/ate_m") < 1e-9 && number(c, "/rre_deg") < 1e-6)
+    );
+    // The visibility filter keeps the points the cameras see, not every LiDAR return (the rig has
+    // no rear camera).
+    let gt_points = report["geometry"]["gt_points"].as_u64().unwrap() as usize;
+    assert!(
+        gt_points > 100 && gt_points < lidar_points,
+        "{gt_points} of {lidar_points}"
+    );
+    let written: Value =
+        serde_json::from_slice(&std::fs::read(exact.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(written["trajectory"], report["trajectory"]);
+    assert_eq!(written["geometry"], report["geometry"]);
+    let png = std::fs::read(&plot).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+
+    // The map is carried by the trajectory's similarity: after Sim(3) alignment both are exact.
+    let report = json_of(&talo(&["eval", s(&moved), "--json", "-q"]));
+    assert_zero_errors(&report);
+    assert!((number(&report, "/trajectory/scale") - 2.0).abs() < 1e-9);
+    // Without alignment the same trajectory is a catastrophic failure.
+    let unaligned = json_of(&talo(&[
+        "eval",
+        "--traj",
+        s(&moved.join("trajectory.tum")),
+        "--gt-traj",
+        s(&exact.join("trajectory.tum")),
+        "--traj-align",
+        "none",
+        "--json",
+        "-q",
+    ]));
+    assert!(number(&unaligned, "/trajectory/ate_m") > 1.0);
+    assert_eq!(unaligned["trajectory"]["failure"], true);
+
+    // The readable report names the metrics with their units.
+    let text = talo(&["eval", s(&moved), "-q"]);
+    assert!(text.status.success(), "{}", describe(&text));
+    let text = String::from_utf8_lossy(&text.stdout);
+    for word in [
+        "ATE",
+        "RTE",
+        "RRE",
+        "accuracy",
+        "completeness",
+        "chamfer",
+        " m\n",
+        " deg\n",
+    ] {
+        assert!(text.contains(word), "{word} missing in:\n{text}");
+    }
+}
+
+#[test]
+fn several_runs_give_one_comparison_table_with_failures_marked() {
+    let dir = scratch("eval-compare");
+    let scene_dir = synth_scene(&dir);
+    let good = dir.join("good");
+    ground_truth_run(&scene_dir, &good, &Sim3::identity());
+    let bad = dir.join("bad");
+    ground_truth_run(&scene_dir, &bad, &Sim3::identity());
+    // The "bad" run's trajectory is scrambled: far off the ground truth, a catastrophic failure.
+    let mut poses = talo::run::tum::read_tum(&bad.join("trajectory.tum")).unwrap();
+    for (i, pose) in poses.iter_mut().enumerate() {
+        pose.T_world_from_camera.translation += Vec3::new(0.0, 40.0 * ((i * 7) % 5) as f64, 0.0);
+    }
+    write_tum(&bad.join("trajectory.tum"), &poses).unwrap();
+    // Without a map, the run has trajectory metrics only.
+    std::fs::remove_file(bad.join("map.ply")).unwrap();
+    let missing = dir.join("missing");
+
+    let output = talo(&["eval", s(&good), s(&bad), s(&missing), "--csv", "-q"]);
+    assert_eq!(output.status.code(), Some(2), "{}", describe(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 4, "{stdout}");
+    assert!(
+        lines[0].starts_with("run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,status")
+    );
+    assert!(
+        lines[1].starts_with(s(&good)) && lines[1].contains(",ok,"),
+        "{}",
+        lines[1]
+    );
+    assert!(
+        lines[2].starts_with(s(&bad)) && lines[2].contains(",failed,"),
+        "{}",
+        lines[2]
+    );
+    assert!(
+        lines[3].starts_with(s(&missing)) && lines[3].contains(",error,"),
+        "{}",
+        lines[3]
+    );
+    assert!(String::from_utf8_lossy(&output.stderr).contains("run.json"));
+
+    let output = talo(&["eval", s(&good), s(&bad), "-q"]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let table = String::from_utf8_lossy(&output.stdout);
+    assert!(table.starts_with(
+        "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | status |"
+    ));
+    assert!(
+        table
+            .lines()
+            .nth(3)
+            .is_some_and(|l| l.contains("| failed |") && l.contains("**")),
+        "{table}"
+    );
+}
+
+fn assert_input_error(output: &std::process::Output, needles: &[&str]) {
+    assert_eq!(output.status.code(), Some(2), "{}", describe(output));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    for needle in needles {
+        assert!(stderr.contains(needle), "`{needle}` missing in: {stderr}");
+    }
+}
+
+#[test]
+fn bad_inputs_fail_with_exit_code_2_naming_the_file_and_line() {
+    let dir = scratch("eval-bad-inputs");
+    let (gt, estimate) = drive_and_noisy_estimate(5);
+    let gt_path = dir.join("gt.tum");
+    write_tum(&gt_path, &gt).unwrap();
+
+    let malformed = dir.join("malformed.tum");
+    let mut text = String::new();
+    for pose in &estimate[..2] {
+        let p = pose.T_world_from_camera.translation;
+        text.push_str(&format!(
+            "{} {} {} {} 0 0 0 1\n",
+            pose.timestamp_s, p.x, p.y, p.z
+        ));
+    }
+    text.push_str("1700000001.0 1 2 3 0 0 one 1\n");
+    std::fs::write(&malformed, text).unwrap();
+    let output = talo(&["eval", "--traj", s(&malformed), "--gt-traj", s(&gt_path)]);
+    assert_input_error(&output, &["malformed.tum", "line 3", "qz"]);
+
+    // Poses on another clock match none of the ground truth's.
+    let shifted: Vec<TumPose> = estimate
+        .iter()
+        .map(|p| TumPose::new(p.timestamp_s + 100.0, p.T_world_from_camera))
+        .collect();
+    let shifted_path = dir.join("shifted.tum");
+    write_tum(&shifted_path, &shifted).unwrap();
+    let output = talo(&["eval", "--traj", s(&shifted_path), "--gt-traj", s(&gt_path)]);
+    assert_input_error(
+        &output,
+        &["shifted.tum", "only 0 of 5 poses match", "line 2"],
+    );
+
+    let empty = dir.join("empty.ply");
+    std::fs::write(&empty, "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n").unwrap();
+    let gt_cloud = dir.join("gt.ply");
+    write_ply(
+        &gt_cloud,
+        &PointCloud::from_positions(vec![Vec3::zeros(), Vec3::x()]),
+    )
+    .unwrap();
+    let output = talo(&["eval", "--cloud", s(&empty), "--gt-cloud", s(&gt_cloud)]);
+    assert_input_error(&output, &["empty.ply", "no points"]);
+
+    // A run trajectory with a pose at the time of no frame of its scene.
+    let scene_dir = synth_scene(&dir);
+    let run = dir.join("run");
+    ground_truth_run(&scene_dir, &run, &Sim3::identity());
+    let trajectory = run.join("trajectory.tum");
+    let mut poses = talo::run::tum::read_tum(&trajectory).unwrap();
+    poses[3].timestamp_s += 0.2;
+    write_tum(&trajectory, &poses).unwrap();
+    let output = talo(&["eval", s(&run)]);
+    assert_input_error(&output, &["trajectory.tum", "line 5", "no frame"]);
+
+    let output = talo(&["eval"]);
+    assert_input_error(&output, &["nothing to evaluate"]);
+}
