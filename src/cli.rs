@@ -2,6 +2,7 @@
 //! messages to stderr. Exit codes: 0 success, 1 the work failed, 2 bad usage or bad input.
 
 mod eval;
+mod export;
 mod ingest_mcap;
 mod ingest_nuscenes;
 mod ingest_video;
@@ -76,7 +77,12 @@ enum Command {
     /// completeness, Chamfer.
     #[command(after_help = eval::EXAMPLES)]
     Eval(eval::EvalArgs),
-    /// Run the main job on the embedded default scene (no download needed).
+    /// Export a run's trajectories and map for downstream tools: TUM, KITTI, PLY, LAS 1.4, COLMAP
+    /// text, nerfstudio transforms.json.
+    #[command(after_help = export::EXAMPLES)]
+    Export(export::ExportArgs),
+    /// Run the main job on the embedded default: synthesise a street scene, reconstruct it with the
+    /// simulated model and TALO, evaluate against its ground truth (no download needed).
     #[command(after_help = "Example:\n  talo demo /tmp/talo-demo")]
     Demo {
         /// Folder for everything the demo writes.
@@ -162,18 +168,16 @@ fn run(cli: Cli) -> talo::Result<()> {
             let progress = progress_bar(quiet, "demo");
             let outputs = talo::demo::run(&out_dir, &progress)?;
             progress.finish_and_clear();
-            println!(
-                "scene: {} ({} cameras, {} frames, validated)",
-                outputs.scene_dir.display(),
-                outputs.cameras,
-                outputs.frames
-            );
+            print!("{}", talo::eval::format_report(&outputs.report));
+            println!("scene:      {}", outputs.scene_dir.display());
+            println!("run:        {} (run.json, trajectory.tum, cameras/, map.ply, metrics.json)", outputs.run_dir.display());
         }
         Command::Ingest(Ingest::Waymo(args)) => ingest_waymo::run(args, quiet)?,
         Command::Ingest(Ingest::Nuscenes(args)) => ingest_nuscenes::run(args, quiet)?,
         Command::Ingest(Ingest::Video(args)) => ingest_video::run(args, quiet)?,
         Command::Ingest(Ingest::Mcap(args)) => ingest_mcap::run(args, quiet)?,
         Command::Eval(args) => eval::run(args, quiet)?,
+        Command::Export(args) => export::run(args, quiet)?,
         Command::Reconstruct(args) => reconstruct::run(args, quiet)?,
     }
     Ok(())
