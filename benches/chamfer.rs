@@ -40,10 +40,12 @@ fn main() {
         rayon::current_num_threads()
     );
     let mut seconds = Vec::new();
+    let mut cpu_seconds = Vec::new();
     for _ in 0..5 {
-        let start = Instant::now();
+        let (start, cpu_start) = (Instant::now(), process_cpu_seconds());
         let metrics = geometry_metrics(&predicted, &gt, 10.0).expect("non-empty clouds");
         seconds.push(start.elapsed().as_secs_f64());
+        cpu_seconds.push(process_cpu_seconds() - cpu_start);
         std::hint::black_box(metrics);
     }
     let metrics = geometry_metrics(&predicted, &gt, 10.0).expect("non-empty clouds");
@@ -56,4 +58,30 @@ fn main() {
         "time per evaluation: min {:.3} s, median {:.3} s, max {:.3} s (5 runs)",
         seconds[0], seconds[2], seconds[4]
     );
+    cpu_seconds.sort_by(f64::total_cmp);
+    println!(
+        "CPU time per evaluation (all threads): median {:.3} s, i.e. {:.3} s of wall time on {} idle cores",
+        cpu_seconds[2],
+        cpu_seconds[2] / rayon::current_num_threads() as f64,
+        rayon::current_num_threads()
+    );
+}
+
+/// User plus system CPU time of this process so far, seconds (Linux `/proc/self/stat`; 0 where
+/// that cannot be read). Shows the cost on a loaded machine, where wall time overstates it.
+fn process_cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+    let after_name = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
+    let fields: Vec<&str> = after_name.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // utime and stime are fields 14 and 15, i.e. positions 11 and 12 after the name.
+    (ticks(11) + ticks(12)) / 100.0
 }

@@ -588,11 +588,22 @@ fn bad_inputs_fail_with_exit_code_2_naming_the_file_and_line() {
     let scene_dir = synth_scene(&dir);
     let run = dir.join("run");
     ground_truth_run(&scene_dir, &run, &Sim3::identity());
+    // A scene that moved since the run: named in the error, and `--gt` points to where it is now.
+    let manifest_path = run.join("run.json");
+    let mut manifest: Value =
+        serde_json::from_slice(&std::fs::read(&manifest_path).unwrap()).unwrap();
+    manifest["scene_dir"] = Value::from("/nonexistent/street");
+    std::fs::write(&manifest_path, serde_json::to_vec(&manifest).unwrap()).unwrap();
+    let output = talo(&["eval", s(&run), "-q"]);
+    assert_input_error(&output, &["/nonexistent/street/scene.json"]);
+    let output = talo(&["eval", s(&run), "--gt", s(&scene_dir), "--json", "-q"]);
+    assert_eq!(json_of(&output)["inputs"]["scene_dir"], s(&scene_dir));
+
     let trajectory = run.join("trajectory.tum");
     let mut poses = talo::run::tum::read_tum(&trajectory).unwrap();
     poses[3].timestamp_s += 0.2;
     write_tum(&trajectory, &poses).unwrap();
-    let output = talo(&["eval", s(&run)]);
+    let output = talo(&["eval", s(&run), "--gt", s(&scene_dir)]);
     assert_input_error(&output, &["trajectory.tum", "line 5", "no frame"]);
 
     let output = talo(&["eval"]);

@@ -102,7 +102,7 @@ fn camera_calibration(c: usize) -> ([f64; 3], [f64; 4]) {
     if c == 0 {
         return (CAM_FRONT_T, CAM_FRONT_Q);
     }
-    let yaw = [0.0, 0.96, 1.92, 3.14159, -1.92, -0.96][c];
+    let yaw = [0.0, 0.96, 1.92, std::f64::consts::PI, -1.92, -0.96][c];
     let R_front = rigid([0.0; 3], CAM_FRONT_Q)
         .fixed_view::<3, 3>(0, 0)
         .into_owned();
@@ -265,11 +265,10 @@ fn write_dataroot(root: &Path) -> Fixture {
                 "prev": if k == 0 { String::new() } else { token(0x60, sample_id - 1) },
                 "next": if k + 1 == count { String::new() } else { token(0x60, sample_id + 1) },
             }));
-            for c in 0..6 {
+            for (c, channel) in RING.iter().enumerate() {
                 let t_cam = t_us + camera_offset_us(c);
                 let filename = format!(
-                    "samples/{}/n015-2018-07-24-11-22-45+0800__{}__{t_cam}.jpg",
-                    RING[c], RING[c]
+                    "samples/{channel}/n015-2018-07-24-11-22-45+0800__{channel}__{t_cam}.jpg"
                 );
                 let path = root.join(&filename);
                 std::fs::create_dir_all(path.parent().unwrap()).unwrap();

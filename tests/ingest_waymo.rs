@@ -221,6 +221,7 @@ fn v2_parquet_ingests_with_known_answers() {
         &input,
         &V2Style {
             row_group_rows: 3,
+            reversed_lidar_pose: true,
             ..V2Style::default()
         },
     );
@@ -726,8 +727,8 @@ fn the_mock_v2_files_read_with_their_schema() {
 }
 
 /// Writes the benchmark inputs (a full-size 199-frame segment as v1 and v2) into
-/// `$TALO_BENCH_DIR`; see README "Benchmarks". Ignored by default: `cargo test --release --test
-/// ingest_waymo -- --ignored generate_benchmark_inputs`.
+/// `$TALO_BENCH_DIR` (see README, `talo ingest waymo`). Ignored by default: `TALO_BENCH_DIR=DIR
+/// cargo test --test ingest_waymo -- --ignored generate_benchmark_inputs` (about 5 minutes).
 #[test]
 #[ignore]
 fn generate_benchmark_inputs() {

@@ -591,6 +591,7 @@ fn reconstruct_caches_windows_and_refuses_a_cache_made_with_other_settings() {
             [1, 0],
             "FRONT_LEFT is the reference camera"
         );
+        assert_eq!(prediction.T_window_from_camera[0], Rigid3::identity());
         // The recorded scale is the prediction's: the second frame's reference camera sits at
         // scale × its true distance from the first.
         if window.frames.len() > 1 {

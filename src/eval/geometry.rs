@@ -86,7 +86,9 @@ impl ClampedReference {
     /// The mean of `min(distance to the nearest point, clamp)` over `queries`, in parallel, and
     /// the fraction of queries that were clamped. `queries` must not be empty.
     pub fn mean_clamped_distance(&self, queries: &[Vec3]) -> (f64, f64) {
-        let (sum, clamped) = queries
+        // Queries in Z-order visit the tree's nodes in runs, several times faster than in the
+        // random order of an arbitrary cloud (the mean does not depend on the order).
+        let (sum, clamped) = z_ordered(queries)
             .par_iter()
             .map(|q| match self.distance_within_clamp(q) {
                 Some(distance) => (distance, 0usize),
@@ -96,6 +98,44 @@ impl ClampedReference {
         let n = queries.len() as f64;
         (sum / n, clamped as f64 / n)
     }
+}
+
+/// The points sorted along a Z-order (Morton) curve over their bounding box, 21 bits per axis.
+fn z_ordered(points: &[Vec3]) -> Vec<Vec3> {
+    let (min, max) = points
+        .par_iter()
+        .fold(
+            || (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
+            |(lo, hi), p| (lo.inf(p), hi.sup(p)),
+        )
+        .reduce(
+            || (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
+            |a, b| (a.0.inf(&b.0), a.1.sup(&b.1)),
+        );
+    const CELLS: f64 = ((1u64 << 21) - 1) as f64;
+    let extent = (max - min).max();
+    let per_cell = if extent > 0.0 { CELLS / extent } else { 0.0 };
+    let spread = |v: f64| {
+        // The 21 bits of v, two zero bits after each.
+        let mut x = (v.clamp(0.0, CELLS) as u64) & 0x1f_ffff;
+        x = (x | (x << 32)) & 0x1f00000000ffff;
+        x = (x | (x << 16)) & 0x1f0000ff0000ff;
+        x = (x | (x << 8)) & 0x100f00f00f00f00f;
+        x = (x | (x << 4)) & 0x10c30c30c30c30c3;
+        (x | (x << 2)) & 0x1249249249249249
+    };
+    let mut keyed: Vec<(u64, Vec3)> = points
+        .par_iter()
+        .map(|p| {
+            let cell = (p - min) * per_cell;
+            (
+                spread(cell.x) | spread(cell.y) << 1 | spread(cell.z) << 2,
+                *p,
+            )
+        })
+        .collect();
+    keyed.par_sort_unstable_by_key(|(key, _)| *key);
+    keyed.into_iter().map(|(_, p)| p).collect()
 }
 
 /// Accuracy, completeness and Chamfer of `predicted` against `gt`; `None` when either cloud is
@@ -201,6 +241,27 @@ mod tests {
             unclamped > clamped.accuracy_m + 0.1,
             "the clamp changes the result"
         );
+    }
+
+    #[test]
+    fn z_order_keeps_every_point_and_orders_a_grid_along_the_curve() {
+        let mut rng = rng(52);
+        let points: Vec<Vec3> = (0..1000).map(|_| random_vector(&mut rng, 5.0)).collect();
+        let mut sorted = z_ordered(&points);
+        assert_eq!(sorted.len(), points.len());
+        let key = |p: &Vec3| (p.x.to_bits(), p.y.to_bits(), p.z.to_bits());
+        let mut original = points.clone();
+        original.sort_by_key(key);
+        sorted.sort_by_key(key);
+        assert_eq!(original, sorted);
+        // The corners of a unit cube come in Morton order: x varies fastest, then y, then z.
+        let cube: Vec<Vec3> = (0..8)
+            .rev()
+            .map(|i| Vec3::new((i & 1) as f64, ((i >> 1) & 1) as f64, (i >> 2) as f64))
+            .collect();
+        let ordered = z_ordered(&cube);
+        let expected: Vec<Vec3> = cube.into_iter().rev().collect();
+        assert_eq!(ordered, expected);
     }
 
     #[test]

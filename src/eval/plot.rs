@@ -130,7 +130,8 @@ fn draw(
         .y_desc("y (m)")
         .label_style((FONT, 16))
         .axis_desc_style((FONT, 18))
-        .light_line_style(RGBColor(235, 235, 235))
+        .light_line_style(RGBColor(238, 238, 238))
+        .max_light_lines(4)
         .draw()?;
 
     let gt_colour = RGBColor(30, 30, 30);

@@ -353,8 +353,8 @@ mod tests {
 
     #[test]
     fn precise_angle_agrees_with_the_trace_formula_and_resolves_tiny_angles() {
-        for degrees in [1e-7, 1e-3, 0.5, 45.0, 179.0] {
-            let h = (degrees as f64).to_radians() / 2.0;
+        for degrees in [1e-7f64, 1e-3, 0.5, 45.0, 179.0] {
+            let h = degrees.to_radians() / 2.0;
             let r = rotation_from_quat_wxyz([h.cos(), h.sin() * 0.6, 0.0, h.sin() * 0.8]);
             let found = rotation_angle_deg_precise(&r);
             assert!(

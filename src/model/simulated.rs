@@ -634,6 +634,9 @@ impl<'a> ImagePlan<'a> {
             ],
         );
         let K = &self.K_predicted;
+        let R: [[f64; 3]; 3] =
+            std::array::from_fn(|r| std::array::from_fn(|c| self.R_scaled[(r, c)]));
+        let t: [f64; 3] = std::array::from_fn(|r| self.t_scaled[r]);
         let (fx, fy, skew, cx_p, cy_p) = (K[(0, 0)], K[(1, 1)], K[(0, 1)], K[(0, 2)], K[(1, 2)]);
         let y_ray = (v as f64 - cy_p) / fy;
         let y_hat = (v as f64 - self.cy) / self.half_height;
@@ -656,7 +659,9 @@ impl<'a> ImagePlan<'a> {
             } else {
                 let b = if bias.strength > 0.0 {
                     let x_hat = (u as f64 - self.cx) / self.half_width;
-                    let distance = (d / bias.reference_m).ln().tanh();
+                    // tanh(ln x) = (x² − 1) / (x² + 1), without the transcendental functions.
+                    let x2 = (d / bias.reference_m).powi(2);
+                    let distance = (x2 - 1.0) / (x2 + 1.0);
                     let position = (cos_t * x_hat + sin_t * y_hat) / SQRT_2;
                     bias.sign
                         * bias.strength
@@ -668,13 +673,14 @@ impl<'a> ImagePlan<'a> {
                 let predicted =
                     (d * (1.0 + b) * (1.0 + settings.depth_noise * noise)).max(0.05 * d);
                 let error = (predicted / d - 1.0).abs();
-                let mut confidence = 1.0;
+                let mut exponent = 0.0;
                 if settings.conf_distance_m > 0.0 {
-                    confidence *= (-d / settings.conf_distance_m).exp();
+                    exponent -= d / settings.conf_distance_m;
                 }
                 if settings.conf_error > 0.0 {
-                    confidence *= (-error / settings.conf_error).exp();
+                    exponent -= error / settings.conf_error;
                 }
+                let mut confidence = f64::exp(exponent);
                 let mut depth = predicted;
                 if u_outlier < settings.outlier_fraction {
                     let t = 2.0 * u_factor - 1.0;
@@ -687,12 +693,13 @@ impl<'a> ImagePlan<'a> {
                 }
                 (depth, confidence)
             };
-            // The ray of the predicted intrinsics, K⁻¹ (u, v, 1).
-            let ray = Vec3::new((u as f64 - cx_p - skew * y_ray) / fx, y_ray, 1.0);
-            let point = self.R_scaled * (depth * ray) + self.t_scaled;
-            points[3 * u] = point.x as f32;
-            points[3 * u + 1] = point.y as f32;
-            points[3 * u + 2] = point.z as f32;
+            // The point on the ray of the predicted intrinsics, K⁻¹ (u, v, 1) · depth, into the
+            // window frame: scale · (R · point_in_camera + t).
+            let x = depth * (u as f64 - cx_p - skew * y_ray) / fx;
+            let (y, z) = (depth * y_ray, depth);
+            for (r, out) in points[3 * u..3 * u + 3].iter_mut().enumerate() {
+                *out = (R[r][0] * x + R[r][1] * y + R[r][2] * z + t[r]) as f32;
+            }
             conf[u] = confidence as f32;
             rgb[3 * u..3 * u + 3]
                 .copy_from_slice(&self.image.data[3 * scene_pixel..3 * scene_pixel + 3]);

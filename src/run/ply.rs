@@ -49,12 +49,26 @@ impl PointCloud {
     }
 }
 
+/// How [`write_ply_with`] writes a cloud: the encoding and the optional per-point indices
+/// (`talo export --ply`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PlyOptions<'a> {
+    /// ASCII instead of binary little-endian.
+    pub ascii: bool,
+    /// A `frame` uint property: the scene frame index of each point.
+    pub frame: Option<&'a [u32]>,
+    /// A `camera` uint property: the scene camera index of each point.
+    pub camera: Option<&'a [u32]>,
+}
+
 /// One vertex as ply-rs-bw sees it, for both reading and writing.
 #[derive(Clone, Copy, Debug, Default)]
 struct Vertex {
     position: [f64; 3],
     rgb: [u8; 3],
     confidence: f32,
+    frame: u32,
+    camera: u32,
 }
 
 impl PropertyAccess for Vertex {
@@ -107,6 +121,14 @@ impl PropertyAccess for Vertex {
             _ => None,
         }
     }
+
+    fn get_uint(&self, name: &str) -> Option<u32> {
+        match name {
+            "frame" => Some(self.frame),
+            "camera" => Some(self.camera),
+            _ => None,
+        }
+    }
 }
 
 fn scalar(name: &str, kind: ScalarType) -> PropertyDef {
@@ -115,9 +137,17 @@ fn scalar(name: &str, kind: ScalarType) -> PropertyDef {
 
 /// Writes `cloud` as binary little-endian PLY to `out`.
 pub fn write_ply_to(out: &mut dyn Write, cloud: &PointCloud) -> Result<()> {
+    write_ply_with(out, cloud, &PlyOptions::default())
+}
+
+/// Writes `cloud` as PLY to `out` as `options` say: binary little-endian or ASCII, with optional
+/// `frame` and `camera` uint properties after the others.
+pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOptions) -> Result<()> {
     let n = cloud.len();
     let lengths_agree = cloud.rgb.as_ref().is_none_or(|c| c.len() == n)
-        && cloud.confidence.as_ref().is_none_or(|c| c.len() == n);
+        && cloud.confidence.as_ref().is_none_or(|c| c.len() == n)
+        && options.frame.is_none_or(|c| c.len() == n)
+        && options.camera.is_none_or(|c| c.len() == n);
     if !lengths_agree {
         return Err(Error::Failed(format!(
             "PLY: a cloud of {n} points has colours or confidences for a different number of points"
@@ -138,8 +168,13 @@ pub fn write_ply_to(out: &mut dyn Write, cloud: &PointCloud) -> Result<()> {
             .properties
             .add(scalar("confidence", ScalarType::Float));
     }
+    for (name, values) in [("frame", options.frame), ("camera", options.camera)] {
+        if values.is_some() {
+            vertex.properties.add(scalar(name, ScalarType::UInt));
+        }
+    }
     let mut header = Header::new();
-    header.encoding = Encoding::BinaryLittleEndian;
+    header.encoding = if options.ascii { Encoding::Ascii } else { Encoding::BinaryLittleEndian };
     header
         .comments
         .push(format!("written by talo {}", env!("CARGO_PKG_VERSION")));
@@ -154,10 +189,16 @@ pub fn write_ply_to(out: &mut dyn Write, cloud: &PointCloud) -> Result<()> {
             position: [position.x, position.y, position.z],
             rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
             confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
+            frame: options.frame.map_or(0, |c| c[i]),
+            camera: options.camera.map_or(0, |c| c[i]),
         };
-        writer
-            .write_little_endian_element(&mut out, &element, &vertex)
-            .map_err(io)?;
+        if options.ascii {
+            writer.write_ascii_element(&mut out, &element, &vertex).map_err(io)?;
+        } else {
+            writer
+                .write_little_endian_element(&mut out, &element, &vertex)
+                .map_err(io)?;
+        }
     }
     Ok(())
 }

@@ -9,7 +9,7 @@ use std::path::Path;
 use npyz::WriterBuilder as _;
 use npyz::zip::write::FileOptions;
 use npyz::zip::{CompressionMethod, ZipArchive, ZipWriter};
-use npyz::{DType, NpyFile, Order, TypeChar};
+use npyz::{DType, Endianness, NpyFile, Order, TypeChar};
 
 use super::WindowPrediction;
 use crate::atomic;
@@ -183,26 +183,55 @@ fn encode(p: &WindowPrediction) -> std::io::Result<Vec<u8>> {
     Ok(zip.finish()?.into_inner())
 }
 
-fn add_array<T: npyz::AutoSerialize + Copy>(
+fn add_array<T: Element>(
     zip: &mut ZipWriter<Cursor<Vec<u8>>>,
     name: &str,
     shape: &[u64],
     data: &[T],
 ) -> std::io::Result<()> {
+    // npyz writes the header; the values follow as one little-endian block.
     let mut npy = Vec::with_capacity(128 + std::mem::size_of_val(data));
-    let mut writer = npyz::WriteOptions::<T>::new()
-        .default_dtype()
+    let dtype = DType::Plain(T::DTYPE.parse().map_err(std::io::Error::other)?);
+    npyz::WriteOptions::new_header_only()
+        .dtype(dtype)
         .shape(shape)
         .writer(&mut npy)
-        .begin_nd()?;
-    writer.extend(data.iter().copied())?;
-    writer.finish()?;
+        .write_header_only()?;
+    for &value in data {
+        value.put_le(&mut npy);
+    }
     let options = FileOptions::default()
         .compression_method(CompressionMethod::Stored)
         .large_file(npy.len() as u64 >= u32::MAX as u64);
     zip.start_file(npyz::npz::file_name_from_array_name(name), options)?;
     zip.write_all(&npy)
 }
+
+/// The element types of the arrays, with their little-endian numpy type strings.
+trait Element: Copy + npyz::Deserialize {
+    const DTYPE: &'static str;
+    fn put_le(self, out: &mut Vec<u8>);
+    fn from_le(bytes: &[u8]) -> Self;
+}
+
+macro_rules! element {
+    ($($t:ty => $dtype:literal),*) => {$(
+        impl Element for $t {
+            const DTYPE: &'static str = $dtype;
+            fn put_le(self, out: &mut Vec<u8>) {
+                out.extend_from_slice(&self.to_le_bytes());
+            }
+            fn from_le(bytes: &[u8]) -> Self {
+                let mut raw = [0u8; std::mem::size_of::<$t>()];
+                raw.copy_from_slice(bytes);
+                <$t>::from_le_bytes(raw)
+            }
+        }
+    )*};
+}
+
+element!(i8 => "|i1", i16 => "<i2", i32 => "<i4", i64 => "<i8", u8 => "|u1", u16 => "<u2",
+    u32 => "<u4", u64 => "<u8", f32 => "<f4", f64 => "<f8");
 
 /// The `.npy` bytes of array `name`, parsed to a header; a missing array or an unreadable one is
 /// a message for the caller to attach the file and array name to.
@@ -237,14 +266,31 @@ fn dims(npy: &NpyFile<Cursor<Vec<u8>>>) -> Vec<usize> {
     npy.shape().iter().map(|&d| d as usize).collect()
 }
 
-fn values<T: npyz::Deserialize + Copy>(
-    npy: NpyFile<Cursor<Vec<u8>>>,
-) -> std::result::Result<Vec<T>, String> {
+fn values<T: Element>(npy: NpyFile<Cursor<Vec<u8>>>) -> std::result::Result<Vec<T>, String> {
     let shape = dims(&npy);
     let fortran = npy.order() == Order::Fortran;
-    let data = npy
-        .into_vec::<T>()
-        .map_err(|e| format!("cannot read the values: {e}"))?;
+    let little = match npy.dtype() {
+        DType::Plain(t) => t.endianness() != Endianness::Big,
+        _ => false,
+    };
+    let data = if little {
+        // One pass over the little-endian block after the header.
+        let count = npy.len() as usize;
+        let cursor = npy.into_inner();
+        let start = cursor.position() as usize;
+        let bytes = &cursor.get_ref()[start..];
+        let size = std::mem::size_of::<T>();
+        if bytes.len() != count * size {
+            return Err(format!(
+                "holds {} bytes of values (expected {count} values of {size} bytes for its shape)",
+                bytes.len()
+            ));
+        }
+        bytes.chunks_exact(size).map(T::from_le).collect()
+    } else {
+        npy.into_vec::<T>()
+            .map_err(|e| format!("cannot read the values: {e}"))?
+    };
     Ok(if fortran { c_order(data, &shape) } else { data })
 }
 

@@ -499,6 +499,9 @@ pub struct V2Style {
     pub compression: Option<Compression>,
     /// Leave out the lidar, lidar_calibration and lidar_pose components.
     pub no_lidar: bool,
+    /// Write lidar_pose rows in reverse time order (the release writes them in lidar's order), so
+    /// that the reader may not rely on the order.
+    pub reversed_lidar_pose: bool,
 }
 
 fn transform_array(values: &[Vec<f64>], f32_values: bool) -> ArrayRef {
@@ -600,8 +603,8 @@ fn strings(n: usize, value: &str) -> ArrayRef {
 }
 
 /// Writes the segment as v2 components under `dir/<component>/<segment>.parquet`. Camera rows
-/// are written camera-major (not frame-major) and lidar_pose rows in reverse, so the reader may
-/// not rely on row order.
+/// are written camera-major (not frame-major), so the reader may not rely on row order; see
+/// also [`V2Style::reversed_lidar_pose`].
 pub fn write_v2(segment: &Segment, dir: &Path, style: &V2Style) {
     let name = segment.name.as_str();
     // camera_calibration
@@ -947,11 +950,13 @@ pub fn write_v2(segment: &Segment, dir: &Path, style: &V2Style) {
         style,
     );
 
-    // lidar_pose, TOP only, reverse time order
-    let rows: Vec<(&FrameSpec, &LaserData)> = segment
-        .frames
-        .iter()
-        .rev()
+    // lidar_pose, TOP only
+    let mut frames: Vec<&FrameSpec> = segment.frames.iter().collect();
+    if style.reversed_lidar_pose {
+        frames.reverse();
+    }
+    let rows: Vec<(&FrameSpec, &LaserData)> = frames
+        .into_iter()
         .flat_map(|f| {
             f.lasers
                 .iter()
@@ -1076,7 +1081,7 @@ pub fn full_size_segment(frames: usize) -> Segment {
         (2i8, 0.0, 4.07, 0.0),
         (3, 1.57, 3.2, 1.0),
         (4, -1.57, 3.2, -1.0),
-        (5, 3.14, -1.1, 0.0),
+        (5, std::f64::consts::PI, -1.1, 0.0),
     ] {
         lasers.push(LaserSpec {
             id,
@@ -1094,7 +1099,7 @@ pub fn full_size_segment(frames: usize) -> Segment {
         let mut range = vec![0f32; laser.height * laser.width * 4];
         for row in 0..laser.height {
             for col in 0..laser.width {
-                if (row * 7 + col * 3 + k) % 3 == 0 {
+                if (row * 7 + col * 3 + k).is_multiple_of(3) {
                     continue;
                 }
                 let hash = (row * 2_654_435_761 + col * 40_503 + k * 97) % 60_000;

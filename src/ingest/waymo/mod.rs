@@ -231,7 +231,7 @@ pub(crate) struct Ingested {
 
 /// Every how many frames one is kept for `hz`.
 pub fn frame_step(hz: u32) -> Result<usize> {
-    if hz == 0 || WAYMO_HZ % hz != 0 {
+    if hz == 0 || !WAYMO_HZ.is_multiple_of(hz) {
         return Err(Error::Input(format!(
             "--hz {hz}: Waymo records at {WAYMO_HZ} Hz (expected a divisor of {WAYMO_HZ}: 1, 2, 5 or 10)"
         )));

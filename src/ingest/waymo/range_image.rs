@@ -182,7 +182,7 @@ pub fn append_points(
                 let pixel = row * range.width + col;
                 let channels = &range.values[pixel * range.channels..][..range.channels];
                 let r = channels[0] as f64;
-                if !(r > 0.0) {
+                if r.is_nan() || r <= 0.0 {
                     continue;
                 }
                 let in_sensor = Vec3::new(r * cos_inc * cos_az, r * cos_inc * sin_az, r * sin_inc);

@@ -40,7 +40,7 @@ pub(crate) fn read(
     let mut frames: Vec<Frame> = Vec::new();
     let mut record_index = 0usize;
     while let Some(record) = records.next_record().map_err(|e| Error::input(path, e))? {
-        if record_index % step == 0 {
+        if record_index.is_multiple_of(step) {
             let at = |what: String| {
                 Error::input(
                     path,
@@ -62,13 +62,13 @@ pub(crate) fn read(
                     FrameError::Message(what) => at(what),
                     FrameError::Output(error) => error,
                 })?;
-            if let Some(previous) = frames.last() {
-                if converted.timestamp_ns <= previous.timestamp_ns {
-                    return Err(at(format!(
-                        "timestamp {} ns is not after the previous kept frame's {} ns (expected frames in time order)",
-                        converted.timestamp_ns, previous.timestamp_ns
-                    )));
-                }
+            if let Some(previous) = frames.last()
+                && converted.timestamp_ns <= previous.timestamp_ns
+            {
+                return Err(at(format!(
+                    "timestamp {} ns is not after the previous kept frame's {} ns (expected frames in time order)",
+                    converted.timestamp_ns, previous.timestamp_ns
+                )));
             }
             frames.push(converted);
         }
@@ -81,16 +81,16 @@ pub(crate) fn read(
             "holds no records (expected a TFRecord of Waymo Frame protos)",
         ));
     };
-    if let Some(segment) = &options.segment {
-        if *segment != context.segment {
-            return Err(Error::input(
-                path,
-                format!(
-                    "holds segment {:?} (expected --segment {segment:?})",
-                    context.segment
-                ),
-            ));
-        }
+    if let Some(segment) = &options.segment
+        && *segment != context.segment
+    {
+        return Err(Error::input(
+            path,
+            format!(
+                "holds segment {:?} (expected --segment {segment:?})",
+                context.segment
+            ),
+        ));
     }
     let lidar_motion_compensated =
         frames.iter().any(|f| f.lidar.is_some()) && context.lasers.contains_key(&TOP_LASER);

@@ -579,9 +579,16 @@ fn for_each_row(
 /// cannot be read is kept, so that the main pass reports the problem with its column and row.
 struct KeyFilter {
     timestamps: HashSet<i64>,
-    /// Camera or laser values to keep (`key_column`), all when `None`.
-    names: Option<(&'static str, HashSet<i64>, fn(&str) -> Option<i64>)>,
+    /// Camera or laser values to keep, all when `None`.
+    names: Option<NameFilter>,
     segment: Option<String>,
+}
+
+/// The enum values of `column` to keep; `lookup` turns names into values.
+struct NameFilter {
+    column: &'static str,
+    ids: HashSet<i64>,
+    lookup: fn(&str) -> Option<i64>,
 }
 
 impl KeyFilter {
@@ -589,10 +596,10 @@ impl KeyFilter {
         let timestamp_ok = Column::find(batch, TIMESTAMP)
             .and_then(|c| c.int(row).ok())
             .is_none_or(|t| self.timestamps.contains(&t));
-        let name_ok = self.names.as_ref().is_none_or(|(column, names, lookup)| {
-            Column::find(batch, *column)
-                .and_then(|c| c.enum_value(row, lookup).ok())
-                .is_none_or(|id| names.contains(&id))
+        let name_ok = self.names.as_ref().is_none_or(|names| {
+            Column::find(batch, names.column)
+                .and_then(|c| c.enum_value(row, names.lookup).ok())
+                .is_none_or(|id| names.ids.contains(&id))
         });
         let segment_ok = self.segment.as_ref().is_none_or(|segment| {
             Column::find(batch, SEGMENT)
@@ -615,11 +622,11 @@ fn read_images(
     let path = &components.camera_image;
     let key_filter = KeyFilter {
         timestamps: index_of.keys().copied().collect(),
-        names: Some((
-            CAMERA,
-            options.cameras.iter().map(|c| c.id()).collect(),
-            camera_id,
-        )),
+        names: Some(NameFilter {
+            column: CAMERA,
+            ids: options.cameras.iter().map(|c| c.id()).collect(),
+            lookup: camera_id,
+        }),
         segment: components.segment_filter.clone(),
     };
     let reader = open(
@@ -823,7 +830,11 @@ impl PixelPoses {
                 &[TIMESTAMP, LASER, SEGMENT],
                 KeyFilter {
                     timestamps,
-                    names: Some((LASER, HashSet::from([TOP_LASER]), laser_id)),
+                    names: Some(NameFilter {
+                        column: LASER,
+                        ids: HashSet::from([TOP_LASER]),
+                        lookup: laser_id,
+                    }),
                     segment: segment.map(String::from),
                 },
             )),

@@ -1,0 +1,491 @@
+//! `talo export` end to end on a tiny synthetic run: every output read back by the real tool's
+//! reader (evo_traj, plyfile, laspy, pycolmap), golden headers, byte-identical re-exports, the
+//! filters, `--metric-from-gt`, and failures that name the broken window file and write nothing.
+#![allow(non_snake_case)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use common::{describe, python, python_has, scratch, talo};
+
+fn s(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+/// One tiny run folder shared by the tests (8 frames, 5 cameras, 160×96).
+fn run_dir() -> &'static Path {
+    static RUN: OnceLock<PathBuf> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = scratch("export-fixture");
+        let scene = dir.join("scene");
+        let run = dir.join("run");
+        let out = talo(&[
+            "-q",
+            "synth",
+            "-o",
+            s(&scene),
+            "--frames",
+            "8",
+            "--width",
+            "160",
+            "--height",
+            "96",
+        ]);
+        assert!(out.status.success(), "{}", describe(&out));
+        let out = talo(&[
+            "-q",
+            "reconstruct",
+            s(&scene),
+            "-o",
+            s(&run),
+            "--simulate",
+            "case3",
+            "--network-size",
+            "112x70",
+        ]);
+        assert!(out.status.success(), "{}", describe(&out));
+        run
+    })
+}
+
+fn export(args: &[&str]) -> std::process::Output {
+    let mut all = vec!["-q", "export", s(run_dir())];
+    all.extend_from_slice(args);
+    let out = talo(&all);
+    assert!(out.status.success(), "{}", describe(&out));
+    out
+}
+
+fn read(path: &Path) -> Vec<u8> {
+    std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn default_exports_equal_the_run_outputs_and_repeat_byte_identically() {
+    let dir = scratch("export-identical");
+    for round in ["a", "b"] {
+        let d = dir.join(round);
+        std::fs::create_dir_all(&d).unwrap();
+        export(&[
+            "--tum",
+            s(&d.join("t.tum")),
+            "--kitti",
+            s(&d.join("k.txt")),
+            "--ply",
+            s(&d.join("m.ply")),
+            "--las",
+            s(&d.join("m.las")),
+            "--colmap",
+            s(&d.join("colmap")),
+            "--nerfstudio",
+            s(&d.join("ns")),
+        ]);
+    }
+    for name in [
+        "t.tum",
+        "k.txt",
+        "m.ply",
+        "m.las",
+        "colmap/cameras.txt",
+        "colmap/images.txt",
+        "colmap/points3D.txt",
+        "ns/transforms.json",
+        "ns/sparse_pc.ply",
+    ] {
+        assert!(
+            read(&dir.join("a").join(name)) == read(&dir.join("b").join(name)),
+            "{name} differs between two exports"
+        );
+    }
+    // Without filters, the export re-derives exactly what `talo reconstruct` wrote.
+    assert!(read(&dir.join("a/t.tum")) == read(&run_dir().join("trajectory.tum")));
+    assert!(read(&dir.join("a/m.ply")) == read(&run_dir().join("map.ply")));
+    // `-` is stdout, the same bytes.
+    let out = export(&["--tum", "-"]);
+    assert!(out.stdout == read(&dir.join("a/t.tum")));
+}
+
+#[test]
+fn tum_and_kitti_are_read_by_evo_for_the_reference_a_named_camera_and_all() {
+    if !python_has("evo") {
+        return;
+    }
+    let dir = scratch("export-evo");
+    export(&[
+        "--tum",
+        s(&dir.join("ref.tum")),
+        "--kitti",
+        s(&dir.join("ref.kitti")),
+    ]);
+    export(&["--tum", s(&dir.join("left.tum")), "--cameras", "SIDE_LEFT"]);
+    export(&[
+        "--tum",
+        s(&dir.join("all")),
+        "--kitti",
+        s(&dir.join("all-kitti")),
+        "--cameras",
+        "all",
+    ]);
+    assert!(read(&dir.join("ref.tum")) == read(&run_dir().join("trajectory.tum")));
+    assert!(read(&dir.join("left.tum")) == read(&run_dir().join("cameras/SIDE_LEFT.tum")));
+    let cameras: Vec<_> = std::fs::read_dir(dir.join("all"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(cameras.len(), 5, "{cameras:?}");
+    for (format, file) in [
+        ("tum", dir.join("ref.tum")),
+        ("tum", dir.join("all/FRONT_LEFT.tum")),
+        ("kitti", dir.join("ref.kitti")),
+        ("kitti", dir.join("all-kitti/SIDE_RIGHT.txt")),
+    ] {
+        let out = std::process::Command::new("evo_traj")
+            .args([format, s(&file)])
+            .env("MPLBACKEND", "Agg")
+            .output()
+            .expect("evo_traj runs");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && text.contains("8 poses"),
+            "{}: {}",
+            file.display(),
+            describe(&out)
+        );
+    }
+    // KITTI: 12 numbers per line, the TUM poses' matrices.
+    let kitti = String::from_utf8(read(&dir.join("ref.kitti"))).unwrap();
+    assert!(kitti.lines().count() == 8 && kitti.lines().all(|l| l.split(' ').count() == 12));
+    let first: Vec<f64> = kitti
+        .lines()
+        .next()
+        .unwrap()
+        .split(' ')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(
+        first,
+        vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    );
+}
+
+const PLY_SCRIPT: &str = r#"
+import sys, plyfile
+v = plyfile.PlyData.read(sys.argv[1])['vertex']
+print(v.count, ' '.join(p.name + ':' + str(v.data.dtype[p.name]) for p in v.properties))
+print(int(v['frame'].min()), int(v['frame'].max()), sorted(set(int(c) for c in v['camera'])))
+"#;
+
+#[test]
+fn ply_is_binary_with_a_golden_header_or_ascii_with_indices_and_plyfile_reads_both() {
+    let dir = scratch("export-ply");
+    let binary = dir.join("binary.ply");
+    let ascii = dir.join("ascii.ply");
+    export(&["--ply", s(&binary), "--ply-indices"]);
+    export(&[
+        "--ply",
+        s(&ascii),
+        "--ascii",
+        "--ply-indices",
+        "--frames",
+        "2..6",
+        "--cameras",
+        "FRONT,SIDE_LEFT",
+    ]);
+    let bytes = read(&binary);
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    let header = String::from_utf8(bytes[..end].to_vec()).unwrap();
+    let count: usize = header
+        .lines()
+        .find_map(|l| l.strip_prefix("element vertex "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let golden = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment written by talo {}\nelement vertex {count}\nproperty float x\nproperty float y\n\
+         property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nproperty float confidence\n\
+         property uint frame\nproperty uint camera\nend_header\n",
+        env!("CARGO_PKG_VERSION")
+    );
+    assert_eq!(header, golden);
+    assert_eq!(bytes.len() - end, count * (12 + 3 + 4 + 8));
+    assert!(
+        String::from_utf8(read(&ascii))
+            .unwrap()
+            .starts_with("ply\nformat ascii 1.0\n")
+    );
+    if !python_has("plyfile") {
+        return;
+    }
+    let out = python(PLY_SCRIPT, &[s(&binary)]);
+    let mut lines = out.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        format!(
+            "{count} x:float32 y:float32 z:float32 red:uint8 green:uint8 blue:uint8 confidence:float32 frame:uint32 camera:uint32"
+        )
+    );
+    assert_eq!(lines.next().unwrap(), "0 7 [0, 1, 2, 3, 4]");
+    let out = python(PLY_SCRIPT, &[s(&ascii)]);
+    let subset: usize = out.split(' ').next().unwrap().parse().unwrap();
+    assert!(subset > 0 && subset < count / 3, "{subset} of {count}");
+    // FRONT and SIDE_LEFT are scene cameras 0 and 3 of the waymo5 rig.
+    assert_eq!(out.lines().nth(1).unwrap(), "2 5 [0, 3]");
+}
+
+#[test]
+fn voxel_min_conf_and_max_depth_reduce_the_points() {
+    let dir = scratch("export-filters");
+    let count = |name: &str, extra: &[&str]| -> usize {
+        let path = dir.join(name);
+        let mut args = vec!["--ply", s(&path)];
+        args.extend_from_slice(extra);
+        export(&args);
+        let bytes = read(&path);
+        let text = String::from_utf8_lossy(&bytes[..300]);
+        text.lines()
+            .find_map(|l| l.strip_prefix("element vertex "))
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let all = count("all.ply", &[]);
+    let fine = count("fine.ply", &["--voxel", "0.2"]);
+    let coarse = count("coarse.ply", &["--voxel", "2"]);
+    assert!(
+        all > fine && fine > coarse && coarse > 0,
+        "{all} {fine} {coarse}"
+    );
+    // A higher confidence percentile keeps fewer points.
+    let loose = count("conf-50.ply", &["--min-conf", "50"]);
+    let strict = count("conf-90.ply", &["--min-conf", "90"]);
+    assert!(strict < loose && strict > 0, "{strict} vs {loose}");
+    let near = count("near.ply", &["--max-depth", "10"]);
+    assert!(near < all && near > 0, "{near} of {all}");
+}
+
+const LAS_SCRIPT: &str = r#"
+import sys, laspy, plyfile, numpy as np
+las = laspy.read(sys.argv[1])
+ply = plyfile.PlyData.read(sys.argv[2])['vertex']
+h = las.header
+print(h.version, h.point_format.id, len(las.points), ply.count)
+print([float(v) for v in h.scales], all(float(o).is_integer() for o in h.offsets))
+xyz = np.stack([las.x, las.y, las.z], axis=1)
+ref = np.stack([ply['x'], ply['y'], ply['z']], axis=1).astype(np.float64)
+err = float(np.abs(xyz - ref).max())
+print(err <= 0.0005 + 1e-5, err)
+rgb = np.stack([las.red, las.green, las.blue], axis=1)
+print(bool((rgb == np.stack([ply['red'], ply['green'], ply['blue']], axis=1).astype(np.uint16) * 257).all()))
+print(sorted(set(float(t) for t in las.gps_time)))
+vlr = [v for v in h.vlrs if v.user_id == 'talo'][0]
+print(vlr.record_id, 'no geographic CRS' in vlr.record_data_bytes().decode())
+print(h.system_identifier, h.generating_software)
+"#;
+
+#[test]
+fn las_is_read_by_laspy_with_millimetre_precision_rgb_gps_time_and_the_frame_noted() {
+    if !python_has("laspy") || !python_has("plyfile") {
+        return;
+    }
+    let dir = scratch("export-las");
+    let las = dir.join("map.las");
+    let ply = dir.join("map.ply");
+    export(&["--las", s(&las), "--ply", s(&ply), "--voxel", "0.1"]);
+    let out = python(LAS_SCRIPT, &[s(&las), s(&ply)]);
+    let lines: Vec<&str> = out.lines().collect();
+    let counts: Vec<&str> = lines[0].split(' ').collect();
+    assert_eq!(&counts[..2], &["1.4", "7"], "{out}");
+    assert_eq!(counts[2], counts[3], "{out}");
+    assert_eq!(lines[1], "[0.001, 0.001, 0.001] True", "{out}");
+    assert!(
+        lines[2].starts_with("True "),
+        "LAS coordinates within 0.5 mm of the PLY's: {out}"
+    );
+    assert_eq!(lines[3], "True", "RGB: {out}");
+    assert_eq!(
+        lines[4], "[0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5]",
+        "GPS times = frame times: {out}"
+    );
+    assert_eq!(lines[5], "1 True", "{out}");
+    assert_eq!(
+        lines[6],
+        format!("talo export talo {}", env!("CARGO_PKG_VERSION")),
+        "{out}"
+    );
+}
+
+const COLMAP_SCRIPT: &str = r#"
+import sys, pycolmap
+r = pycolmap.Reconstruction(sys.argv[1])
+print(r.num_cameras(), r.num_images(), r.num_points3D())
+c = r.cameras[1]
+print(c.model.name, c.width, c.height)
+im = sorted(r.images.values(), key=lambda i: i.image_id)[0]
+print(im.name, im.camera_id)
+"#;
+
+#[test]
+fn colmap_text_is_read_by_pycolmap_and_nerfstudio_json_names_its_cloud() {
+    let dir = scratch("export-colmap");
+    export(&[
+        "--colmap",
+        s(&dir.join("colmap")),
+        "--nerfstudio",
+        s(&dir.join("ns")),
+        "--voxel",
+        "0.5",
+    ]);
+    let images = String::from_utf8(read(&dir.join("colmap/images.txt"))).unwrap();
+    let first = images.lines().find(|l| !l.starts_with('#')).unwrap();
+    let fields: Vec<&str> = first.split(' ').collect();
+    assert_eq!(fields.len(), 10, "{first}");
+    assert_eq!(
+        &fields[..5],
+        &["1", "1", "0", "0", "0"],
+        "the reference camera of frame 0 is the world origin: {first}"
+    );
+    let transforms: serde_json::Value =
+        serde_json::from_slice(&read(&dir.join("ns/transforms.json"))).unwrap();
+    assert_eq!(transforms["ply_file_path"], "sparse_pc.ply");
+    let frames = transforms["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 40);
+    // OpenGL axes: the reference camera at frame 0 looks down -z, so its matrix is diag(1, -1, -1, 1).
+    assert_eq!(
+        frames[0]["transform_matrix"],
+        serde_json::json!([
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0]
+        ])
+    );
+    assert!(Path::new(frames[0]["file_path"].as_str().unwrap()).is_file());
+    assert_eq!(
+        (frames[0]["w"].as_u64(), frames[0]["h"].as_u64()),
+        (Some(160), Some(96))
+    );
+    if !python_has("pycolmap") {
+        return;
+    }
+    let out = python(COLMAP_SCRIPT, &[s(&dir.join("colmap"))]);
+    let lines: Vec<&str> = out.lines().collect();
+    let counts: Vec<usize> = lines[0].split(' ').map(|v| v.parse().unwrap()).collect();
+    assert_eq!(&counts[..2], &[5, 40], "{out}");
+    let points3d = String::from_utf8(read(&dir.join("colmap/points3D.txt"))).unwrap();
+    assert_eq!(
+        counts[2],
+        points3d.lines().filter(|l| !l.starts_with('#')).count(),
+        "{out}"
+    );
+    assert_eq!(lines[1], "PINHOLE 160 96", "{out}");
+    assert_eq!(lines[2], "images/FRONT/000000.png 1", "{out}");
+}
+
+#[test]
+fn metric_from_gt_puts_the_trajectory_on_the_ground_truth() {
+    let dir = scratch("export-metric");
+    let tum = dir.join("gt.tum");
+    let out = export(&["--tum", s(&tum), "--metric-from-gt"]);
+    assert!(out.status.success());
+    let scene: serde_json::Value =
+        serde_json::from_slice(&read(&run_dir().parent().unwrap().join("scene/scene.json")))
+            .unwrap();
+    let rows =
+        |v: &serde_json::Value| -> [[f64; 4]; 4] { serde_json::from_value(v.clone()).unwrap() };
+    let T_ego_from_camera = rows(&scene["cameras"][0]["T_ego_from_camera"]);
+    let text = String::from_utf8(read(&tum)).unwrap();
+    let mut worst_m: f64 = 0.0;
+    for (line, frame) in text
+        .lines()
+        .skip(1)
+        .zip(scene["frames"].as_array().unwrap())
+    {
+        let v: Vec<f64> = line.split(' ').map(|x| x.parse().unwrap()).collect();
+        let T_world_from_ego = rows(&frame["T_world_from_ego"]);
+        // Camera centre in the world: R_world_from_ego · t_ego_from_camera + t_world_from_ego.
+        let c: Vec<f64> = (0..3)
+            .map(|r| {
+                (0..3)
+                    .map(|k| T_world_from_ego[r][k] * T_ego_from_camera[k][3])
+                    .sum::<f64>()
+                    + T_world_from_ego[r][3]
+            })
+            .collect();
+        worst_m = worst_m
+            .max(((v[1] - c[0]).powi(2) + (v[2] - c[1]).powi(2) + (v[3] - c[2]).powi(2)).sqrt());
+    }
+    // The simulated run drifts a little; on the ground truth its centres are within decimetres.
+    assert!(worst_m < 1.0, "worst camera-centre error {worst_m} m");
+}
+
+#[test]
+fn a_missing_or_corrupted_window_fails_naming_the_file_with_exit_2_and_writes_nothing() {
+    let dir = scratch("export-broken");
+    let broken = dir.join("run");
+    std::fs::create_dir_all(broken.join("windows")).unwrap();
+    for entry in std::fs::read_dir(run_dir())
+        .unwrap()
+        .chain(std::fs::read_dir(run_dir().join("windows")).unwrap())
+    {
+        let path = entry.unwrap().path();
+        if path.is_file() {
+            let relative = path.strip_prefix(run_dir()).unwrap();
+            std::fs::copy(&path, broken.join(relative)).unwrap();
+        }
+    }
+    let window = broken.join("windows/w00001.npz");
+    let outputs = [
+        dir.join("t.tum"),
+        dir.join("m.ply"),
+        dir.join("m.las"),
+        dir.join("colmap"),
+    ];
+    let attempt = || {
+        talo(&[
+            "-q",
+            "export",
+            s(&broken),
+            "--tum",
+            s(&outputs[0]),
+            "--ply",
+            s(&outputs[1]),
+            "--las",
+            s(&outputs[2]),
+            "--colmap",
+            s(&outputs[3]),
+        ])
+    };
+    let bytes = read(&window);
+    std::fs::write(&window, &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::remove_file(broken.join("windows/w00000.npz")).ok();
+    std::fs::copy(
+        run_dir().join("windows/w00000.npz"),
+        broken.join("windows/w00000.npz"),
+    )
+    .unwrap();
+    for case in ["corrupted", "missing"] {
+        if case == "missing" {
+            std::fs::remove_file(&window).unwrap();
+        }
+        let out = attempt();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{case}: {}", describe(&out));
+        assert!(stderr.contains("w00001.npz"), "{case}: {stderr}");
+        for path in &outputs {
+            assert!(!path.exists(), "{case}: {} was written", path.display());
+        }
+        assert!(
+            std::fs::read_dir(&dir)
+                .unwrap()
+                .all(|e| e.unwrap().file_name() == "run"),
+            "{case}: something was left in {}",
+            dir.display()
+        );
+    }
+}
