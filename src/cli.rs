@@ -170,7 +170,10 @@ fn run(cli: Cli) -> talo::Result<()> {
             progress.finish_and_clear();
             print!("{}", talo::eval::format_report(&outputs.report));
             println!("scene:      {}", outputs.scene_dir.display());
-            println!("run:        {} (run.json, trajectory.tum, cameras/, map.ply, metrics.json)", outputs.run_dir.display());
+            println!(
+                "run:        {} (run.json, trajectory.tum, cameras/, map.ply, metrics.json)",
+                outputs.run_dir.display()
+            );
         }
         Command::Ingest(Ingest::Waymo(args)) => ingest_waymo::run(args, quiet)?,
         Command::Ingest(Ingest::Nuscenes(args)) => ingest_nuscenes::run(args, quiet)?,

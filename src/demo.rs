@@ -20,7 +20,10 @@ use crate::window::ScheduleOptions;
 /// The demo's scene: 20 frames (10 s at 2 Hz) of the waymo5 rig.
 const DEMO_FRAMES: u32 = 20;
 /// The simulated network resolution (multiples of 14, the reference camera's aspect ratio).
-const DEMO_NETWORK: NetworkSize = NetworkSize::Fixed { width: 280, height: 168 };
+const DEMO_NETWORK: NetworkSize = NetworkSize::Fixed {
+    width: 280,
+    height: 168,
+};
 
 /// Where the demo put its outputs, and the evaluation.
 #[derive(Debug)]
@@ -33,13 +36,23 @@ pub struct DemoOutputs {
 /// Runs the demo into `out_dir` (`scene/` and `run/`); `progress` follows each stage.
 pub fn run(out_dir: &Path, progress: &ProgressBar) -> Result<DemoOutputs> {
     let scene_dir = out_dir.join("scene");
-    synthesize(&SynthOptions { frames: DEMO_FRAMES, ..SynthOptions::default() }, &scene_dir, progress)?;
+    synthesize(
+        &SynthOptions {
+            frames: DEMO_FRAMES,
+            ..SynthOptions::default()
+        },
+        &scene_dir,
+        progress,
+    )?;
     validate_scene(&scene_dir)?;
     let run_dir = out_dir.join("run");
     let options = ReconstructOptions {
         scene_dir: scene_dir.clone(),
         run_dir: run_dir.clone(),
-        source: PredictionSource::Simulate(SimulatedSettings { network: DEMO_NETWORK, ..SimulatedSettings::for_case(Case::Case3) }),
+        source: PredictionSource::Simulate(SimulatedSettings {
+            network: DEMO_NETWORK,
+            ..SimulatedSettings::for_case(Case::Case3)
+        }),
         schedule: ScheduleOptions::default(),
         align: AlignMethod::Talo(TaloConfig::default()),
     };
@@ -47,5 +60,9 @@ pub fn run(out_dir: &Path, progress: &ProgressBar) -> Result<DemoOutputs> {
     reconstruct::run(&options, progress)?;
     let report = evaluate_run(&run_dir, &EvalOptions::default(), progress)?;
     write_metrics(&run_dir, &report)?;
-    Ok(DemoOutputs { scene_dir, run_dir, report })
+    Ok(DemoOutputs {
+        scene_dir,
+        run_dir,
+        report,
+    })
 }

@@ -13,8 +13,8 @@ use crate::error::{Error, Result};
 use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
-    AlignmentRecord, fuse, write_outputs, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR, WindowCache,
-    WindowRecord,
+    AlignmentRecord, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR,
+    WindowCache, WindowRecord, fuse, write_outputs,
 };
 use crate::scene::Scene;
 use crate::window::{self, Schedule, ScheduleOptions, Window, WindowPrediction};
@@ -84,13 +84,26 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
 
     let aligning = Instant::now();
     let load = |k: usize| predictions.load(&schedule.windows[k]);
-    let (outcome, alignment) = align(&options.align, schedule.windows.len(), load, schedule.cameras[0], predictions.model.metric, progress)?;
+    let (outcome, alignment) = align(
+        &options.align,
+        schedule.windows.len(),
+        load,
+        schedule.cameras[0],
+        predictions.model.metric,
+        progress,
+    )?;
     let align_s = aligning.elapsed().as_secs_f64();
 
     let writing = Instant::now();
     outcome.alignment.write(&options.run_dir)?;
     let fused = fuse(&outcome.alignment, load, progress)?;
-    write_outputs(&options.run_dir, &scene, &schedule.cameras, &outcome.alignment, &fused)?;
+    write_outputs(
+        &options.run_dir,
+        &scene,
+        &schedule.cameras,
+        &outcome.alignment,
+        &fused,
+    )?;
     let outputs_s = writing.elapsed().as_secs_f64();
 
     let manifest = RunManifest {
@@ -133,17 +146,43 @@ fn align(
     }
     let (outcome, name, settings) = match method {
         AlignMethod::Talo(config) => {
-            let config = TaloConfig { estimate_scale: config.estimate_scale && !metric, ..config.clone() };
-            (align_talo(count, load, reference_camera, &config, progress)?, "talo", settings(&config))
+            let config = TaloConfig {
+                estimate_scale: config.estimate_scale && !metric,
+                ..config.clone()
+            };
+            (
+                align_talo(count, load, reference_camera, &config, progress)?,
+                "talo",
+                settings(&config),
+            )
         }
         AlignMethod::Sim3(config) => {
-            let config = Sim3Config { estimate_scale: config.estimate_scale && !metric, ..config.clone() };
-            (align_sim3(count, load, reference_camera, &config, progress)?, "sim3", settings(&config))
+            let config = Sim3Config {
+                estimate_scale: config.estimate_scale && !metric,
+                ..config.clone()
+            };
+            (
+                align_sim3(count, load, reference_camera, &config, progress)?,
+                "sim3",
+                settings(&config),
+            )
         }
-        AlignMethod::Sl4(config) => (align_sl4(count, load, reference_camera, config, progress)?, "sl4", settings(config)),
+        AlignMethod::Sl4(config) => (
+            align_sl4(count, load, reference_camera, config, progress)?,
+            "sl4",
+            settings(config),
+        ),
     };
-    let stats = serde_json::to_value(&outcome.stats).map_err(|e| Error::Failed(format!("cannot record the alignment statistics: {e}")))?;
-    Ok((outcome, AlignmentRecord { method: name.into(), settings, stats }))
+    let stats = serde_json::to_value(&outcome.stats)
+        .map_err(|e| Error::Failed(format!("cannot record the alignment statistics: {e}")))?;
+    Ok((
+        outcome,
+        AlignmentRecord {
+            method: name.into(),
+            settings,
+            stats,
+        },
+    ))
 }
 
 /// The windows of paper eq. (1) over the scene's frames and the chosen cameras.

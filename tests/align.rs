@@ -11,18 +11,43 @@ use common::{describe, python, python_has, scratch, talo};
 
 fn run(args: &[&str]) {
     let output = talo(args);
-    assert!(output.status.success(), "talo {args:?}\n{}", describe(&output));
+    assert!(
+        output.status.success(),
+        "talo {args:?}\n{}",
+        describe(&output)
+    );
 }
 
 /// A small seeded scene of `rig` (10 frames, 160×96).
 fn scene(rig: &str) -> PathBuf {
     let dir = scratch(&format!("align-{rig}")).join("scene");
-    run(&["-q", "synth", "-o", dir.to_str().unwrap(), "--rig", rig, "--frames", "10", "--width", "160", "--height", "96", "--seed", "1"]);
+    run(&[
+        "-q",
+        "synth",
+        "-o",
+        dir.to_str().unwrap(),
+        "--rig",
+        rig,
+        "--frames",
+        "10",
+        "--width",
+        "160",
+        "--height",
+        "96",
+        "--seed",
+        "1",
+    ]);
     dir
 }
 
 fn reconstruct(scene: &Path, run_dir: &Path, extra: &[&str]) {
-    let mut args = vec!["-q", "reconstruct", scene.to_str().unwrap(), "-o", run_dir.to_str().unwrap()];
+    let mut args = vec![
+        "-q",
+        "reconstruct",
+        scene.to_str().unwrap(),
+        "-o",
+        run_dir.to_str().unwrap(),
+    ];
     args.extend_from_slice(extra);
     run(&args);
 }
@@ -34,7 +59,9 @@ fn metrics(run_dir: &Path) -> serde_json::Value {
 }
 
 fn number(metrics: &serde_json::Value, section: &str, key: &str) -> f64 {
-    metrics[section][key].as_f64().unwrap_or_else(|| panic!("{section}.{key} in {metrics}"))
+    metrics[section][key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{section}.{key} in {metrics}"))
 }
 
 #[test]
@@ -43,18 +70,56 @@ fn tps_beats_registration_alone_on_case3_and_is_no_worse_on_case1_on_every_rig()
         let scene = scene(rig);
         let root = scene.parent().unwrap().to_path_buf();
         for case in ["case1", "case3"] {
-            let (online, never) = (root.join(format!("{case}-online")), root.join(format!("{case}-never")));
-            reconstruct(&scene, &online, &["--simulate", case, "--sim-seed", "1", "--network-size", "112x70"]);
+            let (online, never) = (
+                root.join(format!("{case}-online")),
+                root.join(format!("{case}-never")),
+            );
+            reconstruct(
+                &scene,
+                &online,
+                &[
+                    "--simulate",
+                    case,
+                    "--sim-seed",
+                    "1",
+                    "--network-size",
+                    "112x70",
+                ],
+            );
             let windows = online.join("windows");
-            reconstruct(&scene, &never, &["--predictions", windows.to_str().unwrap(), "--tps-at", "never"]);
+            reconstruct(
+                &scene,
+                &never,
+                &[
+                    "--predictions",
+                    windows.to_str().unwrap(),
+                    "--tps-at",
+                    "never",
+                ],
+            );
             let (with_tps, without) = (metrics(&online), metrics(&never));
             for m in [&with_tps, &without] {
-                assert_eq!(m["trajectory"]["failure"], false, "{rig} {case}: ATE above 5% of the path: {m}");
+                assert_eq!(
+                    m["trajectory"]["failure"], false,
+                    "{rig} {case}: ATE above 5% of the path: {m}"
+                );
             }
-            let (chamfer_tps, chamfer_registration) = (number(&with_tps, "geometry", "chamfer_m"), number(&without, "geometry", "chamfer_m"));
-            eprintln!("{rig} {case}: chamfer with TPS {chamfer_tps:.4} m, registration alone {chamfer_registration:.4} m");
-            assert!(chamfer_tps < chamfer_registration, "{rig} {case}: TPS {chamfer_tps} vs registration alone {chamfer_registration}");
-            assert_eq!(number(&with_tps, "trajectory", "ate_m"), number(&without, "trajectory", "ate_m"), "TPS moves points, not poses");
+            let (chamfer_tps, chamfer_registration) = (
+                number(&with_tps, "geometry", "chamfer_m"),
+                number(&without, "geometry", "chamfer_m"),
+            );
+            eprintln!(
+                "{rig} {case}: chamfer with TPS {chamfer_tps:.4} m, registration alone {chamfer_registration:.4} m"
+            );
+            assert!(
+                chamfer_tps < chamfer_registration,
+                "{rig} {case}: TPS {chamfer_tps} vs registration alone {chamfer_registration}"
+            );
+            assert_eq!(
+                number(&with_tps, "trajectory", "ate_m"),
+                number(&without, "trajectory", "ate_m"),
+                "TPS moves points, not poses"
+            );
         }
     }
 }
@@ -64,28 +129,79 @@ fn outputs_are_read_by_evo_and_plyfile_and_the_baselines_write_the_same_folder()
     let scene = scene("waymo5");
     let root = scene.parent().unwrap().to_path_buf();
     let talo_run = root.join("talo");
-    reconstruct(&scene, &talo_run, &["--simulate", "case2", "--network-size", "112x70", "--frames", "0..6"]);
+    reconstruct(
+        &scene,
+        &talo_run,
+        &[
+            "--simulate",
+            "case2",
+            "--network-size",
+            "112x70",
+            "--frames",
+            "0..6",
+        ],
+    );
     let windows = talo_run.join("windows");
     for method in ["sim3", "sl4"] {
         let run_dir = root.join(method);
-        reconstruct(&scene, &run_dir, &["--predictions", windows.to_str().unwrap(), "--frames", "0..6", "--align", method]);
-        let manifest: serde_json::Value = serde_json::from_slice(&std::fs::read(run_dir.join("run.json")).unwrap()).unwrap();
+        reconstruct(
+            &scene,
+            &run_dir,
+            &[
+                "--predictions",
+                windows.to_str().unwrap(),
+                "--frames",
+                "0..6",
+                "--align",
+                method,
+            ],
+        );
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run_dir.join("run.json")).unwrap()).unwrap();
         assert_eq!(manifest["alignment"]["method"], method);
         let m = metrics(&run_dir);
-        assert!(number(&m, "trajectory", "ate_m").is_finite() && number(&m, "geometry", "chamfer_m").is_finite(), "{method}: {m}");
+        assert!(
+            number(&m, "trajectory", "ate_m").is_finite()
+                && number(&m, "geometry", "chamfer_m").is_finite(),
+            "{method}: {m}"
+        );
     }
-    let manifest: serde_json::Value = serde_json::from_slice(&std::fs::read(talo_run.join("run.json")).unwrap()).unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(talo_run.join("run.json")).unwrap()).unwrap();
     assert_eq!(manifest["alignment"]["method"], "talo");
     assert_eq!(manifest["alignment"]["settings"]["tps_at"], "online");
-    assert!(manifest["alignment"]["stats"]["refits"].as_array().is_some_and(|r| !r.is_empty()));
+    assert!(
+        manifest["alignment"]["stats"]["refits"]
+            .as_array()
+            .is_some_and(|r| !r.is_empty())
+    );
     let tum = std::fs::read_to_string(talo_run.join("trajectory.tum")).unwrap();
-    assert_eq!(tum.lines().filter(|l| !l.starts_with('#')).count(), 6, "one pose per frame");
+    assert_eq!(
+        tum.lines().filter(|l| !l.starts_with('#')).count(),
+        6,
+        "one pose per frame"
+    );
 
     if python_has("evo") {
-        for file in ["trajectory.tum", "cameras/FRONT.tum", "cameras/SIDE_LEFT.tum"] {
-            let output = std::process::Command::new("evo_traj").args(["tum", talo_run.join(file).to_str().unwrap()]).output().expect("evo_traj runs");
-            assert!(output.status.success(), "evo_traj on {file}: {}", describe(&output));
-            assert!(String::from_utf8_lossy(&output.stdout).contains("6 poses"), "{}", describe(&output));
+        for file in [
+            "trajectory.tum",
+            "cameras/FRONT.tum",
+            "cameras/SIDE_LEFT.tum",
+        ] {
+            let output = std::process::Command::new("evo_traj")
+                .args(["tum", talo_run.join(file).to_str().unwrap()])
+                .output()
+                .expect("evo_traj runs");
+            assert!(
+                output.status.success(),
+                "evo_traj on {file}: {}",
+                describe(&output)
+            );
+            assert!(
+                String::from_utf8_lossy(&output.stdout).contains("6 poses"),
+                "{}",
+                describe(&output)
+            );
         }
     }
     if python_has("plyfile") {

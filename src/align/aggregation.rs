@@ -19,7 +19,12 @@ pub fn canonical_position(observations: &[Vec3], threshold: f64) -> Option<Vec3>
     let median = Vec3::from_fn(|axis, _| median(observations.iter().map(|p| p[axis]).collect()));
     let distances: Vec<f64> = observations.iter().map(|p| (p - median).norm()).collect();
     let mad = median_of(&distances);
-    let kept: Vec<&Vec3> = observations.iter().zip(&distances).filter(|(_, d)| mad == 0.0 || 0.6745 * **d / mad < threshold).map(|(p, _)| p).collect();
+    let kept: Vec<&Vec3> = observations
+        .iter()
+        .zip(&distances)
+        .filter(|(_, d)| mad == 0.0 || 0.6745 * **d / mad < threshold)
+        .map(|(p, _)| p)
+        .collect();
     Some(kept.iter().copied().sum::<Vec3>() / kept.len() as f64)
 }
 
@@ -27,7 +32,12 @@ pub fn canonical_position(observations: &[Vec3], threshold: f64) -> Option<Vec3>
 /// their `neighbours` nearest control points: `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i
 /// the coordinate-wise median displacement of the neighbourhood and MAD_i the median of the
 /// neighbourhood's distances to it.
-pub fn consistent_displacements(sources: &[Vec3], targets: &[Vec3], neighbours: usize, threshold: f64) -> Vec<bool> {
+pub fn consistent_displacements(
+    sources: &[Vec3],
+    targets: &[Vec3],
+    neighbours: usize,
+    threshold: f64,
+) -> Vec<bool> {
     let Some(tree) = KdTree::new(sources) else {
         return Vec::new();
     };
@@ -36,7 +46,10 @@ pub fn consistent_displacements(sources: &[Vec3], targets: &[Vec3], neighbours: 
         .iter()
         .enumerate()
         .map(|(i, neighbourhood)| {
-            let around: Vec<Vec3> = neighbourhood.iter().map(|n| displacement[n.index]).collect();
+            let around: Vec<Vec3> = neighbourhood
+                .iter()
+                .map(|n| displacement[n.index])
+                .collect();
             let m = Vec3::from_fn(|axis, _| median(around.iter().map(|d| d[axis]).collect()));
             let mad = median(around.iter().map(|d| (d - m).norm()).collect());
             let deviation = (displacement[i] - m).norm();
@@ -52,7 +65,11 @@ fn median_of(values: &[f64]) -> f64 {
 fn median(mut values: Vec<f64>) -> f64 {
     values.sort_by(f64::total_cmp);
     let n = values.len();
-    if n % 2 == 1 { values[n / 2] } else { (values[n / 2 - 1] + values[n / 2]) / 2.0 }
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    }
 }
 
 #[cfg(test)]
@@ -61,29 +78,51 @@ mod tests {
 
     #[test]
     fn mad_filter_removes_a_planted_outlier() {
-        let mut observations: Vec<Vec3> = (0..8).map(|i| Vec3::new(1.0 + 0.01 * (i as f64).sin(), 2.0 + 0.01 * (i as f64).cos(), 3.0)).collect();
+        let mut observations: Vec<Vec3> = (0..8)
+            .map(|i| {
+                Vec3::new(
+                    1.0 + 0.01 * (i as f64).sin(),
+                    2.0 + 0.01 * (i as f64).cos(),
+                    3.0,
+                )
+            })
+            .collect();
         let clean = observations.iter().sum::<Vec3>() / 8.0;
         observations.push(Vec3::new(9.0, 2.0, 3.0));
         let found = canonical_position(&observations, 3.5).unwrap();
         assert!((found - clean).norm() < 1e-12, "{found} vs {clean}");
         let naive = observations.iter().sum::<Vec3>() / 9.0;
-        assert!((naive - clean).norm() > 0.5, "the outlier would have moved a plain mean");
+        assert!(
+            (naive - clean).norm() > 0.5,
+            "the outlier would have moved a plain mean"
+        );
     }
 
     #[test]
     fn a_control_point_moving_against_its_neighbourhood_is_dropped() {
-        let sources: Vec<Vec3> = (0..200).map(|i| Vec3::new((i % 20) as f64, (i / 20) as f64, 0.1 * (i % 7) as f64)).collect();
-        let mut targets: Vec<Vec3> = sources.iter().map(|p| p + Vec3::new(0.1 + 0.01 * p.x, 0.02 * p.y.sin(), 0.0)).collect();
+        let sources: Vec<Vec3> = (0..200)
+            .map(|i| Vec3::new((i % 20) as f64, (i / 20) as f64, 0.1 * (i % 7) as f64))
+            .collect();
+        let mut targets: Vec<Vec3> = sources
+            .iter()
+            .map(|p| p + Vec3::new(0.1 + 0.01 * p.x, 0.02 * p.y.sin(), 0.0))
+            .collect();
         targets[45] += Vec3::new(0.0, 0.0, 3.0);
         let kept = consistent_displacements(&sources, &targets, 32, 3.5);
         assert!(!kept[45], "the planted outlier");
-        assert!(kept.iter().enumerate().all(|(i, k)| *k || i == 45), "only the outlier is dropped");
+        assert!(
+            kept.iter().enumerate().all(|(i, k)| *k || i == 45),
+            "only the outlier is dropped"
+        );
     }
 
     #[test]
     fn two_observations_average_and_one_is_dropped() {
         let (a, b) = (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
-        assert_eq!(canonical_position(&[a, b], 3.5), Some(Vec3::new(0.5, 0.0, 0.0)));
+        assert_eq!(
+            canonical_position(&[a, b], 3.5),
+            Some(Vec3::new(0.5, 0.0, 0.0))
+        );
         assert_eq!(canonical_position(&[a], 3.5), None);
         assert_eq!(canonical_position(&[a, a, a], 3.5), Some(a));
     }

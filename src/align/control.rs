@@ -14,7 +14,13 @@ use crate::geom::{Vec3, VoxelGrid};
 
 /// The control-point cell `δ = max(fraction · r, minimum)`, r the 0.9-quantile distance of the
 /// overlap's confident points from their mean (fixed at the first overlap).
-pub fn control_cell(previous: &Placed, window: &Placed, overlap: &Overlap, fraction: f64, minimum: f64) -> f64 {
+pub fn control_cell(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+    fraction: f64,
+    minimum: f64,
+) -> f64 {
     let points = overlap_points(previous, window, overlap);
     if points.is_empty() {
         return minimum;
@@ -28,7 +34,13 @@ pub fn control_cell(previous: &Placed, window: &Placed, overlap: &Overlap, fract
 
 /// New control points for the overlap of `previous` and `window`, as their two observations
 /// `[in previous, in window]`, skipping voxels that hold a point of `occupied`.
-pub fn generate(previous: &Placed, window: &Placed, overlap: &Overlap, cell: f64, occupied: &[Vec3]) -> Vec<[Observation; 2]> {
+pub fn generate(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+    cell: f64,
+    occupied: &[Vec3],
+) -> Vec<[Observation; 2]> {
     let candidates = overlap_points(previous, window, overlap);
     let Some(origin) = candidates.iter().map(|(p, ..)| *p).reduce(|a, b| a.inf(&b)) else {
         return Vec::new();
@@ -51,8 +63,18 @@ pub fn generate(previous: &Placed, window: &Placed, overlap: &Overlap, cell: f64
         .map(|(_, _, i)| {
             let (position, a, b, pixel) = candidates[i];
             [
-                Observation { window: previous.index as u32, image: a as u16, pixel: pixel as u32, position },
-                Observation { window: window.index as u32, image: b as u16, pixel: pixel as u32, position: window.point_in_world(b, pixel) },
+                Observation {
+                    window: previous.index as u32,
+                    image: a as u16,
+                    pixel: pixel as u32,
+                    position,
+                },
+                Observation {
+                    window: window.index as u32,
+                    image: b as u16,
+                    pixel: pixel as u32,
+                    position: window.point_in_world(b, pixel),
+                },
             ]
         })
         .collect()
@@ -60,7 +82,11 @@ pub fn generate(previous: &Placed, window: &Placed, overlap: &Overlap, cell: f64
 
 /// The confident points of the shared images (confident in both windows), in the world as the
 /// earlier window predicts them, with their image in each window and their pixel.
-fn overlap_points(previous: &Placed, window: &Placed, overlap: &Overlap) -> Vec<(Vec3, usize, usize, usize)> {
+fn overlap_points(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+) -> Vec<(Vec3, usize, usize, usize)> {
     overlap
         .pairs
         .par_iter()
@@ -86,19 +112,44 @@ mod tests {
         let points = generate(&previous, &window, &overlap, cell, &[]);
         assert!(points.len() > 100);
         let all = overlap_points(&previous, &window, &overlap);
-        let origin = all.iter().map(|(p, ..)| *p).reduce(|a, b| a.inf(&b)).unwrap();
+        let origin = all
+            .iter()
+            .map(|(p, ..)| *p)
+            .reduce(|a, b| a.inf(&b))
+            .unwrap();
         let grid = VoxelGrid { origin, cell };
-        let voxels: HashSet<[i64; 3]> = points.iter().map(|[o, _]| grid.index(&o.position)).collect();
+        let voxels: HashSet<[i64; 3]> = points
+            .iter()
+            .map(|[o, _]| grid.index(&o.position))
+            .collect();
         assert_eq!(voxels.len(), points.len(), "one control point per voxel");
-        assert_eq!(voxels.len(), all.iter().map(|(p, ..)| grid.index(p)).collect::<HashSet<_>>().len(), "every occupied voxel");
+        assert_eq!(
+            voxels.len(),
+            all.iter()
+                .map(|(p, ..)| grid.index(p))
+                .collect::<HashSet<_>>()
+                .len(),
+            "every occupied voxel"
+        );
         for [o, _] in &points {
             let centre = grid.centre(grid.index(&o.position));
-            let best = all.iter().filter(|(p, ..)| grid.index(p) == grid.index(&o.position)).map(|(p, ..)| (p - centre).norm()).fold(f64::MAX, f64::min);
+            let best = all
+                .iter()
+                .filter(|(p, ..)| grid.index(p) == grid.index(&o.position))
+                .map(|(p, ..)| (p - centre).norm())
+                .fold(f64::MAX, f64::min);
             assert!(((o.position - centre).norm() - best).abs() < 1e-12);
         }
         // Exact windows observe each control point at the same place in both.
-        assert!(points.iter().all(|[a, b]| (a.position - b.position).norm() < 1e-4));
+        assert!(
+            points
+                .iter()
+                .all(|[a, b]| (a.position - b.position).norm() < 1e-4)
+        );
         let occupied: Vec<Vec3> = points.iter().take(10).map(|[o, _]| o.position).collect();
-        assert_eq!(generate(&previous, &window, &overlap, cell, &occupied).len(), points.len() - 10);
+        assert_eq!(
+            generate(&previous, &window, &overlap, cell, &occupied).len(),
+            points.len() - 10
+        );
     }
 }

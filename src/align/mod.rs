@@ -47,9 +47,14 @@ impl std::str::FromStr for TpsSchedule {
             "online" => Ok(TpsSchedule::Online),
             "end" => Ok(TpsSchedule::End),
             "never" => Ok(TpsSchedule::Never),
-            _ => match s.strip_prefix("every:").and_then(|n| n.parse::<usize>().ok()) {
+            _ => match s
+                .strip_prefix("every:")
+                .and_then(|n| n.parse::<usize>().ok())
+            {
                 Some(n) if n > 0 => Ok(TpsSchedule::Every(n)),
-                _ => Err(format!("{s:?} is not online, end, never or every:N with N ≥ 1")),
+                _ => Err(format!(
+                    "{s:?} is not online, end, never or every:N with N ≥ 1"
+                )),
             },
         }
     }
@@ -74,7 +79,9 @@ impl Serialize for TpsSchedule {
 
 impl<'de> Deserialize<'de> for TpsSchedule {
     fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        String::deserialize(deserializer)?.parse().map_err(serde::de::Error::custom)
+        String::deserialize(deserializer)?
+            .parse()
+            .map_err(serde::de::Error::custom)
     }
 }
 

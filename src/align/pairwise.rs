@@ -25,7 +25,11 @@ pub struct PairEstimate {
 
 /// The confident correspondences of an overlap, in each window's own frame:
 /// `(point in previous, point in window, √(c_prev · c_window))`.
-pub fn correspondences(previous: &Placed, window: &Placed, overlap: &Overlap) -> (Vec<Vec3>, Vec<Vec3>, Vec<f64>) {
+pub fn correspondences(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+) -> (Vec<Vec3>, Vec<Vec3>, Vec<f64>) {
     let (mut in_previous, mut in_window, mut weights) = (Vec::new(), Vec::new(), Vec::new());
     let pixels = previous.pixels();
     for &(a, b) in &overlap.pairs {
@@ -33,7 +37,10 @@ pub fn correspondences(previous: &Placed, window: &Placed, overlap: &Overlap) ->
             if previous.confident(a, pixel) && window.confident(b, pixel) {
                 in_previous.push(previous.point_in_window(a, pixel));
                 in_window.push(window.point_in_window(b, pixel));
-                let (c_prev, c_window) = (previous.prediction.conf[a * pixels + pixel], window.prediction.conf[b * pixels + pixel]);
+                let (c_prev, c_window) = (
+                    previous.prediction.conf[a * pixels + pixel],
+                    window.prediction.conf[b * pixels + pixel],
+                );
                 weights.push(((c_prev * c_window) as f64).sqrt());
             }
         }
@@ -60,16 +67,25 @@ pub fn align_pairwise(
     for k in 0..count {
         let window = Placed::new(k, load(k)?, confidence_percentile);
         let started = Instant::now();
-        let mut window_stats = WindowStats { window: k, ..WindowStats::default() };
+        let mut window_stats = WindowStats {
+            window: k,
+            ..WindowStats::default()
+        };
         let M_world_from_window = match &previous {
             None => Mat4::identity(),
-            Some(previous) => match estimate(previous, &window, &Overlap::between(&previous.prediction, &window.prediction)) {
+            Some(previous) => match estimate(
+                previous,
+                &window,
+                &Overlap::between(&previous.prediction, &window.prediction),
+            ) {
                 Ok(pair) => {
                     window_stats.inliers = pair.inliers;
                     M_world_from_previous * pair.T_prev_from_window
                 }
                 Err(why) => {
-                    stats.warnings.push(format!("window {k}: {why}; placed as window {}", k - 1));
+                    stats
+                        .warnings
+                        .push(format!("window {k}: {why}; placed as window {}", k - 1));
                     M_world_from_previous
                 }
             },
@@ -81,7 +97,10 @@ pub fn align_pairwise(
             scale,
             T_world_from_window,
             confidence_threshold: window.threshold,
-            owned_frames: owned_frames(previous.as_ref().map(|p| &p.prediction), &window.prediction),
+            owned_frames: owned_frames(
+                previous.as_ref().map(|p| &p.prediction),
+                &window.prediction,
+            ),
             tps: None,
         });
         let mut scaled = image_poses(&window.prediction);
@@ -93,12 +112,22 @@ pub fn align_pairwise(
         previous = Some(window);
         progress.inc(1);
     }
-    let rig = if rig_averaging { average_rig(&poses, reference_camera) } else { Default::default() };
+    let rig = if rig_averaging {
+        average_rig(&poses, reference_camera)
+    } else {
+        Default::default()
+    };
     let alignment = Alignment {
         method: method.into(),
         reference_camera,
         windows,
-        rig: rig.into_iter().map(|(camera, T)| RigCamera { camera, T_reference_from_camera: T.to_rows() }).collect(),
+        rig: rig
+            .into_iter()
+            .map(|(camera, T)| RigCamera {
+                camera,
+                T_reference_from_camera: T.to_rows(),
+            })
+            .collect(),
         lattice_spacing: 0.0,
     };
     Ok(Outcome { alignment, stats })
@@ -108,12 +137,24 @@ pub fn align_pairwise(
 fn split_similarity(M: &Mat4) -> (f64, crate::geom::Rows4) {
     let block: crate::geom::Mat3 = M.fixed_view::<3, 3>(0, 0).into();
     let scale = block.determinant().cbrt();
-    let affine = M.row(3).iter().zip([0.0, 0.0, 0.0, 1.0]).all(|(a, b)| (a - b).abs() < 1e-12);
+    let affine = M
+        .row(3)
+        .iter()
+        .zip([0.0, 0.0, 0.0, 1.0])
+        .all(|(a, b)| (a - b).abs() < 1e-12);
     if affine && scale > 0.0 && crate::geom::is_rotation(&(block / scale), 1e-6) {
         let mut rigid = *M;
-        rigid.fixed_view_mut::<3, 3>(0, 0).copy_from(&(block / scale));
-        (scale, std::array::from_fn(|r| std::array::from_fn(|c| rigid[(r, c)])))
+        rigid
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(block / scale));
+        (
+            scale,
+            std::array::from_fn(|r| std::array::from_fn(|c| rigid[(r, c)])),
+        )
     } else {
-        (1.0, std::array::from_fn(|r| std::array::from_fn(|c| M[(r, c)])))
+        (
+            1.0,
+            std::array::from_fn(|r| std::array::from_fn(|c| M[(r, c)])),
+        )
     }
 }

@@ -18,7 +18,13 @@ pub struct Placed {
 impl Placed {
     pub fn new(index: usize, prediction: WindowPrediction, confidence_percentile: f64) -> Self {
         let threshold = confidence_threshold(&prediction.conf, confidence_percentile);
-        Placed { index, prediction, scale: 1.0, threshold, T_world_from_window: Rigid3::identity() }
+        Placed {
+            index,
+            prediction,
+            scale: 1.0,
+            threshold,
+            T_world_from_window: Rigid3::identity(),
+        }
     }
 
     /// Multiplies the window's points and pose translations by `factor`.
@@ -50,19 +56,24 @@ impl Placed {
 
     /// The point of image `s` at `pixel`, in the world.
     pub fn point_in_world(&self, s: usize, pixel: usize) -> Vec3 {
-        self.T_world_from_window.transform_point(&self.point_in_window(s, pixel))
+        self.T_world_from_window
+            .transform_point(&self.point_in_window(s, pixel))
     }
 
     /// The pixel `(u, v)` (continuous, OpenCV convention) where image `s` sees `point_in_world`, if
     /// it is in front of the camera.
     pub fn project(&self, s: usize, point_in_world: &Vec3) -> Option<(f64, f64)> {
-        let T_camera_from_world = (self.T_world_from_window * self.prediction.T_window_from_camera[s]).inverse();
+        let T_camera_from_world =
+            (self.T_world_from_window * self.prediction.T_window_from_camera[s]).inverse();
         let p = T_camera_from_world.transform_point(point_in_world);
         if p.z <= 0.0 {
             return None;
         }
         let K = &self.prediction.K[s];
-        Some((K[(0, 0)] * p.x / p.z + K[(0, 1)] * p.y / p.z + K[(0, 2)], K[(1, 1)] * p.y / p.z + K[(1, 2)]))
+        Some((
+            K[(0, 0)] * p.x / p.z + K[(0, 1)] * p.y / p.z + K[(0, 2)],
+            K[(1, 1)] * p.y / p.z + K[(1, 2)],
+        ))
     }
 
     /// The confident pixel within the `side × side` neighbourhood of `(u, v)` in image `s` whose
@@ -122,15 +133,26 @@ impl Overlap {
     pub fn between(earlier: &WindowPrediction, later: &WindowPrediction) -> Overlap {
         let pairs = (0..earlier.len())
             .filter_map(|a| {
-                (0..later.len()).find(|&b| later.frame[b] == earlier.frame[a] && later.camera[b] == earlier.camera[a]).map(|b| (a, b))
+                (0..later.len())
+                    .find(|&b| {
+                        later.frame[b] == earlier.frame[a] && later.camera[b] == earlier.camera[a]
+                    })
+                    .map(|b| (a, b))
             })
             .collect();
         Overlap { pairs }
     }
 
     /// The pairs of reference-camera images.
-    pub fn reference_pairs<'a>(&'a self, earlier: &'a WindowPrediction, reference_camera: u32) -> impl Iterator<Item = (usize, usize)> + 'a {
-        self.pairs.iter().copied().filter(move |(a, _)| earlier.camera[*a] == reference_camera)
+    pub fn reference_pairs<'a>(
+        &'a self,
+        earlier: &'a WindowPrediction,
+        reference_camera: u32,
+    ) -> impl Iterator<Item = (usize, usize)> + 'a {
+        self.pairs
+            .iter()
+            .copied()
+            .filter(move |(a, _)| earlier.camera[*a] == reference_camera)
     }
 }
 

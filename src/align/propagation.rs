@@ -49,12 +49,20 @@ impl ControlPool {
     /// Every observation in `window`, with its track id.
     pub fn observations_in(&self, window: usize) -> impl Iterator<Item = (u32, &Observation)> {
         let tracks = self.by_window.get(window).map_or(&[][..], Vec::as_slice);
-        tracks.iter().filter_map(move |&t| self.tracks[t as usize].observations.iter().find(|o| o.window as usize == window).map(|o| (t, o)))
+        tracks.iter().filter_map(move |&t| {
+            self.tracks[t as usize]
+                .observations
+                .iter()
+                .find(|o| o.window as usize == window)
+                .map(|o| (t, o))
+        })
     }
 
     fn record(&mut self, track: u32, observation: Observation, step: usize) {
         let t = &mut self.tracks[track as usize];
-        let position = t.observations.partition_point(|o| o.window < observation.window);
+        let position = t
+            .observations
+            .partition_point(|o| o.window < observation.window);
         t.observations.insert(position, observation);
         t.changed_at = step;
         let window = observation.window as usize;
@@ -66,24 +74,42 @@ impl ControlPool {
 
     /// Forward propagation into `window` (step k) from `previous`: returns the positions, in the
     /// previous window's prediction, of the tracks that continued (they occupy their voxels).
-    pub fn propagate_forward(&mut self, previous: &Placed, window: &Placed, overlap: &Overlap, cell: f64, side: usize) -> Vec<Vec3> {
+    pub fn propagate_forward(
+        &mut self,
+        previous: &Placed,
+        window: &Placed,
+        overlap: &Overlap,
+        cell: f64,
+        side: usize,
+    ) -> Vec<Vec3> {
         let matches: Vec<Option<(u32, Observation, Vec3)>> = self
             .alive
             .par_iter()
             .map(|&track| {
-                let last = self.tracks[track as usize].observations.iter().rev().find(|o| o.window as usize == previous.index)?;
+                let last = self.tracks[track as usize]
+                    .observations
+                    .iter()
+                    .rev()
+                    .find(|o| o.window as usize == previous.index)?;
                 let (a, b, pixel, _) = overlap
                     .pairs
                     .iter()
                     .filter_map(|&(a, b)| {
                         let uv = previous.project(a, &last.position)?;
-                        previous.nearest_in_neighbourhood(a, uv, side, &last.position, window, b).map(|(pixel, d)| (a, b, pixel, d))
+                        previous
+                            .nearest_in_neighbourhood(a, uv, side, &last.position, window, b)
+                            .map(|(pixel, d)| (a, b, pixel, d))
                     })
                     .min_by(|x, y| x.3.total_cmp(&y.3))
                     .filter(|m| m.3 < cell)?;
                 let matched = previous.point_in_world(a, pixel);
                 let position = window.point_in_world(b, pixel) + (last.position - matched);
-                let observation = Observation { window: window.index as u32, image: b as u16, pixel: pixel as u32, position };
+                let observation = Observation {
+                    window: window.index as u32,
+                    image: b as u16,
+                    pixel: pixel as u32,
+                    position,
+                };
                 Some((track, observation, matched))
             })
             .collect();
@@ -104,7 +130,10 @@ impl ControlPool {
         let mut ids = Vec::with_capacity(points.len());
         for observations in points {
             let id = self.tracks.len() as u32;
-            self.tracks.push(Track { observations: Vec::new(), changed_at: step });
+            self.tracks.push(Track {
+                observations: Vec::new(),
+                changed_at: step,
+            });
             for o in observations {
                 self.record(id, o, step);
             }
@@ -116,22 +145,45 @@ impl ControlPool {
 
     /// Backward propagation of `tracks` (new in the overlap of `previous` and the newest window)
     /// into `before`, through `overlap_before` (the images `before` and `previous` share).
-    pub fn propagate_backward(&mut self, tracks: &[u32], before: &Placed, previous: &Placed, overlap_before: &Overlap, cell: f64, side: usize, step: usize) {
+    pub fn propagate_backward(
+        &mut self,
+        tracks: &[u32],
+        before: &Placed,
+        previous: &Placed,
+        overlap_before: &Overlap,
+        cell: f64,
+        side: usize,
+        step: usize,
+    ) {
         let matches: Vec<Option<(u32, Observation)>> = tracks
             .par_iter()
             .map(|&track| {
-                let first = self.tracks[track as usize].observations.iter().find(|o| o.window as usize == previous.index)?;
+                let first = self.tracks[track as usize]
+                    .observations
+                    .iter()
+                    .find(|o| o.window as usize == previous.index)?;
                 let (a, b, pixel, _) = overlap_before
                     .pairs
                     .iter()
                     .filter_map(|&(a, b)| {
                         let uv = previous.project(b, &first.position)?;
-                        previous.nearest_in_neighbourhood(b, uv, side, &first.position, before, a).map(|(pixel, d)| (a, b, pixel, d))
+                        previous
+                            .nearest_in_neighbourhood(b, uv, side, &first.position, before, a)
+                            .map(|(pixel, d)| (a, b, pixel, d))
                     })
                     .min_by(|x, y| x.3.total_cmp(&y.3))
                     .filter(|m| m.3 < cell)?;
-                let position = before.point_in_world(a, pixel) + (first.position - previous.point_in_world(b, pixel));
-                Some((track, Observation { window: before.index as u32, image: a as u16, pixel: pixel as u32, position }))
+                let position = before.point_in_world(a, pixel)
+                    + (first.position - previous.point_in_world(b, pixel));
+                Some((
+                    track,
+                    Observation {
+                        window: before.index as u32,
+                        image: a as u16,
+                        pixel: pixel as u32,
+                        position,
+                    },
+                ))
             })
             .collect();
         for (track, observation) in matches.into_iter().flatten() {
@@ -149,7 +201,9 @@ mod tests {
     use super::*;
 
     fn placed_chain() -> Vec<Placed> {
-        let mut windows: Vec<Placed> = (0..3).map(|k| Placed::new(k, window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0), 60.0)).collect();
+        let mut windows: Vec<Placed> = (0..3)
+            .map(|k| Placed::new(k, window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0), 60.0))
+            .collect();
         for k in 1..3 {
             let overlap = Overlap::between(&windows[k - 1].prediction, &windows[k].prediction);
             let H = register(&windows[k - 1], &windows[k], &overlap, 0).unwrap();
@@ -165,27 +219,55 @@ mod tests {
         let overlap_12 = Overlap::between(&windows[1].prediction, &windows[2].prediction);
         let cell = control_cell(&windows[0], &windows[1], &overlap_01, 0.05, 0.05);
         let mut pool = ControlPool::default();
-        let first = pool.add_tracks(generate(&windows[0], &windows[1], &overlap_01, cell, &[]), 1);
+        let first = pool.add_tracks(
+            generate(&windows[0], &windows[1], &overlap_01, cell, &[]),
+            1,
+        );
         let occupied = pool.propagate_forward(&windows[1], &windows[2], &overlap_12, cell, 7);
-        assert!(!occupied.is_empty(), "some control points of the first overlap are seen again in the second");
-        let continued = first.iter().filter(|&&t| pool.tracks[t as usize].observations.len() == 3).count();
+        assert!(
+            !occupied.is_empty(),
+            "some control points of the first overlap are seen again in the second"
+        );
+        let continued = first
+            .iter()
+            .filter(|&&t| pool.tracks[t as usize].observations.len() == 3)
+            .count();
         assert_eq!(continued, occupied.len());
-        let new = pool.add_tracks(generate(&windows[1], &windows[2], &overlap_12, cell, &occupied), 2);
+        let new = pool.add_tracks(
+            generate(&windows[1], &windows[2], &overlap_12, cell, &occupied),
+            2,
+        );
         pool.propagate_backward(&new, &windows[0], &windows[1], &overlap_01, cell, 7, 2);
-        let back = new.iter().filter(|&&t| pool.tracks[t as usize].observations[0].window == 0).count();
-        assert!(back > 0, "new control points are observed in the window before");
+        let back = new
+            .iter()
+            .filter(|&&t| pool.tracks[t as usize].observations[0].window == 0)
+            .count();
+        assert!(
+            back > 0,
+            "new control points are observed in the window before"
+        );
         for track in &pool.tracks {
             let o = &track.observations;
             assert!(o.windows(2).all(|w| w[0].window < w[1].window));
             // Exact windows observe a control point at the same place in every window.
-            assert!(o.iter().all(|x| (x.position - o[0].position).norm() < 1e-4), "{o:?}");
+            assert!(
+                o.iter().all(|x| (x.position - o[0].position).norm() < 1e-4),
+                "{o:?}"
+            );
         }
         for w in 0..3 {
-            let observed: Vec<u32> = pool.observations_in(w).map(|(t, o)| {
-                assert_eq!(o.window as usize, w);
-                t
-            }).collect();
-            let expected = pool.tracks.iter().filter(|t| t.observations.iter().any(|o| o.window as usize == w)).count();
+            let observed: Vec<u32> = pool
+                .observations_in(w)
+                .map(|(t, o)| {
+                    assert_eq!(o.window as usize, w);
+                    t
+                })
+                .collect();
+            let expected = pool
+                .tracks
+                .iter()
+                .filter(|t| t.observations.iter().any(|o| o.window as usize == w))
+                .count();
             assert_eq!(observed.len(), expected);
         }
     }

@@ -8,10 +8,18 @@ use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Vec3, chordal_mean};
 
 /// `T_prev_window_from_window` of `window` from the overlap's reference-camera poses.
-pub fn register(previous: &Placed, window: &Placed, overlap: &Overlap, reference_camera: u32) -> Result<Rigid3> {
+pub fn register(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+    reference_camera: u32,
+) -> Result<Rigid3> {
     let transforms: Vec<Rigid3> = overlap
         .reference_pairs(&previous.prediction, reference_camera)
-        .map(|(a, b)| previous.prediction.T_window_from_camera[a] * window.prediction.T_window_from_camera[b].inverse())
+        .map(|(a, b)| {
+            previous.prediction.T_window_from_camera[a]
+                * window.prediction.T_window_from_camera[b].inverse()
+        })
         .collect();
     let rotations: Vec<_> = transforms.iter().map(|H| H.rotation).collect();
     let rotation = chordal_mean(&rotations).ok_or_else(|| {
@@ -20,7 +28,8 @@ pub fn register(previous: &Placed, window: &Placed, overlap: &Overlap, reference
             window.index, previous.index
         ))
     })?;
-    let translation = transforms.iter().map(|H| H.translation).sum::<Vec3>() / transforms.len() as f64;
+    let translation =
+        transforms.iter().map(|H| H.translation).sum::<Vec3>() / transforms.len() as f64;
     Ok(Rigid3::new(rotation, translation))
 }
 
@@ -44,6 +53,14 @@ mod tests {
         assert!((H.translation - truth.translation).norm() < 0.05);
         let (p, w) = window_pair_truth();
         let lonely = Placed::new(1, w, 60.0);
-        assert!(register(&Placed::new(0, p, 60.0), &lonely, &Overlap { pairs: vec![] }, 0).is_err());
+        assert!(
+            register(
+                &Placed::new(0, p, 60.0),
+                &lonely,
+                &Overlap { pairs: vec![] },
+                0
+            )
+            .is_err()
+        );
     }
 }

@@ -15,9 +15,14 @@ pub fn average_rig(windows: &[WindowPoses], reference_camera: u32) -> BTreeMap<u
     let mut relative: BTreeMap<u32, Vec<Rigid3>> = BTreeMap::new();
     for poses in windows {
         for &(frame, camera, T_window_from_camera) in poses {
-            let reference = poses.iter().find(|(f, c, _)| *f == frame && *c == reference_camera);
+            let reference = poses
+                .iter()
+                .find(|(f, c, _)| *f == frame && *c == reference_camera);
             if let Some(&(_, _, T_window_from_reference)) = reference {
-                relative.entry(camera).or_default().push(T_window_from_reference.inverse() * T_window_from_camera);
+                relative
+                    .entry(camera)
+                    .or_default()
+                    .push(T_window_from_reference.inverse() * T_window_from_camera);
             }
         }
     }
@@ -25,8 +30,16 @@ pub fn average_rig(windows: &[WindowPoses], reference_camera: u32) -> BTreeMap<u
         .into_iter()
         .filter_map(|(camera, transforms)| {
             let rotations: Vec<_> = transforms.iter().map(|T| T.rotation).collect();
-            let rotation = if camera == reference_camera { Some(crate::geom::Mat3::identity()) } else { chordal_mean(&rotations) }?;
-            let translation = if camera == reference_camera { Vec3::zeros() } else { transforms.iter().map(|T| T.translation).sum::<Vec3>() / transforms.len() as f64 };
+            let rotation = if camera == reference_camera {
+                Some(crate::geom::Mat3::identity())
+            } else {
+                chordal_mean(&rotations)
+            }?;
+            let translation = if camera == reference_camera {
+                Vec3::zeros()
+            } else {
+                transforms.iter().map(|T| T.translation).sum::<Vec3>() / transforms.len() as f64
+            };
             Some((camera, Rigid3::new(rotation, translation)))
         })
         .collect()
@@ -40,15 +53,29 @@ mod tests {
 
     #[test]
     fn recovers_a_known_rig_from_noisy_per_window_poses() {
-        let rig = Rigid3::new(Rotation3::from_euler_angles(0.0, 1.2, 0.1).into_inner(), Vec3::new(0.4, -0.1, 0.2));
+        let rig = Rigid3::new(
+            Rotation3::from_euler_angles(0.0, 1.2, 0.1).into_inner(),
+            Vec3::new(0.4, -0.1, 0.2),
+        );
         let mut windows = Vec::new();
         let mut k = 0.0f64;
         for w in 0..30u32 {
             let mut poses = Vec::new();
             for f in w * 2..w * 2 + 4 {
                 k += 1.0;
-                let reference = Rigid3::new(Rotation3::from_euler_angles(0.01 * f as f64, 0.2 * f as f64, 0.0).into_inner(), Vec3::new(f as f64, 0.0, 3.0 * f as f64));
-                let wobble = Rigid3::new(Rotation3::from_euler_angles(0.01 * k.sin(), 0.01 * k.cos(), 0.01 * (2.0 * k).sin()).into_inner(), 0.02 * Vec3::new(k.cos(), (3.0 * k).sin(), k.sin()));
+                let reference = Rigid3::new(
+                    Rotation3::from_euler_angles(0.01 * f as f64, 0.2 * f as f64, 0.0).into_inner(),
+                    Vec3::new(f as f64, 0.0, 3.0 * f as f64),
+                );
+                let wobble = Rigid3::new(
+                    Rotation3::from_euler_angles(
+                        0.01 * k.sin(),
+                        0.01 * k.cos(),
+                        0.01 * (2.0 * k).sin(),
+                    )
+                    .into_inner(),
+                    0.02 * Vec3::new(k.cos(), (3.0 * k).sin(), k.sin()),
+                );
                 poses.push((f, 0, reference));
                 poses.push((f, 1, reference * rig * wobble));
             }

@@ -26,7 +26,14 @@ pub struct ScaleEstimate {
 
 /// The scale for `window` relative to `previous` given the registration `H`
 /// (`T_prev_window_from_window`).
-pub fn estimate_scale(previous: &Placed, window: &Placed, overlap: &Overlap, H: &Rigid3, clip: [f64; 2], reference_camera: u32) -> ScaleEstimate {
+pub fn estimate_scale(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+    H: &Rigid3,
+    clip: [f64; 2],
+    reference_camera: u32,
+) -> ScaleEstimate {
     let (numerator, denominator) = overlap
         .pairs
         .par_iter()
@@ -45,17 +52,32 @@ pub fn estimate_scale(previous: &Placed, window: &Placed, overlap: &Overlap, H: 
             (ab, bb)
         })
         .reduce(|| (0.0, 0.0), |x, y| (x.0 + y.0, x.1 + y.1));
-    let from_points = if denominator > 0.0 && numerator > 0.0 { numerator / denominator } else { 1.0 };
+    let from_points = if denominator > 0.0 && numerator > 0.0 {
+        numerator / denominator
+    } else {
+        1.0
+    };
     let from_poses = baseline_ratio(previous, window, overlap, reference_camera);
     let centre = from_poses.unwrap_or(1.0);
     let applied = from_points.clamp(clip[0] * centre, clip[1] * centre);
-    ScaleEstimate { from_points, from_poses, applied }
+    ScaleEstimate {
+        from_points,
+        from_poses,
+        applied,
+    }
 }
 
 /// `Σ‖c_prev_i − c_prev_0‖ / Σ‖c_i − c_0‖` over the overlap's reference cameras, when they moved
 /// apart by more than a millionth of the previous window's extent.
-fn baseline_ratio(previous: &Placed, window: &Placed, overlap: &Overlap, reference_camera: u32) -> Option<f64> {
-    let pairs: Vec<(usize, usize)> = overlap.reference_pairs(&previous.prediction, reference_camera).collect();
+fn baseline_ratio(
+    previous: &Placed,
+    window: &Placed,
+    overlap: &Overlap,
+    reference_camera: u32,
+) -> Option<f64> {
+    let pairs: Vec<(usize, usize)> = overlap
+        .reference_pairs(&previous.prediction, reference_camera)
+        .collect();
     let centre = |placed: &Placed, s: usize| placed.prediction.T_window_from_camera[s].translation;
     let (first_prev, first) = *pairs.first()?;
     let (mut prev_length, mut length) = (0.0, 0.0);
@@ -63,8 +85,14 @@ fn baseline_ratio(previous: &Placed, window: &Placed, overlap: &Overlap, referen
         prev_length += (centre(previous, a) - centre(previous, first_prev)).norm();
         length += (centre(window, b) - centre(window, first)).norm();
     }
-    let extent = previous.prediction.T_window_from_camera.iter().map(|T| T.translation.norm()).fold(0.0, f64::max);
-    (length > 1e-6 * extent.max(f64::MIN_POSITIVE) && prev_length > 0.0).then(|| prev_length / length)
+    let extent = previous
+        .prediction
+        .T_window_from_camera
+        .iter()
+        .map(|T| T.translation.norm())
+        .fold(0.0, f64::max);
+    (length > 1e-6 * extent.max(f64::MIN_POSITIVE) && prev_length > 0.0)
+        .then(|| prev_length / length)
 }
 
 #[cfg(test)]
@@ -79,12 +107,21 @@ mod tests {
             let (previous, mut window, overlap, truth) = two_windows(true_scale, 0.0);
             let H = register(&previous, &window, &overlap, 0).unwrap();
             let estimate = estimate_scale(&previous, &window, &overlap, &H, [0.7, 1.3], 0);
-            assert!((estimate.from_points - true_scale).abs() < 1e-6, "{estimate:?}");
-            assert!((estimate.from_poses.unwrap() - true_scale).abs() < 1e-6, "{estimate:?}");
+            assert!(
+                (estimate.from_points - true_scale).abs() < 1e-6,
+                "{estimate:?}"
+            );
+            assert!(
+                (estimate.from_poses.unwrap() - true_scale).abs() < 1e-6,
+                "{estimate:?}"
+            );
             assert!((estimate.applied - true_scale).abs() < 1e-6);
             window.rescale(estimate.applied);
             let H = register(&previous, &window, &overlap, 0).unwrap();
-            assert!((H.to_matrix() - truth.to_matrix()).abs().max() < 1e-6, "scale {true_scale}");
+            assert!(
+                (H.to_matrix() - truth.to_matrix()).abs().max() < 1e-6,
+                "scale {true_scale}"
+            );
         }
     }
 

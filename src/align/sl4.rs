@@ -8,8 +8,8 @@
 
 use indicatif::ProgressBar;
 use nalgebra::{DMatrix, Vector4};
-use rand::seq::index::sample;
 use rand::SeedableRng;
+use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -35,46 +35,89 @@ pub struct Sl4Config {
 
 impl Default for Sl4Config {
     fn default() -> Self {
-        Sl4Config { confidence_percentile: 60.0, hypotheses: 300, inlier_threshold: 0.01, max_correspondences: 20_000, seed: 0, rig_averaging: true }
+        Sl4Config {
+            confidence_percentile: 60.0,
+            hypotheses: 300,
+            inlier_threshold: 0.01,
+            max_correspondences: 20_000,
+            seed: 0,
+            rig_averaging: true,
+        }
     }
 }
 
 /// Fewest inliers an SL(4) estimate may rest on.
 const MIN_INLIERS: usize = 15;
 
-pub fn align_sl4(count: usize, load: impl FnMut(usize) -> Result<WindowPrediction>, reference_camera: u32, config: &Sl4Config, progress: &ProgressBar) -> Result<Outcome> {
+pub fn align_sl4(
+    count: usize,
+    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    reference_camera: u32,
+    config: &Sl4Config,
+    progress: &ProgressBar,
+) -> Result<Outcome> {
     let mut pair = 0u64;
-    align_pairwise("sl4", count, load, reference_camera, config.confidence_percentile, config.rig_averaging, progress, |previous, window, overlap| {
-        pair += 1;
-        let (in_previous, in_window, _) = correspondences(previous, window, overlap);
-        let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ pair.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let keep: Vec<usize> = if in_window.len() > config.max_correspondences {
-            let mut chosen = sample(&mut rng, in_window.len(), config.max_correspondences).into_vec();
-            chosen.sort_unstable();
-            chosen
-        } else {
-            (0..in_window.len()).collect()
-        };
-        let src: Vec<Vec3> = keep.iter().map(|&i| in_window[i]).collect();
-        let dst: Vec<Vec3> = keep.iter().map(|&i| in_previous[i]).collect();
-        let (H, inliers) = ransac(&src, &dst, config, &mut rng)?;
-        Ok(PairEstimate { T_prev_from_window: H, inliers: Some(inliers) })
-    })
+    align_pairwise(
+        "sl4",
+        count,
+        load,
+        reference_camera,
+        config.confidence_percentile,
+        config.rig_averaging,
+        progress,
+        |previous, window, overlap| {
+            pair += 1;
+            let (in_previous, in_window, _) = correspondences(previous, window, overlap);
+            let mut rng =
+                ChaCha8Rng::seed_from_u64(config.seed ^ pair.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let keep: Vec<usize> = if in_window.len() > config.max_correspondences {
+                let mut chosen =
+                    sample(&mut rng, in_window.len(), config.max_correspondences).into_vec();
+                chosen.sort_unstable();
+                chosen
+            } else {
+                (0..in_window.len()).collect()
+            };
+            let src: Vec<Vec3> = keep.iter().map(|&i| in_window[i]).collect();
+            let dst: Vec<Vec3> = keep.iter().map(|&i| in_previous[i]).collect();
+            let (H, inliers) = ransac(&src, &dst, config, &mut rng)?;
+            Ok(PairEstimate {
+                T_prev_from_window: H,
+                inliers: Some(inliers),
+            })
+        },
+    )
 }
 
 /// The projective map `dst ≈ H·src` with the most inliers over `config.hypotheses` minimal
 /// samples, refitted on its inliers; with the inlier count.
-pub fn ransac(src: &[Vec3], dst: &[Vec3], config: &Sl4Config, rng: &mut ChaCha8Rng) -> std::result::Result<(Mat4, usize), String> {
+pub fn ransac(
+    src: &[Vec3],
+    dst: &[Vec3],
+    config: &Sl4Config,
+    rng: &mut ChaCha8Rng,
+) -> std::result::Result<(Mat4, usize), String> {
     if src.len() < MIN_INLIERS {
-        return Err(format!("SL(4) needs at least {MIN_INLIERS} correspondences, the overlap has {}", src.len()));
+        return Err(format!(
+            "SL(4) needs at least {MIN_INLIERS} correspondences, the overlap has {}",
+            src.len()
+        ));
     }
     let inliers_of = |H: &Mat4| -> Vec<usize> {
-        (0..src.len()).filter(|&i| apply_projective(H, &src[i]).is_some_and(|y| (y - dst[i]).norm() < config.inlier_threshold)).collect()
+        (0..src.len())
+            .filter(|&i| {
+                apply_projective(H, &src[i])
+                    .is_some_and(|y| (y - dst[i]).norm() < config.inlier_threshold)
+            })
+            .collect()
     };
     let mut best: Vec<usize> = Vec::new();
     for _ in 0..config.hypotheses {
         let minimal = sample(rng, src.len(), 5).into_vec();
-        let Some(H) = dlt(&minimal.iter().map(|&i| src[i]).collect::<Vec<_>>(), &minimal.iter().map(|&i| dst[i]).collect::<Vec<_>>()) else {
+        let Some(H) = dlt(
+            &minimal.iter().map(|&i| src[i]).collect::<Vec<_>>(),
+            &minimal.iter().map(|&i| dst[i]).collect::<Vec<_>>(),
+        ) else {
             continue;
         };
         let inliers = inliers_of(&H);
@@ -83,11 +126,19 @@ pub fn ransac(src: &[Vec3], dst: &[Vec3], config: &Sl4Config, rng: &mut ChaCha8R
         }
     }
     if best.len() < MIN_INLIERS {
-        return Err(format!("SL(4) has {} inliers of {} (need {MIN_INLIERS})", best.len(), src.len()));
+        return Err(format!(
+            "SL(4) has {} inliers of {} (need {MIN_INLIERS})",
+            best.len(),
+            src.len()
+        ));
     }
-    let refit = dlt(&best.iter().map(|&i| src[i]).collect::<Vec<_>>(), &best.iter().map(|&i| dst[i]).collect::<Vec<_>>())
-        .ok_or_else(|| "the SL(4) refit is degenerate".to_string())?;
-    let H = normalise_determinant(&refit).ok_or_else(|| "the SL(4) estimate is singular".to_string())?;
+    let refit = dlt(
+        &best.iter().map(|&i| src[i]).collect::<Vec<_>>(),
+        &best.iter().map(|&i| dst[i]).collect::<Vec<_>>(),
+    )
+    .ok_or_else(|| "the SL(4) refit is degenerate".to_string())?;
+    let H = normalise_determinant(&refit)
+        .ok_or_else(|| "the SL(4) estimate is singular".to_string())?;
     let inliers = inliers_of(&H).len();
     Ok((H, inliers))
 }
@@ -122,12 +173,30 @@ pub fn dlt(src: &[Vec3], dst: &[Vec3]) -> Option<Mat4> {
 /// The similarity moving `points` to their centroid and scaling their mean distance to √3.
 fn hartley(points: &[Vec3]) -> Option<Mat4> {
     let centroid = points.iter().sum::<Vec3>() / points.len() as f64;
-    let mean_distance = points.iter().map(|p| (p - centroid).norm()).sum::<f64>() / points.len() as f64;
+    let mean_distance =
+        points.iter().map(|p| (p - centroid).norm()).sum::<f64>() / points.len() as f64;
     if !(mean_distance > 0.0) {
         return None;
     }
     let s = 3f64.sqrt() / mean_distance;
-    Some(Mat4::new(s, 0.0, 0.0, -s * centroid.x, 0.0, s, 0.0, -s * centroid.y, 0.0, 0.0, s, -s * centroid.z, 0.0, 0.0, 0.0, 1.0))
+    Some(Mat4::new(
+        s,
+        0.0,
+        0.0,
+        -s * centroid.x,
+        0.0,
+        s,
+        0.0,
+        -s * centroid.y,
+        0.0,
+        0.0,
+        s,
+        -s * centroid.z,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    ))
 }
 
 #[cfg(test)]
@@ -135,18 +204,32 @@ mod tests {
     use super::*;
 
     fn projective() -> Mat4 {
-        Mat4::new(1.1, 0.05, 0.0, 0.3, -0.02, 0.95, 0.1, -0.2, 0.03, 0.0, 1.05, 0.5, 0.01, -0.02, 0.005, 1.0)
+        Mat4::new(
+            1.1, 0.05, 0.0, 0.3, -0.02, 0.95, 0.1, -0.2, 0.03, 0.0, 1.05, 0.5, 0.01, -0.02, 0.005,
+            1.0,
+        )
     }
 
     fn cloud() -> Vec<Vec3> {
-        (0..400).map(|i| Vec3::new((i % 8) as f64 - 3.5, (i / 8 % 7) as f64 * 0.6 - 2.0, (i / 56) as f64 * 0.8 + 2.0 + 0.1 * (i as f64).sin())).collect()
+        (0..400)
+            .map(|i| {
+                Vec3::new(
+                    (i % 8) as f64 - 3.5,
+                    (i / 8 % 7) as f64 * 0.6 - 2.0,
+                    (i / 56) as f64 * 0.8 + 2.0 + 0.1 * (i as f64).sin(),
+                )
+            })
+            .collect()
     }
 
     #[test]
     fn dlt_recovers_a_projective_map_exactly() {
         let H = projective();
         let src = cloud();
-        let dst: Vec<Vec3> = src.iter().map(|p| apply_projective(&H, p).unwrap()).collect();
+        let dst: Vec<Vec3> = src
+            .iter()
+            .map(|p| apply_projective(&H, p).unwrap())
+            .collect();
         // Five points in general position (no four coplanar).
         let pick = [0, 13, 130, 251, 389];
         let found = dlt(&pick.map(|i| src[i]), &pick.map(|i| dst[i])).unwrap();
@@ -160,25 +243,41 @@ mod tests {
     fn ransac_ignores_outliers_and_normalises_the_determinant() {
         let H = projective();
         let src = cloud();
-        let mut dst: Vec<Vec3> = src.iter().map(|p| apply_projective(&H, p).unwrap()).collect();
+        let mut dst: Vec<Vec3> = src
+            .iter()
+            .map(|p| apply_projective(&H, p).unwrap())
+            .collect();
         for d in dst.iter_mut().step_by(4) {
             *d += Vec3::new(0.5, -0.4, 0.3);
         }
         let config = Sl4Config::default();
-        let (found, inliers) = ransac(&src, &dst, &config, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        let (found, inliers) =
+            ransac(&src, &dst, &config, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         assert_eq!(inliers, 300);
         assert!((found.determinant().abs() - 1.0).abs() < 1e-9);
         for (i, s) in src.iter().enumerate().filter(|(i, _)| i % 4 != 0) {
             assert!((apply_projective(&found, s).unwrap() - dst[i]).norm() < 1e-6);
         }
-        assert!(ransac(&src[..10], &dst[..10], &config, &mut ChaCha8Rng::seed_from_u64(1)).is_err(), "too few correspondences");
+        assert!(
+            ransac(
+                &src[..10],
+                &dst[..10],
+                &config,
+                &mut ChaCha8Rng::seed_from_u64(1)
+            )
+            .is_err(),
+            "too few correspondences"
+        );
     }
 
     #[test]
     fn ransac_approximates_the_map_from_noisy_points_with_outliers() {
         let H = projective();
         let src = cloud();
-        let mut dst: Vec<Vec3> = src.iter().map(|p| apply_projective(&H, p).unwrap()).collect();
+        let mut dst: Vec<Vec3> = src
+            .iter()
+            .map(|p| apply_projective(&H, p).unwrap())
+            .collect();
         for (i, d) in dst.iter_mut().enumerate() {
             let k = i as f64;
             *d += 0.002 * Vec3::new((1.3 * k).sin(), (2.1 * k).cos(), (0.7 * k).sin());
@@ -186,9 +285,20 @@ mod tests {
                 *d += Vec3::new(-0.3, 0.6, 0.2);
             }
         }
-        let (found, inliers) = ransac(&src, &dst, &Sl4Config::default(), &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+        let (found, inliers) = ransac(
+            &src,
+            &dst,
+            &Sl4Config::default(),
+            &mut ChaCha8Rng::seed_from_u64(2),
+        )
+        .unwrap();
         assert!(inliers > 300, "{inliers}");
-        let worst = src.iter().map(|p| (apply_projective(&found, p).unwrap() - apply_projective(&H, p).unwrap()).norm()).fold(0.0, f64::max);
+        let worst = src
+            .iter()
+            .map(|p| {
+                (apply_projective(&found, p).unwrap() - apply_projective(&H, p).unwrap()).norm()
+            })
+            .fold(0.0, f64::max);
         assert!(worst < 0.01, "{worst}");
     }
 }

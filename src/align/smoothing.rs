@@ -11,16 +11,28 @@ pub fn smooth_targets(sources: &[Vec3], targets: &[Vec3], neighbours: usize) -> 
         return Vec::new();
     };
     let neighbourhoods = tree.nearest_k_batch(sources, neighbours);
-    let mut farthest: Vec<f64> = neighbourhoods.iter().filter_map(|n| n.last().map(|x| x.distance)).collect();
+    let mut farthest: Vec<f64> = neighbourhoods
+        .iter()
+        .filter_map(|n| n.last().map(|x| x.distance))
+        .collect();
     farthest.sort_by(f64::total_cmp);
     let sigma = farthest[farthest.len() / 2];
     sources
         .iter()
         .zip(&neighbourhoods)
         .map(|(p, neighbourhood)| {
-            let weight = |d: f64| if sigma > 0.0 { (-(d * d) / (2.0 * sigma * sigma)).exp() } else { 1.0 };
+            let weight = |d: f64| {
+                if sigma > 0.0 {
+                    (-(d * d) / (2.0 * sigma * sigma)).exp()
+                } else {
+                    1.0
+                }
+            };
             let total: f64 = neighbourhood.iter().map(|n| weight(n.distance)).sum();
-            let shift: Vec3 = neighbourhood.iter().map(|n| weight(n.distance) * (targets[n.index] - sources[n.index])).sum();
+            let shift: Vec3 = neighbourhood
+                .iter()
+                .map(|n| weight(n.distance) * (targets[n.index] - sources[n.index]))
+                .sum();
             p + shift / total
         })
         .collect()
@@ -31,7 +43,9 @@ mod tests {
     use super::*;
 
     fn grid() -> Vec<Vec3> {
-        (0..400).map(|i| Vec3::new((i % 20) as f64, (i / 20) as f64, ((i * 7) % 5) as f64 * 0.3)).collect()
+        (0..400)
+            .map(|i| Vec3::new((i % 20) as f64, (i / 20) as f64, ((i * 7) % 5) as f64 * 0.3))
+            .collect()
     }
 
     #[test]
@@ -52,7 +66,13 @@ mod tests {
         let smoothed = smooth_targets(&sources, &targets, 32);
         let lift = smoothed[210].z - sources[210].z;
         assert!(lift > 0.0 && lift < 0.5, "the spike is damped: {lift}");
-        assert!(smoothed[211].z > sources[211].z, "and shared with its neighbours");
-        assert!((smoothed[0] - sources[0]).norm() < 1e-12, "far points do not move");
+        assert!(
+            smoothed[211].z > sources[211].z,
+            "and shared with its neighbours"
+        );
+        assert!(
+            (smoothed[0] - sources[0]).norm() < 1e-12,
+            "far points do not move"
+        );
     }
 }

@@ -89,22 +89,53 @@ pub fn align_talo(
     for k in 0..count {
         let mut window = Placed::new(k, load(k)?, config.confidence_percentile);
         let started = Instant::now();
-        let mut window_stats = WindowStats { window: k, ..WindowStats::default() };
+        let mut window_stats = WindowStats {
+            window: k,
+            ..WindowStats::default()
+        };
         if let Some(previous) = recent.back() {
             let overlap = Overlap::between(&previous.prediction, &window.prediction);
             let mut H = register(previous, &window, &overlap, reference_camera)?; // §3.2, eq. (2)
             if config.estimate_scale {
-                let scale = estimate_scale(previous, &window, &overlap, &H, config.scale_clip, reference_camera);
+                let scale = estimate_scale(
+                    previous,
+                    &window,
+                    &overlap,
+                    &H,
+                    config.scale_clip,
+                    reference_camera,
+                );
                 window.rescale(scale.applied);
                 H = register(previous, &window, &overlap, reference_camera)?;
                 window_stats.scale = Some(scale);
             }
             window.T_world_from_window = previous.T_world_from_window * H;
-            let cell = *cell.get_or_insert_with(|| control_cell(previous, &window, &overlap, config.voxel_fraction, config.voxel_min));
-            let occupied = pool.propagate_forward(previous, &window, &overlap, cell, config.search_px); // §3.4
-            let created = pool.add_tracks(generate(previous, &window, &overlap, cell, &occupied), k); // eq. (3)–(4)
-            if let (Some(before), Some(overlap_before)) = (recent.len().checked_sub(2).map(|i| &recent[i]), &previous_overlap) {
-                pool.propagate_backward(&created, before, previous, overlap_before, cell, config.search_px, k);
+            let cell = *cell.get_or_insert_with(|| {
+                control_cell(
+                    previous,
+                    &window,
+                    &overlap,
+                    config.voxel_fraction,
+                    config.voxel_min,
+                )
+            });
+            let occupied =
+                pool.propagate_forward(previous, &window, &overlap, cell, config.search_px); // §3.4
+            let created =
+                pool.add_tracks(generate(previous, &window, &overlap, cell, &occupied), k); // eq. (3)–(4)
+            if let (Some(before), Some(overlap_before)) = (
+                recent.len().checked_sub(2).map(|i| &recent[i]),
+                &previous_overlap,
+            ) {
+                pool.propagate_backward(
+                    &created,
+                    before,
+                    previous,
+                    overlap_before,
+                    cell,
+                    config.search_px,
+                    k,
+                );
             }
             (window_stats.propagated, window_stats.created) = (occupied.len(), created.len());
             previous_overlap = Some(overlap);
@@ -127,7 +158,15 @@ pub fn align_talo(
             _ => 0..0,
         };
         for submap in due {
-            refit(submap, k, &pool, config, &mut windows, &mut fitted_at, &mut stats);
+            refit(
+                submap,
+                k,
+                &pool,
+                config,
+                &mut windows,
+                &mut fitted_at,
+                &mut stats,
+            );
         }
         recent.push_back(window);
         if recent.len() > 2 {
@@ -138,9 +177,20 @@ pub fn align_talo(
 
     if config.tps_at != TpsSchedule::Never {
         for submap in 0..count {
-            let changed = pool.observations_in(submap).map(|(t, _)| pool.tracks[t as usize].changed_at).max();
+            let changed = pool
+                .observations_in(submap)
+                .map(|(t, _)| pool.tracks[t as usize].changed_at)
+                .max();
             if fitted_at[submap].is_none_or(|at| changed.is_some_and(|c| c > at)) {
-                refit(submap, count, &pool, config, &mut windows, &mut fitted_at, &mut stats);
+                refit(
+                    submap,
+                    count,
+                    &pool,
+                    config,
+                    &mut windows,
+                    &mut fitted_at,
+                    &mut stats,
+                );
             }
         }
         stats.warnings = fallbacks(&pool, &windows, config);
@@ -149,13 +199,23 @@ pub fn align_talo(
     stats.control_cell = cell.unwrap_or(0.0);
     stats.control_points = pool.tracks.len();
 
-    let rig: BTreeMap<u32, _> = if config.rig_averaging { average_rig(&poses, reference_camera) } else { BTreeMap::new() };
+    let rig: BTreeMap<u32, _> = if config.rig_averaging {
+        average_rig(&poses, reference_camera)
+    } else {
+        BTreeMap::new()
+    };
     let lattice_spacing = config.tps_lattice_cells * stats.control_cell;
     let alignment = Alignment {
         method: "talo".into(),
         reference_camera,
         windows,
-        rig: rig.into_iter().map(|(camera, T)| RigCamera { camera, T_reference_from_camera: T.to_rows() }).collect(),
+        rig: rig
+            .into_iter()
+            .map(|(camera, T)| RigCamera {
+                camera,
+                T_reference_from_camera: T.to_rows(),
+            })
+            .collect(),
         lattice_spacing,
     };
     Ok(Outcome { alignment, stats })
@@ -176,7 +236,12 @@ fn refit(
     let control = submap_control(pool, submap, config);
     windows[submap].tps = fit_submap(&control, config).ok();
     fitted_at[submap] = Some(after_window);
-    stats.refits.push(TpsRefit { after_window, submap, control_points: control.sources.len(), fit_ms: started.elapsed().as_secs_f64() * 1e3 });
+    stats.refits.push(TpsRefit {
+        after_window,
+        submap,
+        control_points: control.sources.len(),
+        fit_ms: started.elapsed().as_secs_f64() * 1e3,
+    });
 }
 
 /// The reason each submap without a deformation has none.
@@ -185,22 +250,42 @@ fn fallbacks(pool: &ControlPool, windows: &[WindowAlignment], config: &TaloConfi
         .filter(|&s| windows[s].tps.is_none())
         .map(|s| {
             let control = submap_control(pool, s, config);
-            let reason = fit_submap(&control, config).err().map_or("no fit".to_string(), |e| e.to_string());
+            let reason = fit_submap(&control, config)
+                .err()
+                .map_or("no fit".to_string(), |e| e.to_string());
             format!("window {s}: {reason}; registration alone")
         })
         .collect()
 }
 
 /// The frames a window owns in the outputs: those not in the previous window (all, for the first).
-pub(super) fn owned_frames(previous: Option<&WindowPrediction>, window: &WindowPrediction) -> Vec<u32> {
-    let earlier: HashSet<u32> = previous.map(|p| p.frame.iter().copied().collect()).unwrap_or_default();
-    let mut frames: Vec<u32> = window.frame.iter().copied().filter(|f| !earlier.contains(f)).collect();
+pub(super) fn owned_frames(
+    previous: Option<&WindowPrediction>,
+    window: &WindowPrediction,
+) -> Vec<u32> {
+    let earlier: HashSet<u32> = previous
+        .map(|p| p.frame.iter().copied().collect())
+        .unwrap_or_default();
+    let mut frames: Vec<u32> = window
+        .frame
+        .iter()
+        .copied()
+        .filter(|f| !earlier.contains(f))
+        .collect();
     frames.dedup();
     frames
 }
 
 pub(super) fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
-    (0..prediction.len()).map(|s| (prediction.frame[s], prediction.camera[s], prediction.T_window_from_camera[s])).collect()
+    (0..prediction.len())
+        .map(|s| {
+            (
+                prediction.frame[s],
+                prediction.camera[s],
+                prediction.T_window_from_camera[s],
+            )
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -210,23 +295,40 @@ mod tests {
     use crate::geom::Rigid3;
 
     fn chain(scales: &[f64]) -> Vec<WindowPrediction> {
-        scales.iter().enumerate().map(|(k, &s)| window(2 * k as u32..2 * k as u32 + 4, s, 0.0)).collect()
+        scales
+            .iter()
+            .enumerate()
+            .map(|(k, &s)| window(2 * k as u32..2 * k as u32 + 4, s, 0.0))
+            .collect()
     }
 
     #[test]
     fn exact_windows_align_onto_the_truth_without_deformation() {
         let windows = chain(&[1.0, 1.1, 0.9, 1.2, 1.0]);
-        let outcome = align_talo(windows.len(), |k| Ok(windows[k].clone()), 0, &TaloConfig::default(), &ProgressBar::hidden()).unwrap();
+        let outcome = align_talo(
+            windows.len(),
+            |k| Ok(windows[k].clone()),
+            0,
+            &TaloConfig::default(),
+            &ProgressBar::hidden(),
+        )
+        .unwrap();
         let alignment = &outcome.alignment;
         let T_world_from_first = T_world_from_camera(0, 0).inverse();
         for (k, w) in alignment.windows.iter().enumerate() {
             let truth = T_world_from_first * T_world_from_camera(2 * k as u32, 0);
             let placed = w.T_world_from_camera(&windows[k], 0);
-            assert!((placed.to_matrix() - truth.to_matrix()).abs().max() < 1e-6, "window {k}");
+            assert!(
+                (placed.to_matrix() - truth.to_matrix()).abs().max() < 1e-6,
+                "window {k}"
+            );
             let tps = w.tps.as_ref().expect("every submap is deformed");
             for p in tps.centres.iter().take(20) {
                 let p = crate::geom::Vec3::from(*p);
-                assert!((tps.apply(&p) - p).norm() < 1e-3, "nothing needs to move in exact windows");
+                assert!(
+                    (tps.apply(&p) - p).norm() < 1e-3,
+                    "nothing needs to move in exact windows"
+                );
             }
         }
         assert_eq!(alignment.windows[0].owned_frames, vec![0, 1, 2, 3]);
@@ -234,7 +336,11 @@ mod tests {
         let rig = alignment.rig_transform(1);
         let truth = T_world_from_camera(3, 0).inverse() * T_world_from_camera(3, 1);
         assert!((rig.to_matrix() - truth.to_matrix()).abs().max() < 1e-6);
-        assert_eq!(outcome.stats.tps_fallbacks, 0, "{:?}", outcome.stats.warnings);
+        assert_eq!(
+            outcome.stats.tps_fallbacks, 0,
+            "{:?}",
+            outcome.stats.warnings
+        );
         assert!(outcome.stats.windows[1..].iter().all(|w| w.created > 0));
         assert!(outcome.stats.windows[2..].iter().all(|w| w.propagated > 0));
     }
@@ -242,7 +348,19 @@ mod tests {
     #[test]
     fn never_keeps_registration_alone_and_end_fits_once() {
         let windows = chain(&[1.0, 1.0, 1.0]);
-        let run = |tps_at| align_talo(3, |k| Ok(windows[k].clone()), 0, &TaloConfig { tps_at, ..TaloConfig::default() }, &ProgressBar::hidden()).unwrap();
+        let run = |tps_at| {
+            align_talo(
+                3,
+                |k| Ok(windows[k].clone()),
+                0,
+                &TaloConfig {
+                    tps_at,
+                    ..TaloConfig::default()
+                },
+                &ProgressBar::hidden(),
+            )
+            .unwrap()
+        };
         let never = run(TpsSchedule::Never);
         assert!(never.alignment.windows.iter().all(|w| w.tps.is_none()));
         assert!(never.stats.refits.is_empty() && never.stats.warnings.is_empty());

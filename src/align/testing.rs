@@ -17,9 +17,21 @@ fn intrinsics() -> Mat3 {
 pub fn T_world_from_camera(f: u32, c: u32) -> Rigid3 {
     let yaw = 0.05 * f as f64;
     let turn = nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), yaw).into_inner();
-    let look = if c == 0 { Mat3::identity() } else { nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), std::f64::consts::FRAC_PI_2).into_inner() };
-    let offset = if c == 0 { Vec3::zeros() } else { Vec3::new(0.3, 0.0, -0.2) };
-    Rigid3::new(turn * look, Vec3::new(0.3 * f as f64, 0.0, 2.0 * f as f64) + turn * offset)
+    let look = if c == 0 {
+        Mat3::identity()
+    } else {
+        nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), std::f64::consts::FRAC_PI_2)
+            .into_inner()
+    };
+    let offset = if c == 0 {
+        Vec3::zeros()
+    } else {
+        Vec3::new(0.3, 0.0, -0.2)
+    };
+    Rigid3::new(
+        turn * look,
+        Vec3::new(0.3 * f as f64, 0.0, 2.0 * f as f64) + turn * offset,
+    )
 }
 
 /// Distance along `direction` from `origin` to the corridor.
@@ -31,7 +43,9 @@ fn cast(origin: &Vec3, direction: &Vec3) -> Option<f64> {
             let t = (value - origin[axis]) / direction[axis];
             (t.is_finite() && t > 1e-6).then_some(t)
         })
-        .fold(None, |best: Option<f64>, t| Some(best.map_or(t, |b| b.min(t))))
+        .fold(None, |best: Option<f64>, t| {
+            Some(best.map_or(t, |b| b.min(t)))
+        })
 }
 
 /// The exact prediction of the window of `frames`, in the frame of its first forward image,
@@ -58,7 +72,8 @@ pub fn window(frames: std::ops::Range<u32>, scale: f64, pose_noise: f64) -> Wind
             T.translation /= scale;
             if (f, c) != (frames.start, 0) {
                 let wobble = (f * 7 + c * 3) as f64;
-                T.translation += pose_noise * Vec3::new(wobble.sin(), wobble.cos(), (2.0 * wobble).sin());
+                T.translation +=
+                    pose_noise * Vec3::new(wobble.sin(), wobble.cos(), (2.0 * wobble).sin());
             }
             prediction.frame.push(f);
             prediction.camera.push(c);
@@ -66,10 +81,18 @@ pub fn window(frames: std::ops::Range<u32>, scale: f64, pose_noise: f64) -> Wind
             prediction.T_window_from_camera.push(T);
             for v in 0..HEIGHT {
                 for u in 0..WIDTH {
-                    let ray = T_world_from_cam.rotation * (K_inverse * Vec3::new(u as f64, v as f64, 1.0));
-                    let hit = cast(&T_world_from_cam.translation, &ray).map(|t| first.inverse().transform_point(&(T_world_from_cam.translation + t * ray)) / scale);
+                    let ray = T_world_from_cam.rotation
+                        * (K_inverse * Vec3::new(u as f64, v as f64, 1.0));
+                    let hit = cast(&T_world_from_cam.translation, &ray).map(|t| {
+                        first
+                            .inverse()
+                            .transform_point(&(T_world_from_cam.translation + t * ray))
+                            / scale
+                    });
                     let p = hit.unwrap_or_else(Vec3::zeros);
-                    prediction.points.extend([p.x as f32, p.y as f32, p.z as f32]);
+                    prediction
+                        .points
+                        .extend([p.x as f32, p.y as f32, p.z as f32]);
                     prediction.conf.push(if hit.is_some() { 1.0 } else { 0.0 });
                 }
             }

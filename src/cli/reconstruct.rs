@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use clap::ArgGroup;
 
+use talo::align::{Sim3Config, Sl4Config, TaloConfig};
 use talo::model::NetworkSize;
 use talo::model::simulated::{Case, SimulatedSettings, Span};
-use talo::align::{Sim3Config, Sl4Config, TaloConfig};
 use talo::reconstruct::{AlignMethod, PredictionSource, ReconstructOptions};
 use talo::window::{DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ScheduleOptions};
 

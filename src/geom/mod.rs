@@ -11,13 +11,13 @@ mod transform;
 mod umeyama;
 mod voxel;
 
+pub use kdtree::{KdTree, Neighbour};
+pub use projective::{apply_projective, decompose_projection, normalise_determinant};
 pub use quaternion::{
     quat_wxyz_from_rotation, quat_xyzw_from_rotation, rotation_from_quat_wxyz,
     rotation_from_quat_xyzw,
 };
 pub use rotation::{chordal_mean, is_rotation, project_to_so3, rotation_angle_deg};
-pub use kdtree::{KdTree, Neighbour};
-pub use projective::{apply_projective, decompose_projection, normalise_determinant};
 pub use tps::{MIN_CONTROL_POINTS, ThinPlateSpline, TpsError};
 pub use transform::{Rigid3, Sim3};
 pub use umeyama::{umeyama, umeyama_weighted};

@@ -82,12 +82,26 @@ mod tests {
 
     #[test]
     fn projective_application_and_normalisation() {
-        let H = Mat4::new(2.0, 0.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0);
-        assert_eq!(apply_projective(&H, &Vec3::new(1.0, 2.0, 3.0)), Some(Vec3::new(1.5, 2.0, 3.0)));
+        let H = Mat4::new(
+            2.0, 0.0, 0.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0,
+        );
+        assert_eq!(
+            apply_projective(&H, &Vec3::new(1.0, 2.0, 3.0)),
+            Some(Vec3::new(1.5, 2.0, 3.0))
+        );
         let N = normalise_determinant(&H).unwrap();
         assert!((N.determinant() - 1.0).abs() < 1e-12);
-        assert_eq!(apply_projective(&N, &Vec3::new(1.0, 2.0, 3.0)), Some(Vec3::new(1.5, 2.0, 3.0)), "the same map");
-        let at_infinity = Mat4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, -1.0);
-        assert_eq!(apply_projective(&at_infinity, &Vec3::new(1.0, 0.0, 0.0)), None);
+        assert_eq!(
+            apply_projective(&N, &Vec3::new(1.0, 2.0, 3.0)),
+            Some(Vec3::new(1.5, 2.0, 3.0)),
+            "the same map"
+        );
+        let at_infinity = Mat4::new(
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, -1.0,
+        );
+        assert_eq!(
+            apply_projective(&at_infinity, &Vec3::new(1.0, 0.0, 0.0)),
+            None
+        );
     }
 }

@@ -41,7 +41,11 @@ fn phi(r: f64) -> f64 {
 impl ThinPlateSpline {
     /// The spline mapping every point to itself.
     pub fn identity() -> Self {
-        Self { centres: Vec::new(), weights: Vec::new(), affine: [[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]] }
+        Self {
+            centres: Vec::new(),
+            weights: Vec::new(),
+            affine: [[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        }
     }
 
     /// Exact fit (eq. 7): minimises `Σ ‖F(p_i) − q_i‖² + λ tr(Wᵀ K W)` with a centre at every
@@ -65,7 +69,12 @@ impl ThinPlateSpline {
     /// Least-squares fit with the kernel centres at `centres` (a subset of the sources, say): the
     /// same energy with `W` restricted to those centres, `Pᵀ_c W = 0`, solved from the normal
     /// equations. Equal to [`Self::fit_exact`] at λ = 0 when every source is a centre.
-    pub fn fit_reduced(sources: &[Vec3], targets: &[Vec3], centres: &[Vec3], lambda: f64) -> Result<Self, TpsError> {
+    pub fn fit_reduced(
+        sources: &[Vec3],
+        targets: &[Vec3],
+        centres: &[Vec3],
+        lambda: f64,
+    ) -> Result<Self, TpsError> {
         check_spread(sources)?;
         check_spread(centres)?;
         let (n, m) = (sources.len(), centres.len());
@@ -73,41 +82,95 @@ impl ThinPlateSpline {
         let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
         let c: Vec<Vec3> = centres.iter().map(|s| s - origin).collect();
         // Design matrix [Φ | P] (n × (m + 4)).
-        let design = Mat::<f64>::from_fn(n, m + 4, |i, j| if j < m { phi((p[i] - c[j]).norm()) } else { affine_basis(&p[i], j - m) });
+        let design = Mat::<f64>::from_fn(n, m + 4, |i, j| {
+            if j < m {
+                phi((p[i] - c[j]).norm())
+            } else {
+                affine_basis(&p[i], j - m)
+            }
+        });
         let q = Mat::<f64>::from_fn(n, 3, |i, k| targets[i][k]);
         let gram = design.transpose() * &design;
         let projected = design.transpose() * &q;
         let size = m + 8;
         let system = Mat::<f64>::from_fn(size, size, |i, j| match (i < m + 4, j < m + 4) {
-            (true, true) => gram[(i, j)] + if i < m && j < m { lambda * phi((c[i] - c[j]).norm()) } else { 0.0 },
-            (true, false) => if i < m { affine_basis(&c[i], j - m - 4) } else { 0.0 },
-            (false, true) => if j < m { affine_basis(&c[j], i - m - 4) } else { 0.0 },
+            (true, true) => {
+                gram[(i, j)]
+                    + if i < m && j < m {
+                        lambda * phi((c[i] - c[j]).norm())
+                    } else {
+                        0.0
+                    }
+            }
+            (true, false) => {
+                if i < m {
+                    affine_basis(&c[i], j - m - 4)
+                } else {
+                    0.0
+                }
+            }
+            (false, true) => {
+                if j < m {
+                    affine_basis(&c[j], i - m - 4)
+                } else {
+                    0.0
+                }
+            }
             (false, false) => 0.0,
         });
-        let rhs = Mat::<f64>::from_fn(size, 3, |i, k| if i < m + 4 { projected[(i, k)] } else { 0.0 });
+        let rhs = Mat::<f64>::from_fn(
+            size,
+            3,
+            |i, k| if i < m + 4 { projected[(i, k)] } else { 0.0 },
+        );
         let solution = system.partial_piv_lu().solve(&rhs);
         Self::from_solution(&c, origin, &solution, m)
     }
 
     /// Unpacks `[W; a]` solved in coordinates centred at `origin` back into the original frame.
-    fn from_solution(centred: &[Vec3], origin: Vec3, solution: &Mat<f64>, m: usize) -> Result<Self, TpsError> {
+    fn from_solution(
+        centred: &[Vec3],
+        origin: Vec3,
+        solution: &Mat<f64>,
+        m: usize,
+    ) -> Result<Self, TpsError> {
         if (0..solution.nrows()).any(|i| (0..3).any(|k| !solution[(i, k)].is_finite())) {
             return Err(TpsError::Singular);
         }
-        let weights = (0..m).map(|i| [solution[(i, 0)], solution[(i, 1)], solution[(i, 2)]]).collect();
+        let weights = (0..m)
+            .map(|i| [solution[(i, 0)], solution[(i, 1)], solution[(i, 2)]])
+            .collect();
         let centres = centred.iter().map(|c| (c + origin).into()).collect();
         // F(x) = a0 + A (x − o) + …  ⇒  b = a0 − A o.
-        let row = |r: usize| Vec3::new(solution[(m + r, 0)], solution[(m + r, 1)], solution[(m + r, 2)]);
+        let row = |r: usize| {
+            Vec3::new(
+                solution[(m + r, 0)],
+                solution[(m + r, 1)],
+                solution[(m + r, 2)],
+            )
+        };
         let linear = [row(1), row(2), row(3)];
         let offset = row(0) - linear[0] * origin.x - linear[1] * origin.y - linear[2] * origin.z;
-        let spline = Self { centres, weights, affine: [offset.into(), linear[0].into(), linear[1].into(), linear[2].into()] };
+        let spline = Self {
+            centres,
+            weights,
+            affine: [
+                offset.into(),
+                linear[0].into(),
+                linear[1].into(),
+                linear[2].into(),
+            ],
+        };
         Ok(spline)
     }
 
     /// `F(x)`.
     pub fn apply(&self, x: &Vec3) -> Vec3 {
         let a = &self.affine;
-        let mut y = Vec3::from(a[0]) + Vec3::from(a[1]) * x.x + Vec3::from(a[2]) * x.y + Vec3::from(a[3]) * x.z;
+        let mut y = Vec3::from(a[0])
+            + Vec3::from(a[1]) * x.x
+            + Vec3::from(a[2]) * x.y
+            + Vec3::from(a[3]) * x.z;
         for (c, w) in self.centres.iter().zip(&self.weights) {
             let r = phi((x - Vec3::from(*c)).norm());
             y += Vec3::from(*w) * r;
@@ -145,7 +208,15 @@ impl ThinPlateSpline {
             let (base, fraction) = lattice.locate(p);
             let mut moved = [0f32; 3];
             for corner in 0..8 {
-                let weight: f64 = (0..3).map(|a| if corner >> a & 1 == 1 { fraction[a] } else { 1.0 - fraction[a] }).product();
+                let weight: f64 = (0..3)
+                    .map(|a| {
+                        if corner >> a & 1 == 1 {
+                            fraction[a]
+                        } else {
+                            1.0 - fraction[a]
+                        }
+                    })
+                    .product();
                 let d = displacement[lattice.index(base, corner)];
                 for k in 0..3 {
                     moved[k] += weight as f32 * d[k];
@@ -181,7 +252,10 @@ fn check_spread(points: &[Vec3]) -> Result<(), TpsError> {
         return Err(TpsError::TooFew(points.len()));
     }
     let mean = centroid(points);
-    let covariance = points.iter().map(|p| (p - mean) * (p - mean).transpose()).sum::<super::Mat3>();
+    let covariance = points
+        .iter()
+        .map(|p| (p - mean) * (p - mean).transpose())
+        .sum::<super::Mat3>();
     let spread = covariance.symmetric_eigenvalues();
     if !(spread.min() > 1e-12 * spread.max().max(f64::MIN_POSITIVE)) {
         return Err(TpsError::Coplanar);
@@ -211,7 +285,11 @@ impl Lattice {
             spacing *= 1.25;
         }
         let c = counts_for(spacing);
-        Lattice { origin: lo, spacing, counts: [c.x, c.y, c.z] }
+        Lattice {
+            origin: lo,
+            spacing,
+            counts: [c.x, c.y, c.z],
+        }
     }
 
     fn nodes(&self) -> usize {
@@ -256,7 +334,11 @@ mod tests {
     }
 
     fn smooth_warp(p: &Vec3) -> Vec3 {
-        p + Vec3::new(0.1 * (0.5 * p.y).sin(), 0.05 * p.x * p.z / 10.0, 0.08 * (0.3 * p.x).cos())
+        p + Vec3::new(
+            0.1 * (0.5 * p.y).sin(),
+            0.05 * p.x * p.z / 10.0,
+            0.08 * (0.3 * p.x).cos(),
+        )
     }
 
     #[test]
@@ -266,7 +348,12 @@ mod tests {
         for p in cloud(41, 50) {
             assert!((spline.apply(&p) - p).norm() < 1e-9);
         }
-        assert!(spline.weights.iter().all(|w| w.iter().all(|v| v.abs() < 1e-9)));
+        assert!(
+            spline
+                .weights
+                .iter()
+                .all(|w| w.iter().all(|v| v.abs() < 1e-9))
+        );
     }
 
     #[test]
@@ -279,14 +366,18 @@ mod tests {
         }
         let reduced = ThinPlateSpline::fit_reduced(&sources, &targets, &sources, 0.0).unwrap();
         for (s, t) in sources.iter().zip(&targets) {
-            assert!((reduced.apply(s) - t).norm() < 1e-6, "the reduced fit with every centre interpolates too");
+            assert!(
+                (reduced.apply(s) - t).norm() < 1e-6,
+                "the reduced fit with every centre interpolates too"
+            );
         }
     }
 
     #[test]
     fn reproduces_an_affine_map_exactly() {
         let mut rng = rng(43);
-        let linear = random_rotation(&mut rng) * 1.7 + super::super::Mat3::from_fn(|i, j| 0.1 * (i as f64 - j as f64));
+        let linear = random_rotation(&mut rng) * 1.7
+            + super::super::Mat3::from_fn(|i, j| 0.1 * (i as f64 - j as f64));
         let offset = random_vector(&mut rng, 5.0);
         let sources = cloud(44, 40);
         let targets: Vec<Vec3> = sources.iter().map(|p| linear * p + offset).collect();
@@ -305,15 +396,21 @@ mod tests {
         let sources = cloud(46, 400);
         let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
         let exact = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
-        let rms = |f: &dyn Fn(&Vec3) -> f64| (sources.iter().map(|p| f(p).powi(2)).sum::<f64>() / sources.len() as f64).sqrt();
+        let rms = |f: &dyn Fn(&Vec3) -> f64| {
+            (sources.iter().map(|p| f(p).powi(2)).sum::<f64>() / sources.len() as f64).sqrt()
+        };
         let displacement = rms(&|p| (smooth_warp(p) - p).norm());
         let deviation = |m: usize| {
-            let reduced = ThinPlateSpline::fit_reduced(&sources, &targets, &sources[..m], 1e-3).unwrap();
+            let reduced =
+                ThinPlateSpline::fit_reduced(&sources, &targets, &sources[..m], 1e-3).unwrap();
             rms(&|p| (exact.apply(p) - reduced.apply(p)).norm())
         };
         let (few, more, all) = (deviation(60), deviation(200), deviation(400));
         assert!(few > more && more > all, "{few} {more} {all}");
-        assert!(more < 0.15 * displacement, "200 of 400 centres deviate by {more} (RMS displacement {displacement})");
+        assert!(
+            more < 0.15 * displacement,
+            "200 of 400 centres deviate by {more} (RMS displacement {displacement})"
+        );
         assert!(all < 1e-3 * displacement, "every centre: {all}");
     }
 
@@ -322,24 +419,51 @@ mod tests {
         let sources = cloud(48, 100);
         let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
         let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
-        let points: Vec<f32> = cloud(49, 2000).iter().flat_map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+        let points: Vec<f32> = cloud(49, 2000)
+            .iter()
+            .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
         let (mut on_lattice, mut exact) = (points.clone(), points.clone());
         spline.apply_on_lattice(&mut on_lattice, 0.1, 1 << 22);
         spline.apply_exact(&mut exact);
-        let worst = on_lattice.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        let worst = on_lattice
+            .iter()
+            .zip(&exact)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
         assert!(worst < 2e-3, "lattice error {worst}");
         let mut shifted = points.clone();
-        let affine = ThinPlateSpline { affine: [[1.0, 2.0, 3.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]], ..ThinPlateSpline::identity() };
+        let affine = ThinPlateSpline {
+            affine: [
+                [1.0, 2.0, 3.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 2.0, 0.0],
+                [0.0, 0.0, 1.0],
+            ],
+            ..ThinPlateSpline::identity()
+        };
         affine.apply_on_lattice(&mut shifted, 0.7, 1 << 20);
         for (p, q) in points.chunks_exact(3).zip(shifted.chunks_exact(3)) {
-            assert!((q[0] - p[0] - 1.0).abs() < 1e-4 && (q[1] - 2.0 * p[1] - 2.0).abs() < 1e-4 && (q[2] - p[2] - 3.0).abs() < 1e-4);
+            assert!(
+                (q[0] - p[0] - 1.0).abs() < 1e-4
+                    && (q[1] - 2.0 * p[1] - 2.0).abs() < 1e-4
+                    && (q[2] - p[2] - 3.0).abs() < 1e-4
+            );
         }
     }
 
     #[test]
     fn degenerate_control_points_are_refused() {
-        let flat: Vec<Vec3> = (0..20).map(|i| Vec3::new(i as f64, (i * i) as f64 % 7.0, 0.0)).collect();
-        assert_eq!(ThinPlateSpline::fit_exact(&flat, &flat, 1e-3), Err(TpsError::Coplanar));
-        assert_eq!(ThinPlateSpline::fit_exact(&flat[..3], &flat[..3], 1e-3), Err(TpsError::TooFew(3)));
+        let flat: Vec<Vec3> = (0..20)
+            .map(|i| Vec3::new(i as f64, (i * i) as f64 % 7.0, 0.0))
+            .collect();
+        assert_eq!(
+            ThinPlateSpline::fit_exact(&flat, &flat, 1e-3),
+            Err(TpsError::Coplanar)
+        );
+        assert_eq!(
+            ThinPlateSpline::fit_exact(&flat[..3], &flat[..3], 1e-3),
+            Err(TpsError::TooFew(3))
+        );
     }
 }

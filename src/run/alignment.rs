@@ -56,18 +56,26 @@ pub struct RigCamera {
 impl Alignment {
     pub fn read(run_dir: &Path) -> Result<Alignment> {
         let path = run_dir.join(ALIGNMENT);
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::input(&path, format!("cannot read the alignment state: {e}")))?;
-        serde_json::from_str(&text).map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| Error::input(&path, format!("cannot read the alignment state: {e}")))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))
     }
 
     pub fn write(&self, run_dir: &Path) -> Result<()> {
-        let json = serde_json::to_vec(self).map_err(|e| Error::Failed(format!("cannot serialise the alignment state: {e}")))?;
+        let json = serde_json::to_vec(self)
+            .map_err(|e| Error::Failed(format!("cannot serialise the alignment state: {e}")))?;
         atomic::write_bytes(&run_dir.join(ALIGNMENT), &json)
     }
 
     /// `T_reference_from_camera` of scene camera `camera` (identity if unknown).
     pub fn rig_transform(&self, camera: u32) -> Rigid3 {
-        self.rig.iter().find(|r| r.camera == camera).map_or(Rigid3::identity(), |r| Rigid3::from_rows(&r.T_reference_from_camera))
+        self.rig
+            .iter()
+            .find(|r| r.camera == camera)
+            .map_or(Rigid3::identity(), |r| {
+                Rigid3::from_rows(&r.T_reference_from_camera)
+            })
     }
 }
 
@@ -84,7 +92,11 @@ impl WindowAlignment {
         if (M - rigid.to_matrix()).abs().max() < 1e-9 && is_rotation(&rigid.rotation, 1e-6) {
             return rigid * T_window_from_camera;
         }
-        let projection = prediction.K[s] * T_window_from_camera.inverse().to_matrix().fixed_view::<3, 4>(0, 0);
+        let projection = prediction.K[s]
+            * T_window_from_camera
+                .inverse()
+                .to_matrix()
+                .fixed_view::<3, 4>(0, 0);
         let projected = M.try_inverse().map(|inverse| projection * inverse);
         match projected.as_ref().and_then(decompose_projection) {
             Some((_, T_camera_from_world)) => T_camera_from_world.inverse(),
@@ -94,21 +106,31 @@ impl WindowAlignment {
 
     /// The confident points of image `s` in the world (homogeneous map for SL(4)), deformed, as
     /// xyz triples, with the pixel index (`v·W + u`) of each.
-    pub fn world_points(&self, prediction: &WindowPrediction, s: usize, lattice_spacing: f64) -> (Vec<f32>, Vec<u32>) {
+    pub fn world_points(
+        &self,
+        prediction: &WindowPrediction,
+        s: usize,
+        lattice_spacing: f64,
+    ) -> (Vec<f32>, Vec<u32>) {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
         let pixels = prediction.height * prediction.width;
         let mut points = Vec::new();
         let mut kept = Vec::new();
         for i in 0..pixels {
-            if prediction.conf[s * pixels + i] >= self.confidence_threshold && prediction.conf[s * pixels + i] > 0.0 {
+            if prediction.conf[s * pixels + i] >= self.confidence_threshold
+                && prediction.conf[s * pixels + i] > 0.0
+            {
                 let p = &prediction.points[3 * (s * pixels + i)..3 * (s * pixels + i) + 3];
-                let x = M * (self.scale * Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)).push(1.0);
+                let x =
+                    M * (self.scale * Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)).push(1.0);
                 points.extend([(x.x / x.w) as f32, (x.y / x.w) as f32, (x.z / x.w) as f32]);
                 kept.push(i as u32);
             }
         }
         match &self.tps {
-            Some(tps) if lattice_spacing > 0.0 => tps.apply_on_lattice(&mut points, lattice_spacing, LATTICE_MAX_NODES),
+            Some(tps) if lattice_spacing > 0.0 => {
+                tps.apply_on_lattice(&mut points, lattice_spacing, LATTICE_MAX_NODES)
+            }
             Some(tps) => tps.apply_exact(&mut points),
             None => {}
         }
@@ -128,8 +150,13 @@ mod tests {
         WindowPrediction {
             frame: vec![0],
             camera: vec![0],
-            K: vec![Mat3::new(300.0, 0.0, 160.0, 0.0, 300.0, 90.0, 0.0, 0.0, 1.0)],
-            T_window_from_camera: vec![Rigid3::new(nalgebra::Rotation3::from_euler_angles(0.1, -0.3, 0.2).into_inner(), Vec3::new(1.0, 2.0, -0.5))],
+            K: vec![Mat3::new(
+                300.0, 0.0, 160.0, 0.0, 300.0, 90.0, 0.0, 0.0, 1.0,
+            )],
+            T_window_from_camera: vec![Rigid3::new(
+                nalgebra::Rotation3::from_euler_angles(0.1, -0.3, 0.2).into_inner(),
+                Vec3::new(1.0, 2.0, -0.5),
+            )],
             height: 1,
             width: 1,
             points: vec![0.0, 0.0, 5.0],
@@ -140,19 +167,43 @@ mod tests {
 
     #[test]
     fn pose_decomposition_returns_the_rigid_pose_of_a_camera_moved_by_a_known_similarity() {
-        let similarity = Sim3 { scale: 2.5, rotation: nalgebra::Rotation3::from_euler_angles(0.3, 0.2, -0.4).into_inner(), translation: Vec3::new(3.0, -1.0, 2.0) };
+        let similarity = Sim3 {
+            scale: 2.5,
+            rotation: nalgebra::Rotation3::from_euler_angles(0.3, 0.2, -0.4).into_inner(),
+            translation: Vec3::new(3.0, -1.0, 2.0),
+        };
         let M = similarity.to_matrix();
         // As a general 4×4 (the SL(4) path): the projected camera's pose.
-        let projective = WindowAlignment { scale: 1.0, T_world_from_window: std::array::from_fn(|r| std::array::from_fn(|c| M[(r, c)])), confidence_threshold: 0.0, owned_frames: vec![0], tps: None };
+        let projective = WindowAlignment {
+            scale: 1.0,
+            T_world_from_window: std::array::from_fn(|r| std::array::from_fn(|c| M[(r, c)])),
+            confidence_threshold: 0.0,
+            owned_frames: vec![0],
+            tps: None,
+        };
         let prediction = prediction();
         let expected = similarity.transform_pose(&prediction.T_window_from_camera[0]);
         let found = projective.T_world_from_camera(&prediction, 0);
-        assert!((found.to_matrix() - expected.to_matrix()).abs().max() < 1e-9, "{found:?} vs {expected:?}");
+        assert!(
+            (found.to_matrix() - expected.to_matrix()).abs().max() < 1e-9,
+            "{found:?} vs {expected:?}"
+        );
         // As scale and rigid part (the TALO and Sim(3) path): the same pose.
-        let split = WindowAlignment { scale: 2.5, T_world_from_window: Rigid3::new(similarity.rotation, similarity.translation).to_rows(), ..projective.clone() };
-        assert!((split.T_world_from_camera(&prediction, 0).to_matrix() - expected.to_matrix()).abs().max() < 1e-9);
+        let split = WindowAlignment {
+            scale: 2.5,
+            T_world_from_window: Rigid3::new(similarity.rotation, similarity.translation).to_rows(),
+            ..projective.clone()
+        };
+        assert!(
+            (split.T_world_from_camera(&prediction, 0).to_matrix() - expected.to_matrix())
+                .abs()
+                .max()
+                < 1e-9
+        );
         let (points, _) = split.world_points(&prediction, 0, 0.0);
         let point = similarity.transform_point(&Vec3::new(0.0, 0.0, 5.0));
-        assert!((Vec3::new(points[0] as f64, points[1] as f64, points[2] as f64) - point).norm() < 1e-4);
+        assert!(
+            (Vec3::new(points[0] as f64, points[1] as f64, points[2] as f64) - point).norm() < 1e-4
+        );
     }
 }

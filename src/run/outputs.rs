@@ -8,9 +8,9 @@ use std::path::Path;
 
 use indicatif::ProgressBar;
 
+use super::Alignment;
 use super::ply::{PointCloud, write_ply};
 use super::tum::{TumPose, timestamp_s_from_ns, write_tum};
-use super::Alignment;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Vec3};
 use crate::scene::Scene;
@@ -27,19 +27,39 @@ pub struct Fused {
 }
 
 /// Reads the `alignment.windows.len()` windows back through `load` and fuses them.
-pub fn fuse(alignment: &Alignment, mut load: impl FnMut(usize) -> Result<WindowPrediction>, progress: &ProgressBar) -> Result<Fused> {
-    let mut fused = Fused { reference: Vec::new(), map: PointCloud { positions: Vec::new(), rgb: Some(Vec::new()), confidence: Some(Vec::new()) } };
+pub fn fuse(
+    alignment: &Alignment,
+    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
+    progress: &ProgressBar,
+) -> Result<Fused> {
+    let mut fused = Fused {
+        reference: Vec::new(),
+        map: PointCloud {
+            positions: Vec::new(),
+            rgb: Some(Vec::new()),
+            confidence: Some(Vec::new()),
+        },
+    };
     progress.set_length(alignment.windows.len() as u64);
     for (k, window) in alignment.windows.iter().enumerate() {
         let prediction = load(k)?;
-        for s in (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s])) {
+        for s in
+            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
+        {
             if prediction.camera[s] == alignment.reference_camera {
-                fused.reference.push((prediction.frame[s], window.T_world_from_camera(&prediction, s)));
+                fused.reference.push((
+                    prediction.frame[s],
+                    window.T_world_from_camera(&prediction, s),
+                ));
             }
             let (points, pixels) = window.world_points(&prediction, s, alignment.lattice_spacing);
             let offset = s * prediction.height * prediction.width;
             let map = &mut fused.map;
-            map.positions.extend(points.chunks_exact(3).map(|p| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)));
+            map.positions.extend(
+                points
+                    .chunks_exact(3)
+                    .map(|p| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
+            );
             let colours = map.rgb.as_mut().expect("the map has colours");
             colours.extend(pixels.iter().map(|&i| {
                 prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
@@ -58,7 +78,13 @@ pub fn fuse(alignment: &Alignment, mut load: impl FnMut(usize) -> Result<WindowP
 
 /// Writes `trajectory.tum`, `cameras/<camera>.tum` for every camera in `cameras` (scene indices)
 /// and `map.ply` into `run_dir`, with the scene's timestamps.
-pub fn write_outputs(run_dir: &Path, scene: &Scene, cameras: &[u32], alignment: &Alignment, fused: &Fused) -> Result<()> {
+pub fn write_outputs(
+    run_dir: &Path,
+    scene: &Scene,
+    cameras: &[u32],
+    alignment: &Alignment,
+    fused: &Fused,
+) -> Result<()> {
     let timestamp = |frame: u32| {
         scene.frames.iter().find(|f| f.index == frame).map(|f| timestamp_s_from_ns(f.timestamp_ns)).ok_or_else(|| {
             Error::Input(format!("{}: the run has frame {frame}, which the scene does not (expected the run's own scene)", scene.source.id))
@@ -66,13 +92,28 @@ pub fn write_outputs(run_dir: &Path, scene: &Scene, cameras: &[u32], alignment: 
     };
     let trajectory = |rig: Rigid3| -> Result<Vec<TumPose>> {
         alignment.windows.first().map_or(Ok(Vec::new()), |_| {
-            fused.reference.iter().map(|&(frame, T_world_from_reference)| Ok(TumPose::new(timestamp(frame)?, T_world_from_reference * rig))).collect()
+            fused
+                .reference
+                .iter()
+                .map(|&(frame, T_world_from_reference)| {
+                    Ok(TumPose::new(
+                        timestamp(frame)?,
+                        T_world_from_reference * rig,
+                    ))
+                })
+                .collect()
         })
     };
-    write_tum(&run_dir.join("trajectory.tum"), &trajectory(Rigid3::identity())?)?;
+    write_tum(
+        &run_dir.join("trajectory.tum"),
+        &trajectory(Rigid3::identity())?,
+    )?;
     for &camera in cameras {
         let name = &scene.cameras[camera as usize].name;
-        write_tum(&run_dir.join("cameras").join(format!("{name}.tum")), &trajectory(alignment.rig_transform(camera))?)?;
+        write_tum(
+            &run_dir.join("cameras").join(format!("{name}.tum")),
+            &trajectory(alignment.rig_transform(camera))?,
+        )?;
     }
     write_ply(&run_dir.join("map.ply"), &fused.map)
 }

@@ -174,7 +174,11 @@ pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOpti
         }
     }
     let mut header = Header::new();
-    header.encoding = if options.ascii { Encoding::Ascii } else { Encoding::BinaryLittleEndian };
+    header.encoding = if options.ascii {
+        Encoding::Ascii
+    } else {
+        Encoding::BinaryLittleEndian
+    };
     header
         .comments
         .push(format!("written by talo {}", env!("CARGO_PKG_VERSION")));
@@ -193,7 +197,9 @@ pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOpti
             camera: options.camera.map_or(0, |c| c[i]),
         };
         if options.ascii {
-            writer.write_ascii_element(&mut out, &element, &vertex).map_err(io)?;
+            writer
+                .write_ascii_element(&mut out, &element, &vertex)
+                .map_err(io)?;
         } else {
             writer
                 .write_little_endian_element(&mut out, &element, &vertex)
