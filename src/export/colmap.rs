@@ -33,18 +33,8 @@ pub fn colmap_text(data: &RunData, points: &ExportCloud) -> Result<Vec<(&'static
     }
     let mut lines = Vec::new();
     for &c in &data.cameras {
-        let camera = &data.scene.cameras[c as usize];
         for (frame, T_world_from_camera) in data.camera_trajectory(c) {
-            let sample = data
-                .scene
-                .frames
-                .iter()
-                .find(|f| f.index == frame)
-                .and_then(|f| f.samples.iter().find(|s| s.camera == camera.name));
-            let name = sample.map_or_else(
-                || crate::scene::image_path(&camera.name, frame, "png"),
-                |s| s.image.clone(),
-            );
+            let name = data.image_path(c, frame);
             lines.push((frame, c, T_world_from_camera.inverse(), name));
         }
     }

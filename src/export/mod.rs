@@ -169,6 +169,21 @@ pub struct RunData {
 }
 
 impl RunData {
+    /// The scene's image of scene camera `camera` at `frame` (relative path), or where talo would
+    /// have put it.
+    pub fn image_path(&self, camera: u32, frame: u32) -> String {
+        let name = &self.scene.cameras[camera as usize].name;
+        self.scene
+            .frames
+            .iter()
+            .find(|f| f.index == frame)
+            .and_then(|f| f.samples.iter().find(|s| &s.camera == name))
+            .map_or_else(
+                || crate::scene::image_path(name, frame, "png"),
+                |s| s.image.clone(),
+            )
+    }
+
     /// `T_world_from_camera` of scene camera `camera` at every frame of the trajectory.
     pub fn camera_trajectory(&self, camera: u32) -> Vec<(u32, Rigid3)> {
         let rig = self.alignment.rig_transform(camera);

@@ -24,16 +24,7 @@ pub fn nerfstudio_files(
     for &c in &data.cameras {
         let camera = &data.scene.cameras[c as usize];
         for (frame, T_world_from_camera) in data.camera_trajectory(c) {
-            let sample = data
-                .scene
-                .frames
-                .iter()
-                .find(|f| f.index == frame)
-                .and_then(|f| f.samples.iter().find(|s| s.camera == camera.name));
-            let image = sample.map_or_else(
-                || crate::scene::image_path(&camera.name, frame, "png"),
-                |s| s.image.clone(),
-            );
+            let image = data.image_path(c, frame);
             let M = T_world_from_camera.to_matrix() * opengl_from_opencv;
             let rows: Vec<Value> = (0..4)
                 .map(|r| json!((0..4).map(|col| M[(r, col)]).collect::<Vec<_>>()))
