@@ -91,8 +91,8 @@ fn overlap_points(
         .pairs
         .par_iter()
         .flat_map_iter(|&(a, b)| {
-            (0..previous.pixels())
-                .filter(move |&pixel| previous.confident(a, pixel) && window.confident(b, pixel))
+            previous
+                .confident_with(a, window, b)
                 .map(move |pixel| (previous.point_in_world(a, pixel), a, b, pixel))
         })
         .collect()

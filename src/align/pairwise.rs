@@ -33,16 +33,14 @@ pub fn correspondences(
     let (mut in_previous, mut in_window, mut weights) = (Vec::new(), Vec::new(), Vec::new());
     let pixels = previous.pixels();
     for &(a, b) in &overlap.pairs {
-        for pixel in 0..pixels {
-            if previous.confident(a, pixel) && window.confident(b, pixel) {
-                in_previous.push(previous.point_in_window(a, pixel));
-                in_window.push(window.point_in_window(b, pixel));
-                let (c_prev, c_window) = (
-                    previous.prediction.conf[a * pixels + pixel],
-                    window.prediction.conf[b * pixels + pixel],
-                );
-                weights.push(((c_prev * c_window) as f64).sqrt());
-            }
+        for pixel in previous.confident_with(a, window, b) {
+            in_previous.push(previous.point_in_window(a, pixel));
+            in_window.push(window.point_in_window(b, pixel));
+            let (c_prev, c_window) = (
+                previous.prediction.conf[a * pixels + pixel],
+                window.prediction.conf[b * pixels + pixel],
+            );
+            weights.push(((c_prev * c_window) as f64).sqrt());
         }
     }
     (in_previous, in_window, weights)

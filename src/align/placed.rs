@@ -47,6 +47,18 @@ impl Placed {
         c > 0.0 && c >= self.threshold
     }
 
+    /// The pixels of image `s` confident here and in image `s_other` of `other` (the same image
+    /// in the neighbouring window).
+    pub fn confident_with<'a>(
+        &'a self,
+        s: usize,
+        other: &'a Placed,
+        s_other: usize,
+    ) -> impl Iterator<Item = usize> + 'a {
+        (0..self.pixels())
+            .filter(move |&pixel| self.confident(s, pixel) && other.confident(s_other, pixel))
+    }
+
     /// The point of image `s` at `pixel`, in the window frame.
     pub fn point_in_window(&self, s: usize, pixel: usize) -> Vec3 {
         let i = 3 * (s * self.pixels() + pixel);
@@ -99,7 +111,7 @@ impl Placed {
                     continue;
                 }
                 let pixel = (y * width + x) as usize;
-                if !self.confident(s, pixel) || !other.confident(s_other, pixel) {
+                if !(self.confident(s, pixel) && other.confident(s_other, pixel)) {
                     continue;
                 }
                 let distance = (self.point_in_world(s, pixel) - point_in_world).norm();

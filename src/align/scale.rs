@@ -41,13 +41,11 @@ pub fn estimate_scale(
             let c_prev = previous.prediction.T_window_from_camera[a].translation;
             let c_window = window.prediction.T_window_from_camera[b].translation;
             let (mut ab, mut bb) = (0.0, 0.0);
-            for pixel in 0..previous.pixels() {
-                if previous.confident(a, pixel) && window.confident(b, pixel) {
-                    let from_prev = previous.point_in_window(a, pixel) - c_prev;
-                    let from_window = H.rotation * (window.point_in_window(b, pixel) - c_window);
-                    ab += from_prev.dot(&from_window);
-                    bb += from_window.norm_squared();
-                }
+            for pixel in previous.confident_with(a, window, b) {
+                let from_prev = previous.point_in_window(a, pixel) - c_prev;
+                let from_window = H.rotation * (window.point_in_window(b, pixel) - c_window);
+                ab += from_prev.dot(&from_window);
+                bb += from_window.norm_squared();
             }
             (ab, bb)
         })
