@@ -10,6 +10,7 @@ use indicatif::ProgressBar;
 
 use crate::align::{Outcome, Sim3Config, Sl4Config, TaloConfig, align_sim3, align_sl4, align_talo};
 use crate::error::{Error, Result};
+use crate::model::onnx::OnnxSettings;
 use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
@@ -17,7 +18,7 @@ use crate::run::{
     WindowCache, WindowRecord, fuse, write_outputs,
 };
 use crate::scene::Scene;
-use crate::window::{self, Schedule, ScheduleOptions, Window, WindowPrediction};
+use crate::window::{self, ScaleKind, Schedule, ScheduleOptions, Window, WindowPrediction};
 
 /// Where the window predictions come from.
 #[derive(Clone, Debug, PartialEq)]
@@ -27,6 +28,8 @@ pub enum PredictionSource {
     /// `.npz` files made elsewhere, `DIR/w00000.npz …` in schedule order (`--predictions DIR`);
     /// `metric` declares them metric.
     Import { dir: PathBuf, metric: bool },
+    /// A foundation model's ONNX export (`--model FILE.onnx --model-kind K`).
+    Onnx(OnnxSettings),
 }
 
 /// Which alignment runs, with its settings.
@@ -89,7 +92,7 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
         schedule.windows.len(),
         load,
         schedule.cameras[0],
-        predictions.model.metric,
+        predictions.model.scale.is_metric(),
         progress,
     )?;
     let align_s = aligning.elapsed().as_secs_f64();
@@ -200,26 +203,33 @@ pub fn predict(
     options: &ReconstructOptions,
     progress: &ProgressBar,
 ) -> Result<Predictions> {
-    let (model, record): (Option<Box<dyn WindowModel>>, ModelRecord) = match &options.source {
-        PredictionSource::Simulate(settings) => {
-            let model = SimulatedModel::new(settings.clone(), scene, scene_dir)?;
-            let record = ModelRecord {
-                source: model.name().into(),
-                metric: model.is_metric(),
-                predictions_dir: None,
-                settings: model.settings(),
-            };
-            (Some(Box::new(model)), record)
-        }
-        PredictionSource::Import { dir, metric } => {
-            let record = ModelRecord {
-                source: "predictions".into(),
-                metric: *metric,
-                predictions_dir: Some(absolute(dir)?),
-                settings: serde_json::json!({}),
-            };
-            (None, record)
-        }
+    let model: Option<Box<dyn WindowModel>> = match &options.source {
+        PredictionSource::Simulate(settings) => Some(Box::new(SimulatedModel::new(
+            settings.clone(),
+            scene,
+            scene_dir,
+        )?)),
+        PredictionSource::Onnx(settings) => Some(onnx_model(settings, &options.run_dir)?),
+        PredictionSource::Import { .. } => None,
+    };
+    let record = match (&model, &options.source) {
+        (_, PredictionSource::Import { dir, metric }) => ModelRecord {
+            source: "predictions".into(),
+            scale: if *metric {
+                ScaleKind::Metric
+            } else {
+                ScaleKind::UpToScale
+            },
+            predictions_dir: Some(absolute(dir)?),
+            settings: serde_json::json!({}),
+        },
+        (Some(model), _) => ModelRecord {
+            source: model.name().into(),
+            scale: model.scale_kind(),
+            predictions_dir: None,
+            settings: model.settings(),
+        },
+        (None, _) => unreachable!("every source but an import has a model"),
     };
     let key = CacheKey {
         scene_dir: scene_dir.to_path_buf(),
@@ -269,6 +279,26 @@ pub fn predict(
     })
 }
 
+/// The ONNX model of `settings`, caching its sky masks in the run folder.
+#[cfg(feature = "onnx")]
+fn onnx_model(settings: &OnnxSettings, run_dir: &Path) -> Result<Box<dyn WindowModel>> {
+    let settings = OnnxSettings {
+        model: absolute(&settings.model)?,
+        sky_model: settings.sky_model.as_deref().map(absolute).transpose()?,
+        sky_cache: Some(run_dir.join(crate::model::onnx::sky::SKY_DIR)),
+        ..settings.clone()
+    };
+    Ok(Box::new(crate::model::onnx::OnnxModel::new(settings)?))
+}
+
+#[cfg(not(feature = "onnx"))]
+fn onnx_model(settings: &OnnxSettings, _run_dir: &Path) -> Result<Box<dyn WindowModel>> {
+    Err(Error::Input(format!(
+        "{}: this talo was built without ONNX Runtime support (rebuild with the cargo feature `onnx`, which is on by default)",
+        settings.model.display()
+    )))
+}
+
 /// A freshly made window and its record (without the write time).
 struct Made {
     prediction: WindowPrediction,
@@ -295,7 +325,10 @@ fn run_model(
         ))
     })?;
     Ok(Made {
-        record: record(window, &output.prediction, read_s, model_s, output.truth),
+        record: WindowRecord {
+            intrinsics: output.intrinsics.unwrap_or_default(),
+            ..record(window, &output.prediction, read_s, model_s, output.truth)
+        },
         prediction: output.prediction,
     })
 }
@@ -346,6 +379,7 @@ fn record(
         model_s,
         write_s: 0.0,
         truth,
+        intrinsics: Vec::new(),
     }
 }
 

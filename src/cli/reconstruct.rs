@@ -6,6 +6,7 @@ use clap::ArgGroup;
 
 use talo::align::{Sim3Config, Sl4Config, TaloConfig};
 use talo::model::NetworkSize;
+use talo::model::onnx::{Device, ImageMode, ModelKind, OnnxSettings};
 use talo::model::simulated::{Case, SimulatedSettings, Span};
 use talo::reconstruct::{AlignMethod, PredictionSource, ReconstructOptions};
 use talo::window::{DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ScheduleOptions};
@@ -18,6 +19,7 @@ pub const EXAMPLES: &str = "Examples:
   talo reconstruct street -o front-run --simulate case1 --cameras FRONT,FRONT_LEFT --frames 0..8
   talo reconstruct street -o imported --predictions gpu-job/windows
   talo reconstruct street -o street-sim3 --predictions street-run/windows --align sim3
+  talo reconstruct street -o street-vggt --model vggt.onnx --model-kind vggt --sky-model skyseg.onnx
 
 A re-run into the same run folder reuses its cached windows (RUN_DIR/windows/) when the scene,
 schedule and model settings are the same, and refuses, naming what differs, when they are not.
@@ -25,7 +27,7 @@ Prediction files are described in schemas/predictions.md.";
 
 /// `talo reconstruct` arguments.
 #[derive(clap::Args)]
-#[command(group(ArgGroup::new("source").required(true).args(["simulate", "predictions"])))]
+#[command(group(ArgGroup::new("source").required(true).args(["simulate", "predictions", "model"])))]
 pub struct ReconstructArgs {
     /// Scene folder to reconstruct.
     scene_dir: PathBuf,
@@ -40,6 +42,11 @@ pub struct ReconstructArgs {
     /// schedule order (schemas/predictions.md).
     #[arg(long, value_name = "DIR")]
     predictions: Option<PathBuf>,
+    /// Predict with a foundation model's ONNX export (`--model-kind` says which model it is; the
+    /// ONNX Runtime library is found through --ort-lib, ORT_DYLIB_PATH or the onnxruntime Python
+    /// package). External data (FILE.onnx_data) must sit beside it.
+    #[arg(long, value_name = "FILE.onnx", requires = "model_kind")]
+    model: Option<PathBuf>,
     /// New frames per window, L (paper eq. 1).
     #[arg(long, value_name = "L", default_value_t = DEFAULT_WINDOW_NEW)]
     window_new: usize,
@@ -53,14 +60,91 @@ pub struct ReconstructArgs {
     /// Scene frames to use: A..B (B excluded), A..=B, A.. or ..B [default: all].
     #[arg(long, value_name = "RANGE")]
     frames: Option<FrameRange>,
-    /// The predictions are metric: the simulator draws no window scale; imported predictions are
-    /// declared metric.
+    /// The predictions are metric: the simulator draws no window scale; imported predictions and
+    /// ONNX models are declared metric (MapAnything always is).
     #[arg(long)]
     metric: bool,
     #[command(flatten)]
     sim: SimArgs,
     #[command(flatten)]
+    onnx: OnnxArgs,
+    #[command(flatten)]
     align: AlignArgs,
+}
+
+/// The ONNX model's options (DESIGN.md §8).
+#[derive(clap::Args)]
+#[command(next_help_heading = "ONNX model (with --model)")]
+struct OnnxArgs {
+    /// Which model the export is: vggt (the public akretz/VGGT-1B-onnx names), pi3 or
+    /// mapanything (schemas/models.md has each contract).
+    #[arg(long, value_enum, value_name = "KIND")]
+    model_kind: Option<ModelKind>,
+    /// The ONNX Runtime library (libonnxruntime.so) [default: ORT_DYLIB_PATH, else the
+    /// onnxruntime Python package's].
+    #[arg(long, value_name = "PATH")]
+    ort_lib: Option<PathBuf>,
+    /// Intra-op threads; 0 = one per core.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    threads: usize,
+    /// Execution provider.
+    #[arg(long, value_enum, default_value = "cpu")]
+    ep: Device,
+    /// VGGT's preprocessing: crop (518 wide, centre-cropped to 518 high) or pad (white, to
+    /// 518×518) [default: pad for an export with a fixed 518×518 input, else crop].
+    #[arg(long, value_enum, value_name = "MODE")]
+    image_mode: Option<ImageMode>,
+    /// π³'s pixel budget per image (sides multiples of 14).
+    #[arg(long, value_name = "PIXELS", default_value_t = talo::model::onnx::preprocess::DEFAULT_PIXEL_LIMIT)]
+    pixel_limit: usize,
+    /// MapAnything: the export normalises its input itself, so talo feeds RGB in [0, 1] instead of
+    /// ImageNet-normalised values.
+    #[arg(long)]
+    input_normalized: bool,
+    /// A sky-segmentation export (skyseg.onnx: [1, 3, 320, 320] in, a score map out) whose sky
+    /// pixels get confidence 0; masks are cached in RUN_DIR/sky/.
+    #[arg(long, value_name = "FILE.onnx")]
+    sky_model: Option<PathBuf>,
+}
+
+impl OnnxArgs {
+    /// The first ONNX option given on the command line, if any.
+    fn first_given(&self) -> Option<&'static str> {
+        [
+            (self.model_kind.is_some(), "--model-kind"),
+            (self.ort_lib.is_some(), "--ort-lib"),
+            (self.threads != 0, "--threads"),
+            (self.ep != Device::Cpu, "--ep"),
+            (self.image_mode.is_some(), "--image-mode"),
+            (
+                self.pixel_limit != talo::model::onnx::preprocess::DEFAULT_PIXEL_LIMIT,
+                "--pixel-limit",
+            ),
+            (self.input_normalized, "--input-normalized"),
+            (self.sky_model.is_some(), "--sky-model"),
+        ]
+        .into_iter()
+        .find_map(|(given, name)| given.then_some(name))
+    }
+
+    fn settings(&self, model: PathBuf, metric: bool) -> talo::Result<OnnxSettings> {
+        let kind = self.model_kind.ok_or_else(|| {
+            talo::Error::Input(
+                "reconstruct: --model needs --model-kind vggt|pi3|mapanything".into(),
+            )
+        })?;
+        Ok(OnnxSettings {
+            image_mode: self.image_mode,
+            pixel_limit: self.pixel_limit,
+            input_normalized: self.input_normalized,
+            metric,
+            sky_model: self.sky_model.clone(),
+            library: self.ort_lib.clone(),
+            threads: self.threads,
+            device: self.ep,
+            ..OnnxSettings::new(model, kind)
+        })
+    }
 }
 
 /// How the windows are aligned (DESIGN.md §5; defaults are the paper's).
@@ -261,15 +345,23 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
             "reconstruct: {option} is an option of the simulated model (expected it with --simulate)"
         )));
     }
-    let source = match (args.simulate, args.predictions) {
-        (Some(case), _) => PredictionSource::Simulate(args.sim.settings(case, args.metric)),
-        (None, Some(dir)) => PredictionSource::Import {
+    if let (None, Some(option)) = (&args.model, args.onnx.first_given()) {
+        return Err(talo::Error::Input(format!(
+            "reconstruct: {option} is an option of the ONNX model (expected it with --model)"
+        )));
+    }
+    let source = match (args.simulate, args.predictions, args.model) {
+        (Some(case), _, _) => PredictionSource::Simulate(args.sim.settings(case, args.metric)),
+        (None, Some(dir), _) => PredictionSource::Import {
             dir,
             metric: args.metric,
         },
-        (None, None) => {
+        (None, None, Some(model)) => {
+            PredictionSource::Onnx(args.onnx.settings(model, args.metric)?)
+        }
+        (None, None, None) => {
             return Err(talo::Error::Input(
-                "reconstruct: give --simulate CASE or --predictions DIR".into(),
+                "reconstruct: give --simulate CASE, --predictions DIR or --model FILE.onnx".into(),
             ));
         }
     };

@@ -1,9 +1,10 @@
 //! Models: the [`WindowModel`] trait a 3D foundation model implements to predict one window
 //! (paper §3.1, `M(S_k) = (K, T, P)`), the input it is given (the window's images and their scene
 //! metadata), and the implementations: [`simulated`], the simulated foundation model of DESIGN.md
-//! §6 (the ONNX models of DESIGN.md §8 come later behind the same trait). Depends on `scene` and
-//! `window` only.
+//! §6, and [`onnx`], the foundation models of DESIGN.md §8 through ONNX Runtime. Depends on
+//! `scene` and `window` only.
 
+pub mod onnx;
 pub mod simulated;
 
 use std::path::{Path, PathBuf};
@@ -14,15 +15,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::geom::Rigid3;
-use crate::scene::{Camera, CameraSample, Frame, Scene};
-use crate::window::{ImageId, SimulationTruth, Window, WindowPrediction};
+use crate::scene::{Camera, CameraSample, Frame, Intrinsics, Scene};
+use crate::window::{ImageId, ScaleKind, SimulationTruth, Window, WindowPrediction};
 
 /// A model that predicts one window at a time.
 pub trait WindowModel: Sync {
     /// Short name recorded in `run.json`, e.g. `simulated`.
     fn name(&self) -> &'static str;
-    /// Whether predictions are in metres (no per-window scale for the alignment to estimate).
-    fn is_metric(&self) -> bool;
+    /// The units of the predictions (metric ones get no per-window scale estimate).
+    fn scale_kind(&self) -> ScaleKind;
     /// Every setting that changes the predictions, recorded in `run.json` and compared against a
     /// run folder's cache before it is reused.
     fn settings(&self) -> serde_json::Value;
@@ -38,6 +39,9 @@ pub struct ModelOutput {
     pub prediction: WindowPrediction,
     /// What a simulated model knows about its prediction; `None` for real models.
     pub truth: Option<SimulationTruth>,
+    /// Each image's predicted intrinsics in the original image's pixels (undoing the resize, crop
+    /// and padding), where the model predicts intrinsics of its own.
+    pub intrinsics: Option<Vec<Intrinsics>>,
 }
 
 /// An RGB image, 8 bits per channel, rows top to bottom.

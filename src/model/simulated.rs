@@ -37,7 +37,9 @@ use super::{
 use crate::error::{Error, Result};
 use crate::geom::{Mat3, Rigid3, Vec3};
 use crate::scene::{Camera, Scene};
-use crate::window::{CameraTruth, DepthBias, ImageTruth, SimulationTruth, WindowPrediction};
+use crate::window::{
+    CameraTruth, DepthBias, ImageTruth, ScaleKind, SimulationTruth, WindowPrediction,
+};
 
 /// Which error structure of the supplementary analysis to simulate.
 #[derive(
@@ -391,8 +393,12 @@ impl WindowModel for SimulatedModel {
         "simulated"
     }
 
-    fn is_metric(&self) -> bool {
-        self.settings.metric
+    fn scale_kind(&self) -> ScaleKind {
+        if self.settings.metric {
+            ScaleKind::Metric
+        } else {
+            ScaleKind::UpToScale
+        }
     }
 
     fn settings(&self) -> serde_json::Value {
@@ -509,6 +515,7 @@ impl WindowModel for SimulatedModel {
         Ok(ModelOutput {
             prediction,
             truth: Some(truth),
+            intrinsics: None,
         })
     }
 }

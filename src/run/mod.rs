@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::window::SimulationTruth;
+use crate::scene::Intrinsics;
+use crate::window::{ScaleKind, SimulationTruth};
 
 /// The run's self-description file inside a run folder.
 pub const RUN_MANIFEST: &str = "run.json";
@@ -79,10 +80,11 @@ pub struct ScheduleRecord {
 /// What made the window predictions.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelRecord {
-    /// `simulated` (`--simulate`) or `predictions` (imported with `--predictions`).
+    /// `simulated` (`--simulate`), `predictions` (imported with `--predictions`), or the ONNX
+    /// model's kind: `vggt`, `pi3`, `mapanything` (`--model`).
     pub source: String,
-    /// Whether the predictions are metric (no per-window scale to estimate).
-    pub metric: bool,
+    /// The units of the predictions: `metric` ones get no per-window scale estimate.
+    pub scale: ScaleKind,
     /// The folder predictions were imported from (absolute), for `predictions`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub predictions_dir: Option<PathBuf>,
@@ -121,6 +123,10 @@ pub struct WindowRecord {
     /// predictions only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub truth: Option<SimulationTruth>,
+    /// Each image's intrinsics as the model predicted them, in the original image's pixels
+    /// (ONNX models; the prediction's `K` is in network pixels).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub intrinsics: Vec<Intrinsics>,
 }
 
 /// Wall-clock seconds per stage of a run.

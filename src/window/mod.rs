@@ -13,7 +13,29 @@ pub use schedule::{
 };
 pub use truth::{CameraTruth, DepthBias, ImageTruth, SimulationTruth};
 
+use serde::{Deserialize, Serialize};
+
 use crate::geom::{Mat3, Rigid3, Vec3};
+
+/// The units a model's predictions are in, which decides whether the alignment estimates a scale
+/// per window.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScaleKind {
+    /// Normalised per window, e.g. VGGT's mean point distance of 1 from the first camera.
+    Normalised,
+    /// An unknown scale per window (π³, the simulated model, imported predictions).
+    UpToScale,
+    /// Metres (MapAnything, π³X, `--metric`): no scale step.
+    Metric,
+}
+
+impl ScaleKind {
+    /// Whether the predictions are in metres.
+    pub fn is_metric(self) -> bool {
+        self == ScaleKind::Metric
+    }
+}
 
 /// What a model predicts for one window of `S` images (time-major, then camera) at a network
 /// resolution of `height × width` pixels. Arrays are flattened row-major in the `.npz` order.
