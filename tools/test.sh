@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command: README "Run the tests", and what .ci/run runs.
-# It installs the Python oracles the tests compare against (numpy, evo, plyfile) into .venv,
+# It installs the Python oracles the tests compare against (numpy, evo, plyfile, laspy, pycolmap)
+# and the ONNX Runtime library (the onnxruntime package, found by talo through python3) into .venv,
 # puts them first on PATH and runs the whole test suite, requiring the oracles to be present.
 set -euo pipefail
 cd "$(dirname "$0")/.."

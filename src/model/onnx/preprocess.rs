@@ -17,6 +17,7 @@
 
 use image::imageops::FilterType;
 use image::{ImageBuffer, Rgb};
+use rayon::prelude::*;
 
 use super::{ImageMode, ModelKind};
 use crate::geom::Mat3;
@@ -296,16 +297,22 @@ impl Preprocess {
                 x
             }
         };
-        for (s, (image, plan)) in images.iter().zip(&plans).enumerate() {
-            let source: ImageBuffer<Rgb<u8>, &[u8]> =
-                ImageBuffer::from_raw(image.width, image.height, &image.data[..])
-                    .expect("an RgbImage holds width × height × 3 bytes");
-            let resized = image::imageops::resize(
-                &source,
-                plan.resized.0 as u32,
-                plan.resized.1 as u32,
-                plan.filter,
-            );
+        let resized: Vec<_> = images
+            .par_iter()
+            .zip(&plans)
+            .map(|(image, plan)| {
+                let source: ImageBuffer<Rgb<u8>, &[u8]> =
+                    ImageBuffer::from_raw(image.width, image.height, &image.data[..])
+                        .expect("an RgbImage holds width × height × 3 bytes");
+                image::imageops::resize(
+                    &source,
+                    plan.resized.0 as u32,
+                    plan.resized.1 as u32,
+                    plan.filter,
+                )
+            })
+            .collect();
+        for (s, ((image, plan), resized)) in images.iter().zip(&plans).zip(&resized).enumerate() {
             let pad = ((width - plan.content.0) / 2, (height - plan.content.1) / 2);
             for y in 0..plan.content.1 {
                 for x in 0..plan.content.0 {
