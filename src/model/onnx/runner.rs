@@ -96,7 +96,6 @@ pub fn find_library(explicit: Option<&Path>) -> Result<PathBuf> {
 /// A foundation model's export run through ONNX Runtime.
 pub struct OnnxModel {
     settings: OnnxSettings,
-    library: PathBuf,
     session: Mutex<Session>,
     /// The image input's name and its declared dimensions (negative = dynamic).
     input: (String, Vec<i64>),
@@ -370,14 +369,8 @@ impl OnnxModel {
             preprocess,
             scale,
             model_bytes,
-            library,
             settings,
         })
-    }
-
-    /// The ONNX Runtime library the model runs on.
-    pub fn library(&self) -> &Path {
-        &self.library
     }
 
     /// The network input of a window's images.
