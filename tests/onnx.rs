@@ -590,3 +590,74 @@ fn crop_mode_is_the_default_and_pad_mode_can_be_asked_for() {
         "{error}"
     );
 }
+
+#[test]
+fn export_gives_uncalibrated_cameras_the_intrinsics_the_model_predicted() {
+    if !runtime() {
+        return;
+    }
+    // A single-camera scene whose intrinsics are declared unknown, as `talo ingest video` makes.
+    let scene_dir = scratch("onnx-uncalibrated").join("scene");
+    let output = talo(&[
+        "synth",
+        "-o",
+        path(&scene_dir),
+        "--rig",
+        "mono",
+        "--frames",
+        "6",
+        "--width",
+        "120",
+        "--height",
+        "80",
+        "--no-lidar",
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let manifest_path = scene_dir.join("scene.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
+    let camera = manifest["cameras"][0]["name"].as_str().unwrap().to_string();
+    manifest["unknown"] = serde_json::json!({ "intrinsics": [camera] });
+    std::fs::write(
+        &manifest_path,
+        serde_json::to_vec_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
+
+    let run_dir = scene_dir.with_file_name("run");
+    let output = talo(&[
+        "reconstruct",
+        path(&scene_dir),
+        "-o",
+        path(&run_dir),
+        "--model",
+        path(&fixture("pi3.onnx")),
+        "--model-kind",
+        "pi3",
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let colmap = run_dir.join("colmap");
+    let output = talo(&["-q", "export", path(&run_dir), "--colmap", path(&colmap)]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let cameras = std::fs::read_to_string(colmap.join("cameras.txt")).unwrap();
+    let line = cameras.lines().find(|l| !l.starts_with('#')).unwrap();
+    let fields: Vec<f64> = line
+        .split(' ')
+        .skip(2)
+        .map(|f| f.parse().unwrap())
+        .collect();
+    // π³'s fixture: fx = 0.8·W in network pixels; 120×80 images run at π³'s budget size, whose
+    // width maps back to 120 original pixels, so fx = 0.8·W·120/W = 96 original pixels.
+    let network_width = talo::model::onnx::preprocess::pi3_size(120, 80, 255_000).0 as f64;
+    let scale = network_width / 120.0;
+    assert_eq!(&fields[..2], &[120.0, 80.0], "{line}");
+    assert!(
+        (fields[2] - 0.8 * network_width / scale).abs() < 0.05,
+        "{line}"
+    );
+    // cx = 0.5·W + 2 network pixels → (cx + ½)/s − ½ original pixels, plus COLMAP's ½.
+    let cx = (0.5 * network_width + 2.0 + 0.5) / scale - 0.5 + 0.5;
+    assert!((fields[4] - cx).abs() < 0.05, "{line}: cx {cx}");
+    // Not the prior talo gives an uncalibrated camera (fx = 1.2·max(width, height)).
+    assert!((fields[2] - 144.0).abs() > 1.0, "{line}");
+}

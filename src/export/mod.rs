@@ -25,7 +25,7 @@ use crate::geom::{Rigid3, Sim3, Vec3, umeyama};
 use crate::run::ply::{PlyOptions, PointCloud, write_ply_with};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest, WINDOWS_DIR};
-use crate::scene::Scene;
+use crate::scene::{Intrinsics, Scene};
 use crate::window::{read_prediction, window_file_name};
 
 /// Grey for points of predictions made without their images (as in the run's own `map.ply`).
@@ -213,7 +213,8 @@ impl RunData {
 pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) -> Result<RunData> {
     let manifest = RunManifest::read(run_dir)?;
     let alignment = Alignment::read(run_dir)?;
-    let scene = Scene::read(&manifest.scene_dir)?;
+    let mut scene = Scene::read(&manifest.scene_dir)?;
+    use_predicted_intrinsics(&mut scene, &manifest);
     let cameras = manifest
         .cameras
         .iter()
@@ -295,6 +296,44 @@ pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) ->
         points,
         T_gt_from_world: None,
     })
+}
+
+/// Cameras the scene has no calibration for (`unknown.intrinsics`, e.g. an ingested video) get the
+/// median of the intrinsics the model predicted for their images (in original pixels, recorded in
+/// `run.json` by the ONNX models) instead of the scene's prior.
+fn use_predicted_intrinsics(scene: &mut Scene, manifest: &RunManifest) {
+    let unknown = scene.unknown.intrinsics.clone();
+    for name in &unknown {
+        let Some(slot) = manifest.cameras.iter().position(|c| c == name) else {
+            continue;
+        };
+        let predicted: Vec<&Intrinsics> = manifest
+            .windows
+            .iter()
+            .flat_map(|w| {
+                w.intrinsics
+                    .iter()
+                    .skip(slot)
+                    .step_by(manifest.cameras.len())
+            })
+            .collect();
+        if predicted.is_empty() {
+            continue;
+        }
+        let median = |value: fn(&Intrinsics) -> f64| {
+            let mut values: Vec<f64> = predicted.iter().map(|k| value(k)).collect();
+            values.sort_by(f64::total_cmp);
+            values[values.len() / 2]
+        };
+        if let Some(camera) = scene.cameras.iter_mut().find(|c| &c.name == name) {
+            camera.intrinsics = Intrinsics {
+                fx: median(|k| k.fx),
+                fy: median(|k| k.fy),
+                cx: median(|k| k.cx),
+                cy: median(|k| k.cy),
+            };
+        }
+    }
 }
 
 /// The Sim(3) `T_gt_world_from_world` aligning the reference camera's centres to the scene's
