@@ -3,8 +3,9 @@
 //! control point, the dense `(n+4)²` system) or in least squares with fewer centres (all control
 //! points still constrain the fit); applied point by point or through a lattice of its values.
 
-use faer::Mat;
+use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::prelude::*;
+use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 
 use super::Vec3;
@@ -81,21 +82,29 @@ impl ThinPlateSpline {
         let origin = centroid(sources);
         let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
         let c: Vec<Vec3> = centres.iter().map(|s| s - origin).collect();
-        // Design matrix [Φ | P] (n × (m + 4)).
-        let design = Mat::<f64>::from_fn(n, m + 4, |i, j| {
-            if j < m {
-                phi((p[i] - c[j]).norm())
-            } else {
-                affine_basis(&p[i], j - m)
-            }
-        });
+        let design_data = design_matrix(&p, &c);
+        let design = MatRef::from_column_major_slice(&design_data, n, m + 4);
         let q = Mat::<f64>::from_fn(n, 3, |i, k| targets[i][k]);
-        let gram = design.transpose() * &design;
+        // The normal equations' Gram matrix [Φ | P]ᵀ[Φ | P] is symmetric: only its lower half is
+        // formed (half the flops of the full product, which dominates the fit).
+        let par = faer::get_global_parallelism();
+        let mut gram = Mat::<f64>::zeros(m + 4, m + 4);
+        triangular::matmul(
+            gram.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Replace,
+            design.transpose(),
+            BlockStructure::Rectangular,
+            design,
+            BlockStructure::Rectangular,
+            1.0,
+            par,
+        );
         let projected = design.transpose() * &q;
         let size = m + 8;
         let system = Mat::<f64>::from_fn(size, size, |i, j| match (i < m + 4, j < m + 4) {
             (true, true) => {
-                gram[(i, j)]
+                gram[(i.max(j), i.min(j))]
                     + if i < m && j < m {
                         lambda * phi((c[i] - c[j]).norm())
                     } else {
@@ -235,6 +244,31 @@ impl ThinPlateSpline {
             p.copy_from_slice(&[y.x as f32, y.y as f32, y.z as f32]);
         });
     }
+}
+
+/// The design matrix `[Φ | P]` of eq. (7) restricted to the centres `c` (`n × (m + 4)`): `Φ_ij =
+/// φ(‖p_i − c_j‖)` and the affine basis `[1 x y z]` of every point, built column by column in
+/// parallel from the coordinates laid out axis by axis (so that the distance loop vectorises), in
+/// column-major order.
+fn design_matrix(p: &[Vec3], c: &[Vec3]) -> Vec<f64> {
+    let (n, m) = (p.len(), c.len());
+    let axis = |a: usize| p.iter().map(|x| x[a]).collect::<Vec<f64>>();
+    let (x, y, z) = (axis(0), axis(1), axis(2));
+    let mut data = vec![0.0; n * (m + 4)];
+    data.par_chunks_mut(n.max(1))
+        .enumerate()
+        .for_each(|(j, column)| match j.checked_sub(m) {
+            None => {
+                let centre = c[j];
+                for (i, value) in column.iter_mut().enumerate() {
+                    let (dx, dy, dz) = (x[i] - centre.x, y[i] - centre.y, z[i] - centre.z);
+                    *value = phi((dx * dx + dy * dy + dz * dz).sqrt());
+                }
+            }
+            Some(0) => column.fill(1.0),
+            Some(a) => column.copy_from_slice([&x, &y, &z][a - 1]),
+        });
+    data
 }
 
 /// `[1, x, y, z]` component `k`.
