@@ -9,7 +9,9 @@
 //! each control point's displacement `p̄ − p` against the displacements of its Q nearest control
 //! points in the submap, and drops the points that disagree with their neighbourhood.
 
-use crate::geom::{KdTree, Vec3};
+use rayon::prelude::*;
+
+use crate::geom::{Neighbour, Vec3};
 
 /// The canonical position of a control point from its observed positions.
 pub fn canonical_position(observations: &[Vec3], threshold: f64) -> Option<Vec3> {
@@ -31,27 +33,53 @@ pub fn canonical_position(observations: &[Vec3], threshold: f64) -> Option<Vec3>
 /// Which of a submap's control points (observed at `sources`, canonical at `targets`) move like
 /// their `neighbours` nearest control points: `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i
 /// the coordinate-wise median displacement of the neighbourhood and MAD_i the median of the
-/// neighbourhood's distances to it.
+/// neighbourhood's distances to it. (The pipeline queries the neighbourhoods itself, to share them
+/// with the smoothing: [`consistent_among`].)
+#[cfg(test)]
 pub fn consistent_displacements(
     sources: &[Vec3],
     targets: &[Vec3],
     neighbours: usize,
     threshold: f64,
 ) -> Vec<bool> {
-    let Some(tree) = KdTree::new(sources) else {
+    let Some(tree) = crate::geom::KdTree::new(sources) else {
         return Vec::new();
     };
+    let neighbourhoods = tree.nearest_k_batch(sources, neighbours);
+    consistent_among(sources, targets, &neighbourhoods, threshold)
+}
+
+/// Which control points move like their neighbourhood (given: indices into `sources`, the point
+/// itself included): `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i the coordinate-wise
+/// median displacement of the neighbourhood and MAD_i the median of its distances to it; in
+/// parallel.
+pub fn consistent_among(
+    sources: &[Vec3],
+    targets: &[Vec3],
+    neighbourhoods: &[Vec<Neighbour>],
+    threshold: f64,
+) -> Vec<bool> {
     let displacement: Vec<Vec3> = sources.iter().zip(targets).map(|(p, q)| q - p).collect();
-    tree.nearest_k_batch(sources, neighbours)
-        .iter()
+    neighbourhoods
+        .par_iter()
         .enumerate()
         .map(|(i, neighbourhood)| {
             let around: Vec<Vec3> = neighbourhood
                 .iter()
                 .map(|n| displacement[n.index])
                 .collect();
-            let m = Vec3::from_fn(|axis, _| median(around.iter().map(|d| d[axis]).collect()));
-            let mad = median(around.iter().map(|d| (d - m).norm()).collect());
+            let mut values: Vec<f64> = Vec::with_capacity(around.len());
+            let mut median_by = |f: &dyn Fn(&Vec3) -> f64| {
+                values.clear();
+                values.extend(around.iter().map(f));
+                median_in_place(&mut values)
+            };
+            let m = Vec3::new(
+                median_by(&|d| d.x),
+                median_by(&|d| d.y),
+                median_by(&|d| d.z),
+            );
+            let mad = median_by(&|d| (d - m).norm());
             let deviation = (displacement[i] - m).norm();
             mad == 0.0 && deviation == 0.0 || mad > 0.0 && 0.6745 * deviation / mad < threshold
         })
@@ -63,12 +91,24 @@ fn median_of(values: &[f64]) -> f64 {
 }
 
 fn median(mut values: Vec<f64>) -> f64 {
-    values.sort_by(f64::total_cmp);
+    median_in_place(&mut values)
+}
+
+/// The median of `values` (the mean of the two middle ones for an even count), reordering them:
+/// a selection, not a sort.
+fn median_in_place(values: &mut [f64]) -> f64 {
     let n = values.len();
+    let (below, middle, _) = values.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let middle = *middle;
     if n % 2 == 1 {
-        values[n / 2]
+        middle
     } else {
-        (values[n / 2 - 1] + values[n / 2]) / 2.0
+        let lower = below
+            .iter()
+            .copied()
+            .max_by(f64::total_cmp)
+            .unwrap_or(middle);
+        (lower + middle) / 2.0
     }
 }
 
@@ -114,6 +154,26 @@ mod tests {
             kept.iter().enumerate().all(|(i, k)| *k || i == 45),
             "only the outlier is dropped"
         );
+    }
+
+    #[test]
+    fn the_median_by_selection_is_the_sorted_median() {
+        for values in [
+            vec![3.0],
+            vec![2.0, -1.0],
+            vec![5.0, 1.0, 4.0, 4.0, -2.0, 9.0],
+            vec![7.0, 0.5, 3.0, 1.0, 2.0],
+        ] {
+            let mut sorted = values.clone();
+            sorted.sort_by(f64::total_cmp);
+            let n = sorted.len();
+            let expected = if n % 2 == 1 {
+                sorted[n / 2]
+            } else {
+                (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
+            };
+            assert_eq!(median(values), expected);
+        }
     }
 
     #[test]

@@ -3,51 +3,124 @@
 //! puts a centre at every control point; by default a farthest-point sample of centres is fitted
 //! in least squares to all of them, which is what keeps online refits cheap.
 
+use rayon::prelude::*;
+
 use super::TaloConfig;
-use super::aggregation::{canonical_position, consistent_displacements};
+use super::aggregation::{canonical_position, consistent_among};
 use super::propagation::ControlPool;
-use super::smoothing::smooth_targets;
-use crate::geom::{ThinPlateSpline, TpsError, Vec3};
+use super::smoothing::smooth_among;
+use crate::geom::{KdTree, Neighbour, ThinPlateSpline, TpsError, Vec3};
 
 /// A submap's control points: where the submap puts them and where they should be.
 pub struct SubmapControl {
     pub sources: Vec<Vec3>,
     pub canonical: Vec<Vec3>,
+    /// Each source's Q nearest sources (indices into `sources`, nearest first, itself included):
+    /// the neighbourhoods of the Gaussian smoothing.
+    pub neighbourhoods: Vec<Vec<Neighbour>>,
 }
+
+/// Extra neighbours queried for the spatial MAD filter, so that the smoothing's Q nearest among the
+/// points it keeps are, for nearly every point, already in the list.
+const SPARE_NEIGHBOURS: usize = 8;
 
 /// The control points of submap `window` that have a canonical position and move like their
 /// neighbours (§3.5 and the spatial MAD filter of [`super::aggregation`]).
 pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) -> SubmapControl {
-    let (mut sources, mut canonical) = (Vec::new(), Vec::new());
-    for (track, observation) in pool.observations_in(window) {
-        let positions: Vec<Vec3> = pool.tracks[track as usize]
-            .observations
-            .iter()
-            .map(|o| o.position)
-            .collect();
-        if let Some(position) = canonical_position(&positions, config.mad_threshold) {
-            sources.push(observation.position);
-            canonical.push(position);
-        }
-    }
-    let kept = consistent_displacements(
-        &sources,
-        &canonical,
-        config.smoothing_neighbours,
-        config.mad_threshold,
-    );
-    let keep = |points: Vec<Vec3>| {
+    let observed: Vec<(u32, Vec3)> = pool
+        .observations_in(window)
+        .map(|(track, observation)| (track, observation.position))
+        .collect();
+    // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations.
+    let (sources, canonical): (Vec<Vec3>, Vec<Vec3>) = observed
+        .par_iter()
+        .filter_map(|&(track, source)| {
+            let positions: Vec<Vec3> = pool.tracks[track as usize]
+                .observations
+                .iter()
+                .map(|o| o.position)
+                .collect();
+            canonical_position(&positions, config.mad_threshold).map(|c| (source, c))
+        })
+        .unzip();
+    let q = config.smoothing_neighbours;
+    let Some(tree) = KdTree::new(&sources) else {
+        return SubmapControl {
+            sources,
+            canonical,
+            neighbourhoods: Vec::new(),
+        };
+    };
+    let around = tree.nearest_k_batch(&sources, q + SPARE_NEIGHBOURS);
+    let nearest_q: Vec<Vec<Neighbour>> = around
+        .iter()
+        .map(|n| n[..n.len().min(q)].to_vec())
+        .collect();
+    let kept = consistent_among(&sources, &canonical, &nearest_q, config.mad_threshold);
+    drop(nearest_q);
+
+    let keep = |points: &[Vec3]| -> Vec<Vec3> {
         points
-            .into_iter()
+            .iter()
             .zip(&kept)
             .filter(|(_, k)| **k)
-            .map(|(p, _)| p)
+            .map(|(p, _)| *p)
             .collect()
     };
+    let (sources, canonical) = (keep(&sources), keep(&canonical));
+    let neighbourhoods = kept_neighbourhoods(around, &kept, &sources, q);
     SubmapControl {
-        sources: keep(sources),
-        canonical: keep(canonical),
+        sources,
+        canonical,
+        neighbourhoods,
     }
+}
+
+/// The `q` nearest of the kept points (`kept_sources`, in order) to each kept point, from each
+/// point's longer list of nearest points among all (`around`, nearest first): its kept entries when
+/// it holds `q` of them (or every kept point), else a query of the kept points' tree.
+fn kept_neighbourhoods(
+    around: Vec<Vec<Neighbour>>,
+    kept: &[bool],
+    kept_sources: &[Vec3],
+    q: usize,
+) -> Vec<Vec<Neighbour>> {
+    let mut renumbered = vec![usize::MAX; kept.len()];
+    let mut count = 0;
+    for (i, &k) in kept.iter().enumerate() {
+        if k {
+            renumbered[i] = count;
+            count += 1;
+        }
+    }
+    let wanted = q.min(count);
+    let mut neighbourhoods: Vec<Option<Vec<Neighbour>>> = around
+        .into_iter()
+        .zip(kept)
+        .filter(|(_, k)| **k)
+        .map(|(list, _)| {
+            let found: Vec<Neighbour> = list
+                .iter()
+                .filter(|n| kept[n.index])
+                .take(wanted)
+                .map(|n| Neighbour {
+                    index: renumbered[n.index],
+                    distance: n.distance,
+                })
+                .collect();
+            (found.len() == wanted).then_some(found)
+        })
+        .collect();
+    if neighbourhoods.iter().any(Option::is_none)
+        && let Some(tree) = KdTree::new(kept_sources)
+    {
+        neighbourhoods
+            .par_iter_mut()
+            .zip(kept_sources)
+            .filter(|(n, _)| n.is_none())
+            .for_each(|(n, p)| *n = Some(tree.nearest_k(p, q)));
+    }
+    neighbourhoods.into_iter().flatten().collect()
 }
 
 /// Fits the submap's spline from its control points (smoothing, then eq. 7).
@@ -58,10 +131,10 @@ pub fn fit_submap(
     if control.sources.len() < crate::geom::MIN_CONTROL_POINTS {
         return Err(TpsError::TooFew(control.sources.len()));
     }
-    let targets = smooth_targets(
+    let targets = smooth_among(
         &control.sources,
         &control.canonical,
-        config.smoothing_neighbours,
+        &control.neighbourhoods,
     );
     match config.tps_centres {
         Some(m) if m < control.sources.len() => {
@@ -73,7 +146,7 @@ pub fn fit_submap(
 }
 
 /// `count` of `points` spread over them: start at the point nearest their mean, then repeatedly
-/// take the point farthest from those taken.
+/// take the point farthest from those taken (the last of equally far ones).
 pub fn farthest_point_sample(points: &[Vec3], count: usize) -> Vec<Vec3> {
     let mean = points.iter().sum::<Vec3>() / points.len() as f64;
     let first = (0..points.len())
@@ -83,21 +156,25 @@ pub fn farthest_point_sample(points: &[Vec3], count: usize) -> Vec<Vec3> {
                 .total_cmp(&(points[b] - mean).norm_squared())
         })
         .unwrap_or(0);
-    let mut nearest: Vec<f64> = points
-        .iter()
-        .map(|p| (p - points[first]).norm_squared())
-        .collect();
+    let axis = |a: usize| points.iter().map(|p| p[a]).collect::<Vec<f64>>();
+    let (x, y, z) = (axis(0), axis(1), axis(2));
+    let mut nearest = vec![f64::INFINITY; points.len()];
     let mut taken = vec![points[first]];
+    let mut last = first;
     while taken.len() < count.min(points.len()) {
-        let (next, _) = nearest
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .expect("points");
-        taken.push(points[next]);
-        for (d, p) in nearest.iter_mut().zip(points) {
-            *d = d.min((p - points[next]).norm_squared());
+        // One pass: the distance to the newest point taken lowers each point's distance to the
+        // sample, and the farthest point so far is tracked on the way.
+        let (cx, cy, cz) = (x[last], y[last], z[last]);
+        let (mut next, mut farthest) = (0, f64::NEG_INFINITY);
+        for (i, d) in nearest.iter_mut().enumerate() {
+            let (dx, dy, dz) = (x[i] - cx, y[i] - cy, z[i] - cz);
+            *d = d.min(dx * dx + dy * dy + dz * dz);
+            if *d >= farthest {
+                (next, farthest) = (i, *d);
+            }
         }
+        taken.push(points[next]);
+        last = next;
     }
     taken
 }
@@ -105,6 +182,46 @@ pub fn farthest_point_sample(points: &[Vec3], count: usize) -> Vec<Vec3> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn neighbourhoods_among_the_kept_points_are_those_of_their_own_tree() {
+        let points: Vec<Vec3> = (0..600)
+            .map(|i| {
+                let t = i as f64;
+                Vec3::new(
+                    (t * 0.37).sin() * 5.0,
+                    (t * 0.11).cos() * 4.0,
+                    (t * 0.07).sin(),
+                )
+            })
+            .collect();
+        // Drop every 7th point and a dense run, so that some lists run out of kept entries.
+        let kept: Vec<bool> = (0..points.len())
+            .map(|i| i % 7 != 3 && !(100..160).contains(&i))
+            .collect();
+        let kept_points: Vec<Vec3> = points
+            .iter()
+            .zip(&kept)
+            .filter(|(_, k)| **k)
+            .map(|(p, _)| *p)
+            .collect();
+        let q = 32;
+        let around = KdTree::new(&points)
+            .unwrap()
+            .nearest_k_batch(&points, q + SPARE_NEIGHBOURS);
+        let found = kept_neighbourhoods(around, &kept, &kept_points, q);
+        let expected = KdTree::new(&kept_points)
+            .unwrap()
+            .nearest_k_batch(&kept_points, q);
+        assert_eq!(found.len(), kept_points.len());
+        for (f, e) in found.iter().zip(&expected) {
+            assert_eq!(f.len(), q);
+            for (a, b) in f.iter().zip(e) {
+                assert!((a.distance - b.distance).abs() < 1e-12);
+                assert!(a.index == b.index || (a.distance - b.distance).abs() < 1e-12);
+            }
+        }
+    }
 
     #[test]
     fn farthest_points_cover_the_cloud() {

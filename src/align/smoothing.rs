@@ -3,23 +3,39 @@
 //! `p̄_j − p_j` of its Q nearest control points, `w_ij ∝ exp(−d_ij² / 2σ²)`, σ the median
 //! distance to the Q-th neighbour.
 
-use crate::geom::{KdTree, Vec3};
+use rayon::prelude::*;
 
-/// Smoothed targets for `sources` (the submap's observations) moving to `targets` (canonical).
+use crate::geom::{Neighbour, Vec3};
+
+/// Smoothed targets for `sources` (the submap's observations) moving to `targets` (canonical),
+/// querying the neighbourhoods (the pipeline shares them with the MAD filter: [`smooth_among`]).
+#[cfg(test)]
 pub fn smooth_targets(sources: &[Vec3], targets: &[Vec3], neighbours: usize) -> Vec<Vec3> {
-    let Some(tree) = KdTree::new(sources) else {
+    let Some(tree) = crate::geom::KdTree::new(sources) else {
         return Vec::new();
     };
-    let neighbourhoods = tree.nearest_k_batch(sources, neighbours);
+    smooth_among(sources, targets, &tree.nearest_k_batch(sources, neighbours))
+}
+
+/// Smoothed targets for `sources` moving to `targets`, with each source's Q nearest sources given
+/// (indices into `sources`, nearest first, the point itself included), in parallel.
+pub fn smooth_among(
+    sources: &[Vec3],
+    targets: &[Vec3],
+    neighbourhoods: &[Vec<Neighbour>],
+) -> Vec<Vec3> {
     let mut farthest: Vec<f64> = neighbourhoods
         .iter()
         .filter_map(|n| n.last().map(|x| x.distance))
         .collect();
-    farthest.sort_by(f64::total_cmp);
-    let sigma = farthest[farthest.len() / 2];
+    if farthest.is_empty() {
+        return Vec::new();
+    }
+    let half = farthest.len() / 2;
+    let sigma = *farthest.select_nth_unstable_by(half, f64::total_cmp).1;
     sources
-        .iter()
-        .zip(&neighbourhoods)
+        .par_iter()
+        .zip(neighbourhoods)
         .map(|(p, neighbourhood)| {
             let weight = |d: f64| {
                 if sigma > 0.0 {
