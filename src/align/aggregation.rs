@@ -9,8 +9,6 @@
 //! each control point's displacement `p̄ − p` against the displacements of its Q nearest control
 //! points in the submap, and drops the points that disagree with their neighbourhood.
 
-use rayon::prelude::*;
-
 use crate::geom::{Neighbour, Vec3};
 
 /// The canonical position of a control point from its observed positions.
@@ -51,8 +49,7 @@ pub fn consistent_displacements(
 
 /// Which control points move like their neighbourhood (given: indices into `sources`, the point
 /// itself included): `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i the coordinate-wise
-/// median displacement of the neighbourhood and MAD_i the median of its distances to it; in
-/// parallel.
+/// median displacement of the neighbourhood and MAD_i the median of its distances to it.
 pub fn consistent_among(
     sources: &[Vec3],
     targets: &[Vec3],
@@ -61,7 +58,7 @@ pub fn consistent_among(
 ) -> Vec<bool> {
     let displacement: Vec<Vec3> = sources.iter().zip(targets).map(|(p, q)| q - p).collect();
     neighbourhoods
-        .par_iter()
+        .iter()
         .enumerate()
         .map(|(i, neighbourhood)| {
             let around: Vec<Vec3> = neighbourhood

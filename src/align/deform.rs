@@ -33,7 +33,7 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
         .collect();
     // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations.
     let (sources, canonical): (Vec<Vec3>, Vec<Vec3>) = observed
-        .par_iter()
+        .iter()
         .filter_map(|&(track, source)| {
             let positions: Vec<Vec3> = pool.tracks[track as usize]
                 .observations

@@ -3,8 +3,6 @@
 //! `p̄_j − p_j` of its Q nearest control points, `w_ij ∝ exp(−d_ij² / 2σ²)`, σ the median
 //! distance to the Q-th neighbour.
 
-use rayon::prelude::*;
-
 use crate::geom::{Neighbour, Vec3};
 
 /// Smoothed targets for `sources` (the submap's observations) moving to `targets` (canonical),
@@ -18,7 +16,7 @@ pub fn smooth_targets(sources: &[Vec3], targets: &[Vec3], neighbours: usize) -> 
 }
 
 /// Smoothed targets for `sources` moving to `targets`, with each source's Q nearest sources given
-/// (indices into `sources`, nearest first, the point itself included), in parallel.
+/// (indices into `sources`, nearest first, the point itself included).
 pub fn smooth_among(
     sources: &[Vec3],
     targets: &[Vec3],
@@ -34,7 +32,7 @@ pub fn smooth_among(
     let half = farthest.len() / 2;
     let sigma = *farthest.select_nth_unstable_by(half, f64::total_cmp).1;
     sources
-        .par_iter()
+        .iter()
         .zip(neighbourhoods)
         .map(|(p, neighbourhood)| {
             let weight = |d: f64| {
