@@ -203,14 +203,16 @@ impl ThinPlateSpline {
                 needed[lattice.index(base, corner)] = true;
             }
         }
+        let kernel = Kernel::new(self);
         let displacement: Vec<[f32; 3]> = (0..lattice.nodes())
             .into_par_iter()
+            .with_min_len(256)
             .map(|i| {
                 if !needed[i] {
                     return [0.0; 3];
                 }
                 let x = lattice.position(i);
-                (self.apply(&x) - x).map(|v| v as f32).into()
+                (kernel.apply(&x) - x).map(|v| v as f32).into()
             })
             .collect();
         points.par_chunks_exact_mut(3).for_each(|p| {
@@ -239,10 +241,68 @@ impl ThinPlateSpline {
 
     /// Applies the spline exactly to every point (xyz triples, in place).
     pub fn apply_exact(&self, points: &mut [f32]) {
-        points.par_chunks_exact_mut(3).for_each(|p| {
-            let y = self.apply(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-            p.copy_from_slice(&[y.x as f32, y.y as f32, y.z as f32]);
-        });
+        let kernel = Kernel::new(self);
+        points
+            .par_chunks_exact_mut(3)
+            .with_min_len(256)
+            .for_each(|p| {
+                let y = kernel.apply(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                p.copy_from_slice(&[y.x as f32, y.y as f32, y.z as f32]);
+            });
+    }
+}
+
+/// A spline laid out for evaluation at many points: centres and weights axis by axis, the kernel
+/// sum accumulated in `LANES` independent lanes so that it vectorises (eq. 6).
+struct Kernel<'a> {
+    spline: &'a ThinPlateSpline,
+    centre: [Vec<f64>; 3],
+    weight: [Vec<f64>; 3],
+}
+
+const LANES: usize = 8;
+
+impl<'a> Kernel<'a> {
+    fn new(spline: &'a ThinPlateSpline) -> Self {
+        let axis = |v: &[[f64; 3]], a: usize| v.iter().map(|x| x[a]).collect::<Vec<f64>>();
+        let (c, w) = (&spline.centres, &spline.weights);
+        Kernel {
+            spline,
+            centre: [axis(c, 0), axis(c, 1), axis(c, 2)],
+            weight: [axis(w, 0), axis(w, 1), axis(w, 2)],
+        }
+    }
+
+    /// `F(x)`, equal to [`ThinPlateSpline::apply`] up to the order of the kernel sum.
+    fn apply(&self, x: &Vec3) -> Vec3 {
+        let a = &self.spline.affine;
+        let affine = Vec3::from(a[0])
+            + Vec3::from(a[1]) * x.x
+            + Vec3::from(a[2]) * x.y
+            + Vec3::from(a[3]) * x.z;
+        let [cx, cy, cz] = &self.centre;
+        let [wx, wy, wz] = &self.weight;
+        let split = cx.len() / LANES * LANES;
+        let mut sum = [[0.0f64; LANES]; 3];
+        for start in (0..split).step_by(LANES) {
+            let range = start..start + LANES;
+            let (cx, cy, cz) = (&cx[range.clone()], &cy[range.clone()], &cz[range.clone()]);
+            let (wx, wy, wz) = (&wx[range.clone()], &wy[range.clone()], &wz[range]);
+            for l in 0..LANES {
+                let (dx, dy, dz) = (x.x - cx[l], x.y - cy[l], x.z - cz[l]);
+                let r = phi((dx * dx + dy * dy + dz * dz).sqrt());
+                sum[0][l] += wx[l] * r;
+                sum[1][l] += wy[l] * r;
+                sum[2][l] += wz[l] * r;
+            }
+        }
+        let mut bent = Vec3::from_fn(|k, _| sum[k].iter().sum());
+        for j in split..cx.len() {
+            let (dx, dy, dz) = (x.x - cx[j], x.y - cy[j], x.z - cz[j]);
+            let r = phi((dx * dx + dy * dy + dz * dz).sqrt());
+            bent += Vec3::new(wx[j], wy[j], wz[j]) * r;
+        }
+        affine + bent
     }
 }
 
@@ -483,6 +543,17 @@ mod tests {
                     && (q[1] - 2.0 * p[1] - 2.0).abs() < 1e-4
                     && (q[2] - p[2] - 3.0).abs() < 1e-4
             );
+        }
+    }
+
+    #[test]
+    fn the_vectorised_kernel_sum_equals_the_plain_one() {
+        let sources = cloud(50, 203);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
+        let kernel = Kernel::new(&spline);
+        for p in cloud(51, 100) {
+            assert!((kernel.apply(&p) - spline.apply(&p)).norm() < 1e-10);
         }
     }
 
