@@ -18,7 +18,7 @@ use super::rig::{WindowPoses, average_rig};
 use super::scale::{ScaleEstimate, estimate_scale};
 use super::{TaloConfig, TpsSchedule};
 use crate::error::Result;
-use crate::run::{Alignment, RigCamera, WindowAlignment};
+use crate::run::{Alignment, RigCamera, WindowAlignment, for_each_prefetched};
 use crate::window::WindowPrediction;
 
 /// An alignment and how it went (TALO's and the baselines').
@@ -71,7 +71,7 @@ pub struct TpsRefit {
 /// reference image (scene camera index `reference_camera`).
 pub fn align_talo(
     count: usize,
-    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
+    load: impl FnMut(usize) -> Result<WindowPrediction>,
     reference_camera: u32,
     config: &TaloConfig,
     progress: &ProgressBar,
@@ -86,8 +86,9 @@ pub fn align_talo(
     let mut fitted_at: Vec<Option<usize>> = Vec::new();
     progress.set_length(count as u64);
 
-    for k in 0..count {
-        let mut window = Placed::new(k, load(k)?, config.confidence_percentile);
+    // Each window is read while the previous one is worked on.
+    for_each_prefetched(count, load, |k, prediction| {
+        let mut window = Placed::new(k, prediction, config.confidence_percentile);
         let started = Instant::now();
         let mut window_stats = WindowStats {
             window: k,
@@ -173,7 +174,8 @@ pub fn align_talo(
             recent.pop_front();
         }
         progress.inc(1);
-    }
+        Ok(())
+    })?;
 
     if config.tps_at != TpsSchedule::Never {
         for submap in 0..count {

@@ -137,6 +137,37 @@ impl WindowCache {
     }
 }
 
+/// Calls `each(k, load(k))` for `k` in `0..count`, in order, reading window `k + 1` (on this
+/// thread) while `each` works on window `k` (on another): the windows' reads overlap the work on
+/// them, and at most two are in memory. Stops at the first error.
+pub fn for_each_prefetched<T: Send, E: Send>(
+    count: usize,
+    mut load: impl FnMut(usize) -> std::result::Result<T, E>,
+    mut each: impl FnMut(usize, T) -> std::result::Result<(), E> + Send,
+) -> std::result::Result<(), E> {
+    let mut next = match count {
+        0 => return Ok(()),
+        _ => load(0)?,
+    };
+    for k in 0..count {
+        let each = &mut each;
+        let (worked, loaded) = std::thread::scope(|scope| {
+            let working = scope.spawn(move || each(k, next));
+            let loaded = (k + 1 < count).then(|| load(k + 1)).transpose();
+            let worked = working
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (worked, loaded)
+        });
+        worked?;
+        match loaded? {
+            Some(prediction) => next = prediction,
+            None => break,
+        }
+    }
+    Ok(())
+}
+
 /// `path: found → wanted` for every leaf where two JSON values differ.
 fn differences(found: &serde_json::Value, wanted: &serde_json::Value) -> Vec<String> {
     fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
@@ -177,6 +208,50 @@ fn brief(value: &serde_json::Value) -> String {
         serde_json::Value::Object(map) if text.len() > 60 => format!("{{{} fields}}", map.len()),
         serde_json::Value::Array(items) if text.len() > 60 => format!("[{} values]", items.len()),
         _ => text,
+    }
+}
+
+#[cfg(test)]
+mod prefetch_tests {
+    use super::for_each_prefetched;
+
+    #[test]
+    fn every_window_is_worked_on_once_in_order_and_errors_stop_it() {
+        let mut seen = Vec::new();
+        let result: Result<(), String> = for_each_prefetched(
+            5,
+            |k| Ok(k * 10),
+            |k, v| {
+                seen.push((k, v));
+                Ok(())
+            },
+        );
+        assert!(result.is_ok());
+        assert_eq!(seen, vec![(0, 0), (1, 10), (2, 20), (3, 30), (4, 40)]);
+        let mut worked = 0;
+        let failed: Result<(), String> = for_each_prefetched(
+            5,
+            |k| {
+                if k == 3 {
+                    Err(format!("cannot read {k}"))
+                } else {
+                    Ok(k)
+                }
+            },
+            |_, _| {
+                worked += 1;
+                Ok(())
+            },
+        );
+        assert_eq!(failed, Err("cannot read 3".to_string()));
+        assert_eq!(worked, 3, "windows 0..3 were worked on before the error");
+        let stopped: Result<(), String> =
+            for_each_prefetched(
+                5,
+                Ok,
+                |k, _| if k == 1 { Err("bad".into()) } else { Ok(()) },
+            );
+        assert_eq!(stopped, Err("bad".to_string()));
     }
 }
 

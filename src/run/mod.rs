@@ -8,7 +8,7 @@ pub mod ply;
 pub mod tum;
 
 pub use alignment::{ALIGNMENT, Alignment, LATTICE_MAX_NODES, RigCamera, WindowAlignment};
-pub use cache::{CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache};
+pub use cache::{CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache, for_each_prefetched};
 pub use outputs::{Fused, fuse, write_outputs};
 
 use std::path::{Path, PathBuf};

@@ -9,6 +9,7 @@ use std::path::Path;
 use indicatif::ProgressBar;
 
 use super::Alignment;
+use super::cache::for_each_prefetched;
 use super::ply::{PointCloud, write_ply};
 use super::tum::{TumPose, timestamp_s_from_ns, write_tum};
 use crate::error::{Error, Result};
@@ -29,7 +30,7 @@ pub struct Fused {
 /// Reads the `alignment.windows.len()` windows back through `load` and fuses them.
 pub fn fuse(
     alignment: &Alignment,
-    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
+    load: impl FnMut(usize) -> Result<WindowPrediction>,
     progress: &ProgressBar,
 ) -> Result<Fused> {
     let mut fused = Fused {
@@ -41,8 +42,9 @@ pub fn fuse(
         },
     };
     progress.set_length(alignment.windows.len() as u64);
-    for (k, window) in alignment.windows.iter().enumerate() {
-        let prediction = load(k)?;
+    // Each window is read while the previous one is warped.
+    for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
+        let window = &alignment.windows[k];
         for s in
             (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
         {
@@ -71,7 +73,8 @@ pub fn fuse(
             confidence.extend(pixels.iter().map(|&i| prediction.conf[offset + i as usize]));
         }
         progress.inc(1);
-    }
+        Ok(())
+    })?;
     fused.reference.sort_by_key(|(frame, _)| *frame);
     Ok(fused)
 }
