@@ -1,0 +1,50 @@
+//! Times the TPS fits of one submap-sized problem: `cargo run --release --example tps_fit [N] [M]`.
+use std::time::Instant;
+
+use talo::geom::{ThinPlateSpline, Vec3};
+
+fn main() {
+    let mut args = std::env::args()
+        .skip(1)
+        .map(|a| a.parse::<usize>().expect("a count"));
+    let n = args.next().unwrap_or(8635);
+    let m = args.next().unwrap_or(512);
+    // A street-like cloud: a ground plane and two façades, warped smoothly.
+    let sources: Vec<Vec3> = (0..n)
+        .map(|i| {
+            let (a, b) = (
+                (i as f64 * 0.618_034).fract(),
+                (i as f64 * 0.414_214).fract(),
+            );
+            match i % 3 {
+                0 => Vec3::new(40.0 * a - 20.0, 1.5, 60.0 * b),
+                1 => Vec3::new(-8.0, 1.5 - 8.0 * a, 60.0 * b),
+                _ => Vec3::new(8.0, 1.5 - 8.0 * a, 60.0 * b),
+            }
+        })
+        .collect();
+    let targets: Vec<Vec3> = sources
+        .iter()
+        .map(|p| {
+            p + Vec3::new(
+                0.1 * (0.1 * p.z).sin(),
+                0.05 * (0.2 * p.x).cos(),
+                0.02 * p.y,
+            )
+        })
+        .collect();
+    let centres: Vec<Vec3> = sources.iter().step_by(n / m).take(m).copied().collect();
+    let mut times = Vec::new();
+    for _ in 0..7 {
+        let started = Instant::now();
+        let spline =
+            ThinPlateSpline::fit_reduced(&sources, &targets, &centres, 1e-3).expect("a fit");
+        times.push(started.elapsed().as_secs_f64() * 1e3);
+        std::hint::black_box(spline);
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "fit_reduced n={n} m={m}: median {:.1} ms (min {:.1}, max {:.1})",
+        times[3], times[0], times[6]
+    );
+}
