@@ -1,4 +1,5 @@
-//! Times the TPS fits of one submap-sized problem: `cargo run --release --example tps_fit [N] [M]`.
+//! Benchmark of the TPS fits of one submap-sized problem (N control points, M centres; defaults
+//! 8635 and 512, as a 40-frame waymo5 submap at 518×350): `cargo bench --bench tps_fit [-- N M]`.
 use std::time::Instant;
 
 use talo::geom::{ThinPlateSpline, Vec3};
@@ -6,6 +7,7 @@ use talo::geom::{ThinPlateSpline, Vec3};
 fn main() {
     let mut args = std::env::args()
         .skip(1)
+        .filter(|a| !a.starts_with("--")) // `cargo bench` passes `--bench`
         .map(|a| a.parse::<usize>().expect("a count"));
     let n = args.next().unwrap_or(8635);
     let m = args.next().unwrap_or(512);
