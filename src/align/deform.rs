@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use super::TaloConfig;
-use super::aggregation::{canonical_position, consistent_among};
+use super::aggregation::{canonical_position, consistent_among, pooled_mad};
 use super::propagation::ControlPool;
 use super::smoothing::smooth_among;
 use crate::geom::{KdTree, Neighbour, ThinPlateSpline, TpsError, Vec3};
@@ -31,16 +31,24 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
         .observations_in(window)
         .map(|(track, observation)| (track, observation.position))
         .collect();
-    // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations.
-    let (sources, canonical): (Vec<Vec3>, Vec<Vec3>) = observed
+    let tracks: Vec<Vec<Vec3>> = observed
         .iter()
-        .filter_map(|&(track, source)| {
-            let positions: Vec<Vec3> = pool.tracks[track as usize]
+        .map(|&(track, _)| {
+            pool.tracks[track as usize]
                 .observations
                 .iter()
                 .map(|o| o.position)
-                .collect();
-            canonical_position(&positions, config.mad_threshold).map(|c| (source, c))
+                .collect()
+        })
+        .collect();
+    // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations; tracks of
+    // two observations are scored against the MAD pooled over the submap's longer tracks.
+    let pooled = pooled_mad(tracks.iter().map(Vec::as_slice));
+    let (sources, canonical): (Vec<Vec3>, Vec<Vec3>) = observed
+        .iter()
+        .zip(&tracks)
+        .filter_map(|(&(_, source), positions)| {
+            canonical_position(positions, config.mad_threshold, pooled).map(|c| (source, c))
         })
         .unzip();
     let q = config.smoothing_neighbours;
