@@ -203,33 +203,22 @@ pub fn predict(
     options: &ReconstructOptions,
     progress: &ProgressBar,
 ) -> Result<Predictions> {
-    let model: Option<Box<dyn WindowModel>> = match &options.source {
-        PredictionSource::Simulate(settings) => Some(Box::new(SimulatedModel::new(
+    let (model, record) = match &options.source {
+        PredictionSource::Simulate(settings) => with_record(Box::new(SimulatedModel::new(
             settings.clone(),
             scene,
             scene_dir,
         )?)),
-        PredictionSource::Onnx(settings) => Some(onnx_model(settings, &options.run_dir)?),
-        PredictionSource::Import { .. } => None,
-    };
-    let record = match (&model, &options.source) {
-        (_, PredictionSource::Import { dir, metric }) => ModelRecord {
-            source: "predictions".into(),
-            scale: if *metric {
-                ScaleKind::Metric
-            } else {
-                ScaleKind::UpToScale
+        PredictionSource::Onnx(settings) => with_record(onnx_model(settings, &options.run_dir)?),
+        PredictionSource::Import { dir, metric } => (
+            None,
+            ModelRecord {
+                source: "predictions".into(),
+                scale: ScaleKind::declared(*metric),
+                predictions_dir: Some(absolute(dir)?),
+                settings: serde_json::json!({}),
             },
-            predictions_dir: Some(absolute(dir)?),
-            settings: serde_json::json!({}),
-        },
-        (Some(model), _) => ModelRecord {
-            source: model.name().into(),
-            scale: model.scale_kind(),
-            predictions_dir: None,
-            settings: model.settings(),
-        },
-        (None, _) => unreachable!("every source but an import has a model"),
+        ),
     };
     let key = CacheKey {
         scene_dir: scene_dir.to_path_buf(),
@@ -279,6 +268,17 @@ pub fn predict(
     })
 }
 
+/// A model with the record `run.json` and the cache key keep of it.
+fn with_record(model: Box<dyn WindowModel>) -> (Option<Box<dyn WindowModel>>, ModelRecord) {
+    let record = ModelRecord {
+        source: model.name().into(),
+        scale: model.scale_kind(),
+        predictions_dir: None,
+        settings: model.settings(),
+    };
+    (Some(model), record)
+}
+
 /// The ONNX model of `settings`, caching its sky masks in the run folder.
 #[cfg(feature = "onnx")]
 fn onnx_model(settings: &OnnxSettings, run_dir: &Path) -> Result<Box<dyn WindowModel>> {
@@ -326,7 +326,7 @@ fn run_model(
     })?;
     Ok(Made {
         record: WindowRecord {
-            intrinsics: output.intrinsics.unwrap_or_default(),
+            intrinsics: output.intrinsics,
             ..record(window, &output.prediction, read_s, model_s, output.truth)
         },
         prediction: output.prediction,

@@ -40,8 +40,8 @@ pub struct ModelOutput {
     /// What a simulated model knows about its prediction; `None` for real models.
     pub truth: Option<SimulationTruth>,
     /// Each image's predicted intrinsics in the original image's pixels (undoing the resize, crop
-    /// and padding), where the model predicts intrinsics of its own.
-    pub intrinsics: Option<Vec<Intrinsics>>,
+    /// and padding); empty unless the model predicts intrinsics of its own.
+    pub intrinsics: Vec<Intrinsics>,
 }
 
 /// An RGB image, 8 bits per channel, rows top to bottom.

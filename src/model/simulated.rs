@@ -394,11 +394,7 @@ impl WindowModel for SimulatedModel {
     }
 
     fn scale_kind(&self) -> ScaleKind {
-        if self.settings.metric {
-            ScaleKind::Metric
-        } else {
-            ScaleKind::UpToScale
-        }
+        ScaleKind::declared(self.settings.metric)
     }
 
     fn settings(&self) -> serde_json::Value {
@@ -515,7 +511,7 @@ impl WindowModel for SimulatedModel {
         Ok(ModelOutput {
             prediction,
             truth: Some(truth),
-            intrinsics: None,
+            intrinsics: Vec::new(),
         })
     }
 }

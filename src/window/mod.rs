@@ -31,6 +31,15 @@ pub enum ScaleKind {
 }
 
 impl ScaleKind {
+    /// `metric` if the predictions are declared metric (`--metric`), else `up-to-scale`.
+    pub fn declared(metric: bool) -> Self {
+        if metric {
+            ScaleKind::Metric
+        } else {
+            ScaleKind::UpToScale
+        }
+    }
+
     /// Whether the predictions are in metres.
     pub fn is_metric(self) -> bool {
         self == ScaleKind::Metric

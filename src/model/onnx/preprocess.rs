@@ -203,6 +203,14 @@ struct Plan {
     frame: (usize, usize),
 }
 
+/// The smallest network input every plan fits.
+fn largest_frame(plans: &[Plan]) -> (usize, usize) {
+    (
+        plans.iter().map(|p| p.frame.0).max().unwrap_or(0),
+        plans.iter().map(|p| p.frame.1).max().unwrap_or(0),
+    )
+}
+
 impl Preprocess {
     /// The resize plan of every image.
     fn plans(&self, images: &[RgbImage]) -> Vec<Plan> {
@@ -274,17 +282,13 @@ impl Preprocess {
 
     /// The network size the window's images give (the largest canvas), before any image is resized.
     pub fn network_size(&self, images: &[RgbImage]) -> (usize, usize) {
-        let plans = self.plans(images);
-        (
-            plans.iter().map(|p| p.frame.0).max().unwrap_or(0),
-            plans.iter().map(|p| p.frame.1).max().unwrap_or(0),
-        )
+        largest_frame(&self.plans(images))
     }
 
     /// Resizes, crops, pads and normalises the window's images into the network input.
     pub fn prepare(&self, images: &[RgbImage]) -> Prepared {
         let plans = self.plans(images);
-        let (width, height) = self.network_size(images);
+        let (width, height) = largest_frame(&plans);
         let pixels = width * height;
         let mut tensor = vec![0.0f32; images.len() * 3 * pixels];
         let mut rgb = vec![255u8; images.len() * 3 * pixels];

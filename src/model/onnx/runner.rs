@@ -424,8 +424,9 @@ impl OnnxModel {
     }
 }
 
-/// The sky-segmentation model, with its input and output names.
+/// The sky-segmentation model, with its file and its input and output names.
 struct SkyModel {
+    path: PathBuf,
     session: Mutex<Session>,
     input: String,
     output: String,
@@ -466,6 +467,7 @@ impl SkyModel {
             ));
         }
         Ok(SkyModel {
+            path: path.to_path_buf(),
             input: session.inputs()[0].name().to_string(),
             output: session.outputs()[0].name().to_string(),
             session: Mutex::new(session),
@@ -473,7 +475,8 @@ impl SkyModel {
     }
 
     /// The sky mask of `image`, read from `cached` if it is there, else computed and cached.
-    fn mask(&self, path: &Path, image: &RgbImage, cached: Option<PathBuf>) -> Result<GrayImage> {
+    fn mask(&self, image: &RgbImage, cached: Option<PathBuf>) -> Result<GrayImage> {
+        let path = &self.path;
         if let Some(mask) = cached
             .as_deref()
             .and_then(|p| sky::read_mask(p, image.width, image.height))
@@ -537,8 +540,7 @@ impl WindowModel for OnnxModel {
                     .sky_cache
                     .as_ref()
                     .map(|dir| sky::mask_path(dir, &camera.name, frame.index));
-                let sky_path = self.settings.sky_model.as_deref().expect("a sky model");
-                let mask = sky.mask(sky_path, image, cached)?;
+                let mask = sky.mask(image, cached)?;
                 let conf = &mut decoded.conf[s * pixels..(s + 1) * pixels];
                 sky::mask_confidence(conf, prepared.width, placement, &mask);
             }
@@ -563,7 +565,7 @@ impl WindowModel for OnnxModel {
                 rgb: Some(prepared.rgb),
             },
             truth: None,
-            intrinsics: Some(intrinsics),
+            intrinsics,
         })
     }
 }
