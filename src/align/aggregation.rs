@@ -58,27 +58,10 @@ fn coordinate_median(points: &[Vec3]) -> Vec3 {
 }
 
 /// Which of a submap's control points (observed at `sources`, canonical at `targets`) move like
-/// their `neighbours` nearest control points: `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i
-/// the coordinate-wise median displacement of the neighbourhood and MAD_i the median of the
-/// neighbourhood's distances to it. (The pipeline queries the neighbourhoods itself, to share them
-/// with the smoothing: [`consistent_among`].)
-#[cfg(test)]
-pub fn consistent_displacements(
-    sources: &[Vec3],
-    targets: &[Vec3],
-    neighbours: usize,
-    threshold: f64,
-) -> Vec<bool> {
-    let Some(tree) = crate::geom::KdTree::new(sources) else {
-        return Vec::new();
-    };
-    let neighbourhoods = tree.nearest_k_batch(sources, neighbours);
-    consistent_among(sources, targets, &neighbourhoods, threshold)
-}
-
-/// Which control points move like their neighbourhood (given: indices into `sources`, the point
-/// itself included): `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i the coordinate-wise
-/// median displacement of the neighbourhood and MAD_i the median of its distances to it.
+/// their neighbourhood (`neighbourhoods`: indices into `sources`, the point itself included; the
+/// pipeline queries them once and shares them with the smoothing): `0.6745 · ‖d_i − m_i‖ / MAD_i <
+/// threshold`, with m_i the coordinate-wise median displacement of the neighbourhood and MAD_i the
+/// median of its distances to it.
 pub fn consistent_among(
     sources: &[Vec3],
     targets: &[Vec3],
@@ -141,6 +124,22 @@ fn median_in_place(values: &mut [f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`consistent_among`] over each source's `neighbours` nearest sources.
+    fn consistent_displacements(
+        sources: &[Vec3],
+        targets: &[Vec3],
+        neighbours: usize,
+        threshold: f64,
+    ) -> Vec<bool> {
+        let tree = crate::geom::KdTree::new(sources).expect("sources");
+        consistent_among(
+            sources,
+            targets,
+            &tree.nearest_k_batch(sources, neighbours),
+            threshold,
+        )
+    }
 
     #[test]
     fn mad_filter_removes_a_planted_outlier() {

@@ -6,17 +6,8 @@
 use crate::geom::{Neighbour, Vec3};
 
 /// Smoothed targets for `sources` (the submap's observations) moving to `targets` (canonical),
-/// querying the neighbourhoods (the pipeline shares them with the MAD filter: [`smooth_among`]).
-#[cfg(test)]
-pub fn smooth_targets(sources: &[Vec3], targets: &[Vec3], neighbours: usize) -> Vec<Vec3> {
-    let Some(tree) = crate::geom::KdTree::new(sources) else {
-        return Vec::new();
-    };
-    smooth_among(sources, targets, &tree.nearest_k_batch(sources, neighbours))
-}
-
-/// Smoothed targets for `sources` moving to `targets`, with each source's Q nearest sources given
-/// (indices into `sources`, nearest first, the point itself included).
+/// with each source's Q nearest sources given (indices into `sources`, nearest first, the point
+/// itself included; the pipeline shares them with the MAD filter).
 pub fn smooth_among(
     sources: &[Vec3],
     targets: &[Vec3],
@@ -55,6 +46,12 @@ pub fn smooth_among(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`smooth_among`] over each source's `neighbours` nearest sources.
+    fn smooth_targets(sources: &[Vec3], targets: &[Vec3], neighbours: usize) -> Vec<Vec3> {
+        let tree = crate::geom::KdTree::new(sources).expect("sources");
+        smooth_among(sources, targets, &tree.nearest_k_batch(sources, neighbours))
+    }
 
     fn grid() -> Vec<Vec3> {
         (0..400)
