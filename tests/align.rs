@@ -21,22 +21,12 @@ fn run(args: &[&str]) {
 /// A small seeded scene of `rig` (10 frames, 160×96).
 fn scene(rig: &str) -> PathBuf {
     let dir = scratch(&format!("align-{rig}")).join("scene");
-    run(&[
-        "-q",
-        "synth",
-        "-o",
-        dir.to_str().unwrap(),
-        "--rig",
-        rig,
-        "--frames",
-        "10",
-        "--width",
-        "160",
-        "--height",
-        "96",
-        "--seed",
-        "1",
-    ]);
+    common::synth(
+        &dir,
+        &[
+            "--rig", rig, "--frames", "10", "--width", "160", "--height", "96", "--seed", "1",
+        ],
+    );
     dir
 }
 

@@ -354,21 +354,12 @@ fn ground_truth_run(scene_dir: &Path, run_dir: &Path, T_estimate_from_world: &Si
 
 fn synth_scene(dir: &Path) -> PathBuf {
     let scene_dir = dir.join("scene");
-    let output = talo(&[
-        "synth",
-        "-o",
-        s(&scene_dir),
-        "--rig",
-        "waymo5",
-        "--frames",
-        "6",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "-q",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &scene_dir,
+        &[
+            "--rig", "waymo5", "--frames", "6", "--width", "64", "--height", "48",
+        ],
+    );
     scene_dir
 }
 

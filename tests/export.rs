@@ -21,19 +21,10 @@ fn run_dir() -> &'static Path {
         let dir = scratch("export-fixture");
         let scene = dir.join("scene");
         let run = dir.join("run");
-        let out = talo(&[
-            "-q",
-            "synth",
-            "-o",
-            s(&scene),
-            "--frames",
-            "8",
-            "--width",
-            "160",
-            "--height",
-            "96",
-        ]);
-        assert!(out.status.success(), "{}", describe(&out));
+        common::synth(
+            &scene,
+            &["--frames", "8", "--width", "160", "--height", "96"],
+        );
         let out = talo(&[
             "-q",
             "reconstruct",

@@ -22,22 +22,20 @@ use talo::scene::Scene;
 const EPOCH_NS: i64 = 1_700_000_000_000_000_000;
 
 fn synth_scene(dir: &Path, rig: &str, frames: u32) -> Scene {
-    let output = talo(&[
-        "-q",
-        "synth",
-        "-o",
-        dir.to_str().unwrap(),
-        "--rig",
-        rig,
-        "--frames",
-        &frames.to_string(),
-        "--width",
-        "32",
-        "--height",
-        "24",
-        "--no-lidar",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &dir,
+        &[
+            "--rig",
+            rig,
+            "--frames",
+            &frames.to_string(),
+            "--width",
+            "32",
+            "--height",
+            "24",
+            "--no-lidar",
+        ],
+    );
     Scene::read(dir).unwrap()
 }
 

@@ -275,24 +275,22 @@ fn mp4_from_ffmpeg_gives_the_frame_count_and_timing() {
     }
     let dir = scratch("ingest-video-mp4");
     let synthetic = dir.join("synthetic");
-    let output = talo(&[
-        "-q",
-        "synth",
-        "-o",
-        synthetic.to_str().unwrap(),
-        "--rig",
-        "mono",
-        "--frames",
-        "10",
-        "--hz",
-        "10",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "--no-lidar",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &synthetic,
+        &[
+            "--rig",
+            "mono",
+            "--frames",
+            "10",
+            "--hz",
+            "10",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--no-lidar",
+        ],
+    );
     let video = dir.join("drive.mp4");
     let encoded = Command::new("ffmpeg")
         .args([

@@ -290,23 +290,22 @@ fn a_folded_normalisation_export_predicts_the_same_from_unnormalised_input() {
 /// A small synthetic scene made by `talo synth`.
 fn synth(name: &str) -> PathBuf {
     let scene_dir = scratch(name).join("scene");
-    let output = talo(&[
-        "synth",
-        "-o",
-        path(&scene_dir),
-        "--rig",
-        "waymo5",
-        "--frames",
-        "6",
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--no-lidar",
-        "--seed",
-        "2",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &scene_dir,
+        &[
+            "--rig",
+            "waymo5",
+            "--frames",
+            "6",
+            "--width",
+            "96",
+            "--height",
+            "64",
+            "--no-lidar",
+            "--seed",
+            "2",
+        ],
+    );
     scene_dir
 }
 
@@ -598,21 +597,20 @@ fn export_gives_uncalibrated_cameras_the_intrinsics_the_model_predicted() {
     }
     // A single-camera scene whose intrinsics are declared unknown, as `talo ingest video` makes.
     let scene_dir = scratch("onnx-uncalibrated").join("scene");
-    let output = talo(&[
-        "synth",
-        "-o",
-        path(&scene_dir),
-        "--rig",
-        "mono",
-        "--frames",
-        "6",
-        "--width",
-        "120",
-        "--height",
-        "80",
-        "--no-lidar",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &scene_dir,
+        &[
+            "--rig",
+            "mono",
+            "--frames",
+            "6",
+            "--width",
+            "120",
+            "--height",
+            "80",
+            "--no-lidar",
+        ],
+    );
     let manifest_path = scene_dir.join("scene.json");
     let mut manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();

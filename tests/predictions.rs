@@ -24,23 +24,22 @@ const HEIGHT: u32 = 48;
 /// A small synthetic scene without LiDAR, made by `talo synth`.
 fn synth(name: &str, rig: &str, frames: u32) -> PathBuf {
     let scene_dir = scratch(name).join("scene");
-    let output = talo(&[
-        "synth",
-        "-o",
-        path(&scene_dir),
-        "--rig",
-        rig,
-        "--frames",
-        &frames.to_string(),
-        "--width",
-        &WIDTH.to_string(),
-        "--height",
-        &HEIGHT.to_string(),
-        "--no-lidar",
-        "--seed",
-        "3",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &scene_dir,
+        &[
+            "--rig",
+            rig,
+            "--frames",
+            &frames.to_string(),
+            "--width",
+            &WIDTH.to_string(),
+            "--height",
+            &HEIGHT.to_string(),
+            "--no-lidar",
+            "--seed",
+            "3",
+        ],
+    );
     scene_dir
 }
 

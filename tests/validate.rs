@@ -9,21 +9,12 @@ use common::{describe, scratch, talo};
 
 fn small_scene(name: &str) -> std::path::PathBuf {
     let dir = scratch(name);
-    let output = talo(&[
-        "-q",
-        "synth",
-        "-o",
-        dir.to_str().unwrap(),
-        "--rig",
-        "waymo5",
-        "--frames",
-        "3",
-        "--width",
-        "32",
-        "--height",
-        "24",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
+    common::synth(
+        &dir,
+        &[
+            "--rig", "waymo5", "--frames", "3", "--width", "32", "--height", "24",
+        ],
+    );
     dir
 }
 

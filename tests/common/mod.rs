@@ -13,6 +13,15 @@ pub fn talo(args: &[&str]) -> Output {
         .expect("the talo binary runs")
 }
 
+/// `talo -q synth -o DIR ARGS…`, failing the test if it fails.
+pub fn synth(dir: impl AsRef<Path>, args: &[&str]) {
+    let dir = dir.as_ref().to_str().expect("a UTF-8 path");
+    let mut all = vec!["-q", "synth", "-o", dir];
+    all.extend_from_slice(args);
+    let output = talo(&all);
+    assert!(output.status.success(), "{}", describe(&output));
+}
+
 /// Stdout and stderr of an output, for assertion messages.
 pub fn describe(output: &Output) -> String {
     format!(
