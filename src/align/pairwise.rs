@@ -8,11 +8,11 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 
 use super::placed::{Overlap, Placed};
-use super::rig::average_rig;
+use super::rig::rig_cameras;
 use super::talo::{AlignStats, Outcome, WindowStats, image_poses, owned_frames};
 use crate::error::Result;
 use crate::geom::{Mat4, Vec3};
-use crate::run::{Alignment, RigCamera, WindowAlignment};
+use crate::run::{Alignment, WindowAlignment};
 use crate::window::WindowPrediction;
 
 /// What a baseline estimated between two windows: `T_prev_window_from_window` as a 4×4 (a
@@ -110,22 +110,11 @@ pub fn align_pairwise(
         previous = Some(window);
         progress.inc(1);
     }
-    let rig = if rig_averaging {
-        average_rig(&poses, reference_camera)
-    } else {
-        Default::default()
-    };
     let alignment = Alignment {
         method: method.into(),
         reference_camera,
         windows,
-        rig: rig
-            .into_iter()
-            .map(|(camera, T)| RigCamera {
-                camera,
-                T_reference_from_camera: T.to_rows(),
-            })
-            .collect(),
+        rig: rig_cameras(&poses, reference_camera, rig_averaging),
         lattice_spacing: 0.0,
     };
     Ok(Outcome { alignment, stats })

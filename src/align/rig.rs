@@ -6,9 +6,29 @@
 use std::collections::BTreeMap;
 
 use crate::geom::{Rigid3, Vec3, chordal_mean};
+use crate::run::RigCamera;
 
 /// One window's image poses (scaled): `(frame, camera, T_window_from_camera)`.
 pub type WindowPoses = Vec<(u32, u32, Rigid3)>;
+
+/// The alignment state's rig: every camera's averaged transform ([`average_rig`]) when `averaging`,
+/// else none (each window keeps its own camera poses).
+pub fn rig_cameras(
+    windows: &[WindowPoses],
+    reference_camera: u32,
+    averaging: bool,
+) -> Vec<RigCamera> {
+    if !averaging {
+        return Vec::new();
+    }
+    average_rig(windows, reference_camera)
+        .into_iter()
+        .map(|(camera, T)| RigCamera {
+            camera,
+            T_reference_from_camera: T.to_rows(),
+        })
+        .collect()
+}
 
 /// `T_reference_from_camera` of every camera seen with the reference camera in some frame.
 pub fn average_rig(windows: &[WindowPoses], reference_camera: u32) -> BTreeMap<u32, Rigid3> {

@@ -3,7 +3,7 @@
 //! control-point pool and the per-window records are the state; only the last two windows'
 //! pointmaps are kept in memory.
 
-use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::collections::{HashSet, VecDeque};
 use std::time::Instant;
 
 use indicatif::ProgressBar;
@@ -14,11 +14,11 @@ use super::deform::{fit_submap, submap_control};
 use super::placed::{Overlap, Placed};
 use super::propagation::ControlPool;
 use super::registration::register;
-use super::rig::{WindowPoses, average_rig};
+use super::rig::{WindowPoses, rig_cameras};
 use super::scale::{ScaleEstimate, estimate_scale};
 use super::{TaloConfig, TpsSchedule};
 use crate::error::Result;
-use crate::run::{Alignment, RigCamera, WindowAlignment, for_each_prefetched};
+use crate::run::{Alignment, WindowAlignment, for_each_prefetched};
 use crate::window::WindowPrediction;
 
 /// An alignment and how it went (TALO's and the baselines').
@@ -201,24 +201,12 @@ pub fn align_talo(
     stats.control_cell = cell.unwrap_or(0.0);
     stats.control_points = pool.tracks.len();
 
-    let rig: BTreeMap<u32, _> = if config.rig_averaging {
-        average_rig(&poses, reference_camera)
-    } else {
-        BTreeMap::new()
-    };
-    let lattice_spacing = config.tps_lattice_cells * stats.control_cell;
     let alignment = Alignment {
         method: "talo".into(),
         reference_camera,
         windows,
-        rig: rig
-            .into_iter()
-            .map(|(camera, T)| RigCamera {
-                camera,
-                T_reference_from_camera: T.to_rows(),
-            })
-            .collect(),
-        lattice_spacing,
+        rig: rig_cameras(&poses, reference_camera, config.rig_averaging),
+        lattice_spacing: config.tps_lattice_cells * stats.control_cell,
     };
     Ok(Outcome { alignment, stats })
 }
