@@ -59,6 +59,24 @@ impl Placed {
             .filter(move |&pixel| self.confident(s, pixel) && other.confident(s_other, pixel))
     }
 
+    /// The mean distance of the window's confident points from its origin (the first reference
+    /// camera): the unit VGGT's training normalises every window to (1), so thresholds stated in
+    /// VGGT's units become this window's by multiplying with it. 1 when no point is confident.
+    pub fn normalisation(&self) -> f64 {
+        let (mut sum, mut count) = (0.0, 0usize);
+        for s in 0..self.prediction.len() {
+            for pixel in (0..self.pixels()).filter(|&pixel| self.confident(s, pixel)) {
+                sum += self.point_in_window(s, pixel).norm();
+                count += 1;
+            }
+        }
+        if count > 0 && sum > 0.0 {
+            sum / count as f64
+        } else {
+            1.0
+        }
+    }
+
     /// The point of image `s` at `pixel`, in the window frame.
     pub fn point_in_window(&self, s: usize, pixel: usize) -> Vec3 {
         let i = 3 * (s * self.pixels() + pixel);

@@ -18,7 +18,9 @@ pub struct Sim3Config {
     pub confidence_percentile: f64,
     /// Estimate the scale (models without metric scale).
     pub estimate_scale: bool,
-    /// Huber threshold, model units.
+    /// Huber threshold in VGGT's normalised units: a multiple of the previous window's
+    /// [`Placed::normalisation`](super::placed::Placed::normalisation), as VGGT-Long's 0.1 is of
+    /// VGGT's own normalised predictions.
     pub huber_delta: f64,
     /// Reweighting iterations after the first fit.
     pub iterations: usize,
@@ -54,8 +56,9 @@ pub fn align_sim3(
         progress,
         |previous, window, overlap| {
             let (in_previous, in_window, weights) = correspondences(previous, window, overlap);
-            let similarity =
-                huber_umeyama(&in_window, &in_previous, &weights, config).ok_or_else(|| {
+            let delta = config.huber_delta * previous.normalisation();
+            let similarity = huber_umeyama(&in_window, &in_previous, &weights, delta, config)
+                .ok_or_else(|| {
                     format!(
                         "Sim(3) is degenerate on {} correspondences",
                         in_window.len()
@@ -69,11 +72,13 @@ pub fn align_sim3(
     )
 }
 
-/// `T_dst_from_src` by iteratively reweighted Umeyama with Huber weights on the residuals.
+/// `T_dst_from_src` by iteratively reweighted Umeyama with Huber weights on the residuals (Huber
+/// threshold `delta`, in `dst`'s units).
 pub fn huber_umeyama(
     src: &[Vec3],
     dst: &[Vec3],
     base_weights: &[f64],
+    delta: f64,
     config: &Sim3Config,
 ) -> Option<Sim3> {
     let mut similarity = umeyama_weighted(src, dst, base_weights, config.estimate_scale)?;
@@ -86,10 +91,10 @@ pub fn huber_umeyama(
         {
             let residual = (d - similarity.transform_point(s)).norm();
             *w = base
-                * if residual <= config.huber_delta {
+                * if residual <= delta {
                     1.0
                 } else {
-                    config.huber_delta / residual
+                    delta / residual
                 };
         }
         similarity = umeyama_weighted(src, dst, &weights, config.estimate_scale)?;
@@ -127,6 +132,7 @@ mod tests {
             &src,
             &dst,
             &weights,
+            0.1,
             &Sim3Config {
                 iterations: 30,
                 ..Sim3Config::default()
@@ -153,6 +159,7 @@ mod tests {
             &src,
             &src,
             &weights,
+            0.1,
             &Sim3Config {
                 estimate_scale: false,
                 ..Sim3Config::default()

@@ -25,7 +25,9 @@ pub struct Sl4Config {
     pub confidence_percentile: f64,
     /// RANSAC hypotheses per window pair.
     pub hypotheses: usize,
-    /// Inlier distance, model units.
+    /// Inlier distance in VGGT's normalised units: a multiple of the previous window's
+    /// [`Placed::normalisation`](super::placed::Placed::normalisation), as VGGT-SLAM's 0.01 is of
+    /// VGGT's own normalised predictions.
     pub inlier_threshold: f64,
     /// Correspondences RANSAC draws from and scores on (a seeded random subset of the overlap).
     pub max_correspondences: usize,
@@ -80,7 +82,8 @@ pub fn align_sl4(
             };
             let src: Vec<Vec3> = keep.iter().map(|&i| in_window[i]).collect();
             let dst: Vec<Vec3> = keep.iter().map(|&i| in_previous[i]).collect();
-            let (H, inliers) = ransac(&src, &dst, config, &mut rng)?;
+            let threshold = config.inlier_threshold * previous.normalisation();
+            let (H, inliers) = ransac(&src, &dst, config.hypotheses, threshold, &mut rng)?;
             Ok(PairEstimate {
                 T_prev_from_window: H,
                 inliers: Some(inliers),
@@ -90,11 +93,13 @@ pub fn align_sl4(
 }
 
 /// The projective map `dst ≈ H·src` with the most inliers over `config.hypotheses` minimal
-/// samples, refitted on its inliers; with the inlier count.
+/// samples, refitted on its inliers; with the inlier count. Inliers are within `threshold` of
+/// their `dst`.
 pub fn ransac(
     src: &[Vec3],
     dst: &[Vec3],
-    config: &Sl4Config,
+    hypotheses: usize,
+    threshold: f64,
     rng: &mut ChaCha8Rng,
 ) -> std::result::Result<(Mat4, usize), String> {
     if src.len() < MIN_INLIERS {
@@ -106,13 +111,12 @@ pub fn ransac(
     let inliers_of = |H: &Mat4| -> Vec<usize> {
         (0..src.len())
             .filter(|&i| {
-                apply_projective(H, &src[i])
-                    .is_some_and(|y| (y - dst[i]).norm() < config.inlier_threshold)
+                apply_projective(H, &src[i]).is_some_and(|y| (y - dst[i]).norm() < threshold)
             })
             .collect()
     };
     let mut best: Vec<usize> = Vec::new();
-    for _ in 0..config.hypotheses {
+    for _ in 0..hypotheses {
         let minimal = sample(rng, src.len(), 5).into_vec();
         let Some(H) = dlt(
             &minimal.iter().map(|&i| src[i]).collect::<Vec<_>>(),
@@ -251,8 +255,14 @@ mod tests {
             *d += Vec3::new(0.5, -0.4, 0.3);
         }
         let config = Sl4Config::default();
-        let (found, inliers) =
-            ransac(&src, &dst, &config, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        let (found, inliers) = ransac(
+            &src,
+            &dst,
+            config.hypotheses,
+            config.inlier_threshold,
+            &mut ChaCha8Rng::seed_from_u64(1),
+        )
+        .unwrap();
         assert_eq!(inliers, 300);
         assert!((found.determinant().abs() - 1.0).abs() < 1e-9);
         for (i, s) in src.iter().enumerate().filter(|(i, _)| i % 4 != 0) {
@@ -262,7 +272,8 @@ mod tests {
             ransac(
                 &src[..10],
                 &dst[..10],
-                &config,
+                config.hypotheses,
+                config.inlier_threshold,
                 &mut ChaCha8Rng::seed_from_u64(1)
             )
             .is_err(),
@@ -285,10 +296,12 @@ mod tests {
                 *d += Vec3::new(-0.3, 0.6, 0.2);
             }
         }
+        let config = Sl4Config::default();
         let (found, inliers) = ransac(
             &src,
             &dst,
-            &Sl4Config::default(),
+            config.hypotheses,
+            config.inlier_threshold,
             &mut ChaCha8Rng::seed_from_u64(2),
         )
         .unwrap();
