@@ -85,6 +85,16 @@ impl<'de> Deserialize<'de> for TpsSchedule {
     }
 }
 
+/// Which shared images the registration (§3.2) averages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Registration {
+    /// Every image two windows share, robustly averaged (talo's default).
+    AllImages,
+    /// The reference camera's images only, as in the paper.
+    Reference,
+}
+
 /// TALO's settings. `Default` is the paper's (DESIGN.md §5).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TaloConfig {
@@ -115,6 +125,7 @@ pub struct TaloConfig {
     pub tps_lattice_cells: f64,
     /// Average each camera's pose relative to the reference camera over all windows.
     pub rig_averaging: bool,
+    pub registration: Registration,
 }
 
 impl Default for TaloConfig {
@@ -133,6 +144,7 @@ impl Default for TaloConfig {
             tps_centres: Some(512),
             tps_lattice_cells: 1.0,
             rig_averaging: true,
+            registration: Registration::AllImages,
         }
     }
 }

@@ -206,7 +206,14 @@ mod tests {
             .collect();
         for k in 1..3 {
             let overlap = Overlap::between(&windows[k - 1].prediction, &windows[k].prediction);
-            let H = register(&windows[k - 1], &windows[k], &overlap, 0).unwrap();
+            let H = register(
+                &windows[k - 1],
+                &windows[k],
+                &overlap,
+                crate::align::Registration::AllImages,
+                0,
+            )
+            .unwrap();
             windows[k].T_world_from_window = windows[k - 1].T_world_from_window * H;
         }
         windows

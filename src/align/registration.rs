@@ -1,36 +1,174 @@
-//! Point-agnostic submap registration (paper §3.2, eq. 2): from the reference-camera images two
-//! consecutive windows share, `H_i = T_prev_window_from_camera_i · inv(T_window_from_camera_i)`;
-//! the window's transform into the previous one is their chordal L2 mean rotation and mean
-//! translation.
+//! Point-agnostic submap registration (paper §3.2, eq. 2). Every image two consecutive windows
+//! share gives an estimate of the transform between them from the predicted poses alone,
+//! `H_i = T_prev_window_from_camera_i · inv(T_window_from_camera_i)`.
+//!
+//! The paper averages the reference camera's `H_i` (chordal L2 mean rotation, mean translation):
+//! [`Registration::Reference`]. On a rig every shared image estimates the same transform (through
+//! the rig), so by default ([`Registration::AllImages`]) talo uses them all. The rotation is their weighted chordal L2 mean. A plain mean of the translations would mix
+//! estimates whose rotation errors pivot about different camera centres, so each image's
+//! translation is taken where that image matters, at the centroid `x̄_i` of the points it sees:
+//! `t = Σ w_i (H_i·x̄_i − R·x̄_i) / Σ w_i`, the least-squares translation that carries every
+//! image's points where its own `H_i` does. The points serve only as lever arms, never as
+//! correspondences between the windows: two windows that disagree about the depth of a surface
+//! leave the estimate alone, which keeps the registration point-agnostic. The weights `w_i` are
+//! iteratively reweighted (Cauchy, on each image's RMS discrepancy from the consensus over a
+//! sample of its points, scaled by their median), so one image with a bad pose does not pull the
+//! others.
 
+use super::Registration;
 use super::placed::{Overlap, Placed};
 use crate::error::{Error, Result};
-use crate::geom::{Rigid3, Vec3, chordal_mean};
+use crate::geom::{Mat3, Rigid3, Vec3, chordal_mean, project_to_so3};
 
-/// `T_prev_window_from_window` of `window` from the overlap's reference-camera poses.
+/// Points of each shared image its discrepancy from the consensus is measured on.
+const LEVER_POINTS: usize = 256;
+/// Most reweighting passes after the first, equally weighted fit (they stop when the estimate
+/// settles).
+const REWEIGHTING: usize = 50;
+/// Cauchy constant (95% efficiency at the normal distribution), in units of the robust scale.
+const CAUCHY_C: f64 = 2.385;
+
+/// One shared image's estimate: its `H_i`, the centroid of its confident points and a sample of
+/// them (window frame).
+struct ImageEstimate {
+    H: Rigid3,
+    centroid: Vec3,
+    points: Vec<Vec3>,
+}
+
+/// `T_prev_window_from_window` of `window` from the poses of the images it shares with `previous`
+/// (all of them, or the reference camera's).
 pub fn register(
     previous: &Placed,
     window: &Placed,
     overlap: &Overlap,
+    registration: Registration,
     reference_camera: u32,
 ) -> Result<Rigid3> {
-    let transforms: Vec<Rigid3> = overlap
-        .reference_pairs(&previous.prediction, reference_camera)
-        .map(|(a, b)| {
-            previous.prediction.T_window_from_camera[a]
-                * window.prediction.T_window_from_camera[b].inverse()
-        })
-        .collect();
-    let rotations: Vec<_> = transforms.iter().map(|H| H.rotation).collect();
-    let rotation = chordal_mean(&rotations).ok_or_else(|| {
+    let none_shared = || {
         Error::Failed(format!(
-            "window {}: no reference-camera image is shared with window {} (expected the overlap frames to include the reference camera)",
+            "window {}: no image is shared with window {} (expected overlapping frames, with the reference camera)",
             window.index, previous.index
         ))
-    })?;
-    let translation =
-        transforms.iter().map(|H| H.translation).sum::<Vec3>() / transforms.len() as f64;
-    Ok(Rigid3::new(rotation, translation))
+    };
+    if registration == Registration::Reference {
+        let transforms: Vec<Rigid3> = overlap
+            .reference_pairs(&previous.prediction, reference_camera)
+            .map(|(a, b)| {
+                previous.prediction.T_window_from_camera[a]
+                    * window.prediction.T_window_from_camera[b].inverse()
+            })
+            .collect();
+        let rotations: Vec<Mat3> = transforms.iter().map(|H| H.rotation).collect();
+        let rotation = chordal_mean(&rotations).ok_or_else(none_shared)?;
+        let translation =
+            transforms.iter().map(|H| H.translation).sum::<Vec3>() / transforms.len() as f64;
+        return Ok(Rigid3::new(rotation, translation));
+    }
+    let images: Vec<ImageEstimate> = overlap
+        .pairs
+        .iter()
+        .map(|&(a, b)| {
+            let H = previous.prediction.T_window_from_camera[a]
+                * window.prediction.T_window_from_camera[b].inverse();
+            let (centroid, points) = lever_points(window, b);
+            ImageEstimate {
+                H,
+                centroid,
+                points,
+            }
+        })
+        .collect();
+    if images.is_empty() {
+        return Err(none_shared());
+    }
+    let mut weights = vec![1.0; images.len()];
+    let mut H = fit(&images, &weights);
+    for _ in 0..REWEIGHTING {
+        let residuals: Vec<f64> = images
+            .iter()
+            .map(|image| rms_discrepancy(&H, &image.H, &image.points))
+            .collect();
+        let scale = 1.4826 * median(&residuals);
+        if !(scale > 0.0) {
+            break;
+        }
+        for (w, r) in weights.iter_mut().zip(&residuals) {
+            *w = 1.0 / (1.0 + (r / (CAUCHY_C * scale)).powi(2));
+        }
+        let next = fit(&images, &weights);
+        let change = (next.to_matrix() - H.to_matrix()).abs().max();
+        H = next;
+        if change < 1e-12 {
+            break;
+        }
+    }
+    Ok(H)
+}
+
+/// The centroid of image `s`'s confident points and up to [`LEVER_POINTS`] of them, evenly strided
+/// through the image, in the window frame; the camera centre alone when none is confident.
+fn lever_points(window: &Placed, s: usize) -> (Vec3, Vec<Vec3>) {
+    let confident: Vec<usize> = (0..window.pixels())
+        .filter(|&pixel| window.confident(s, pixel))
+        .collect();
+    if confident.is_empty() {
+        let centre = window.prediction.T_window_from_camera[s].translation;
+        return (centre, vec![centre]);
+    }
+    let centroid = confident
+        .iter()
+        .map(|&pixel| window.point_in_window(s, pixel))
+        .sum::<Vec3>()
+        / confident.len() as f64;
+    let stride = confident.len().div_ceil(LEVER_POINTS);
+    let points = confident
+        .iter()
+        .step_by(stride)
+        .map(|&pixel| window.point_in_window(s, pixel))
+        .collect();
+    (centroid, points)
+}
+
+/// The weighted chordal L2 mean rotation of the `H_i` and the translation that carries each
+/// image's centroid where its `H_i` does, in the weighted least-squares sense.
+fn fit(images: &[ImageEstimate], weights: &[f64]) -> Rigid3 {
+    let total: f64 = weights.iter().sum();
+    let rotation = project_to_so3(
+        &images
+            .iter()
+            .zip(weights)
+            .map(|(image, w)| *w * image.H.rotation)
+            .sum::<Mat3>(),
+    );
+    let translation = images
+        .iter()
+        .zip(weights)
+        .map(|(image, w)| {
+            *w * (image.H.transform_point(&image.centroid) - rotation * image.centroid)
+        })
+        .sum::<Vec3>()
+        / total;
+    Rigid3::new(rotation, translation)
+}
+
+fn rms_discrepancy(H: &Rigid3, H_i: &Rigid3, points: &[Vec3]) -> f64 {
+    let squared: f64 = points
+        .iter()
+        .map(|x| (H.transform_point(x) - H_i.transform_point(x)).norm_squared())
+        .sum();
+    (squared / points.len() as f64).sqrt()
+}
+
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    }
 }
 
 #[cfg(test)]
@@ -42,25 +180,41 @@ mod tests {
     #[test]
     fn recovers_the_transform_between_consistent_windows() {
         let (previous, window, overlap, truth) = two_windows(1.0, 0.0);
-        let H = register(&previous, &window, &overlap, 0).unwrap();
+        let H = register(&previous, &window, &overlap, Registration::AllImages, 0).unwrap();
         assert!((H.to_matrix() - truth.to_matrix()).abs().max() < 1e-9);
     }
 
     #[test]
-    fn averages_noisy_pairs_and_refuses_windows_without_shared_reference_images() {
+    fn averages_noisy_pairs_and_refuses_windows_without_shared_images() {
         let (previous, window, overlap, truth) = two_windows(1.0, 0.01);
-        let H = register(&previous, &window, &overlap, 0).unwrap();
+        let H = register(&previous, &window, &overlap, Registration::AllImages, 0).unwrap();
         assert!((H.translation - truth.translation).norm() < 0.05);
         let (p, w) = window_pair_truth();
-        let lonely = Placed::new(1, w, 60.0);
+        for registration in [Registration::AllImages, Registration::Reference] {
+            let (p, lonely) = (
+                Placed::new(0, p.clone(), 60.0),
+                Placed::new(1, w.clone(), 60.0),
+            );
+            let none = Overlap { pairs: vec![] };
+            assert!(register(&p, &lonely, &none, registration, 0).is_err());
+        }
+    }
+
+    #[test]
+    fn one_image_with_a_bad_pose_does_not_pull_the_others() {
+        let (previous, mut window, overlap, truth) = two_windows(1.0, 0.0);
+        // Perturb one shared image's pose in the later window by 2° and half a metre.
+        let (_, b) = overlap.pairs[1];
+        let T = &mut window.prediction.T_window_from_camera[b];
+        let kick = nalgebra::Rotation3::from_euler_angles(0.0, 2f64.to_radians(), 0.0).into_inner();
+        *T = Rigid3::new(kick * T.rotation, T.translation + Vec3::new(0.5, 0.0, 0.0));
+        let H = register(&previous, &window, &overlap, Registration::AllImages, 0).unwrap();
+        let angle = crate::geom::rotation_angle_deg(&(H.rotation.transpose() * truth.rotation));
         assert!(
-            register(
-                &Placed::new(0, p, 60.0),
-                &lonely,
-                &Overlap { pairs: vec![] },
-                0
-            )
-            .is_err()
+            overlap.pairs.len() >= 4,
+            "the corridor windows share four images"
         );
+        assert!(angle < 0.05, "rotation off by {angle}°");
+        assert!((H.translation - truth.translation).norm() < 0.02);
     }
 }

@@ -96,7 +96,13 @@ pub fn align_talo(
         };
         if let Some(previous) = recent.back() {
             let overlap = Overlap::between(&previous.prediction, &window.prediction);
-            let mut H = register(previous, &window, &overlap, reference_camera)?; // §3.2, eq. (2)
+            let mut H = register(
+                previous,
+                &window,
+                &overlap,
+                config.registration,
+                reference_camera,
+            )?; // §3.2, eq. (2)
             if config.estimate_scale {
                 let scale = estimate_scale(
                     previous,
@@ -107,7 +113,13 @@ pub fn align_talo(
                     reference_camera,
                 );
                 window.rescale(scale.applied);
-                H = register(previous, &window, &overlap, reference_camera)?;
+                H = register(
+                    previous,
+                    &window,
+                    &overlap,
+                    config.registration,
+                    reference_camera,
+                )?;
                 window_stats.scale = Some(scale);
             }
             window.T_world_from_window = previous.T_world_from_window * H;

@@ -160,6 +160,10 @@ struct AlignArgs {
     /// Do not average each camera's pose relative to the reference camera over the windows.
     #[arg(long)]
     no_rig_averaging: bool,
+    /// TALO: which images two windows share the registration averages: all-images (robustly
+    /// averaged) or reference (the reference camera's, as in the paper).
+    #[arg(long, value_enum, value_name = "WHICH", default_value = "all-images")]
+    registration: talo::align::Registration,
     /// TALO: when to fit the TPS deformations: online (after every window), end, every:N, or never
     /// (registration alone).
     #[arg(long, value_name = "WHEN", default_value = "online")]
@@ -175,7 +179,8 @@ struct AlignArgs {
     /// TALO: bending-energy weight λ of the TPS (paper eq. 7).
     #[arg(long, value_name = "LAMBDA", default_value_t = 1e-3)]
     tps_lambda: f64,
-    /// Sim(3): Huber threshold in model units.
+    /// Sim(3): Huber threshold in VGGT's normalised units (times the mean distance of the previous
+    /// window's confident points from its first camera, which VGGT normalises to 1).
     #[arg(long, value_name = "D", default_value_t = 0.1)]
     huber_delta: f64,
     /// Sim(3): reweighting iterations.
@@ -184,7 +189,8 @@ struct AlignArgs {
     /// SL(4): RANSAC hypotheses per window pair.
     #[arg(long, value_name = "N", default_value_t = 300)]
     ransac_hypotheses: usize,
-    /// SL(4): inlier distance in model units.
+    /// SL(4): inlier distance in VGGT's normalised units (times the mean distance of the previous
+    /// window's confident points from its first camera, which VGGT normalises to 1).
     #[arg(long, value_name = "D", default_value_t = 0.01)]
     inlier_threshold: f64,
     /// SL(4): seed of the RANSAC samples.
@@ -210,6 +216,7 @@ impl AlignArgs {
                 tps_lattice_cells: self.tps_lattice,
                 tps_lambda: self.tps_lambda,
                 rig_averaging,
+                registration: self.registration,
                 ..TaloConfig::default()
             }),
             Method::Sim3 => AlignMethod::Sim3(Sim3Config {
