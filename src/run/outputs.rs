@@ -2,7 +2,8 @@
 //! (so `talo reconstruct` and `talo export` make them alike): `trajectory.tum` (the reference
 //! camera, each frame's pose from the window that owns it), `cameras/<camera>.tum` (every camera:
 //! the reference pose composed with its rig transform) and `map.ply` (the confident points of
-//! every window's owned frames, placed and deformed).
+//! every window's owned frames, placed and deformed), and the walk over the fused images that
+//! defines the map ([`for_each_fused_image`]), which the evaluation's truth error repeats.
 
 use std::path::Path;
 
@@ -27,6 +28,50 @@ pub struct Fused {
     pub map: PointCloud,
 }
 
+/// One image's share of the fused map, as [`for_each_fused_image`] hands it out.
+pub struct FusedImage<'a> {
+    /// Position `k` of the window in the schedule.
+    pub window: usize,
+    /// The window's own prediction.
+    pub prediction: &'a WindowPrediction,
+    /// The image's position `s` in the window (an image of a frame the window owns).
+    pub image: usize,
+    /// The image's fused points in the world (placed and deformed), xyz triples.
+    pub points_in_world: &'a [f32],
+    /// The network pixel index `v·W + u` of each point.
+    pub pixels: &'a [u32],
+}
+
+/// Reads the `alignment.windows.len()` windows back through `load` and calls `each` for every
+/// image of the frames each window owns, in the order `map.ply` holds their points: the one walk
+/// that defines the fused map, for the outputs and for whoever needs each point's origin.
+pub fn for_each_fused_image(
+    alignment: &Alignment,
+    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    progress: &ProgressBar,
+    mut each: impl FnMut(FusedImage<'_>) -> Result<()> + Send,
+) -> Result<()> {
+    progress.set_length(alignment.windows.len() as u64);
+    // Each window is read while the previous one is warped.
+    for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
+        let window = &alignment.windows[k];
+        for s in
+            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
+        {
+            let (points, pixels) = window.world_points(&prediction, s, alignment.lattice_spacing);
+            each(FusedImage {
+                window: k,
+                prediction: &prediction,
+                image: s,
+                points_in_world: &points,
+                pixels: &pixels,
+            })?;
+        }
+        progress.inc(1);
+        Ok(())
+    })
+}
+
 /// Reads the `alignment.windows.len()` windows back through `load` and fuses them.
 pub fn fuse(
     alignment: &Alignment,
@@ -41,38 +86,37 @@ pub fn fuse(
             confidence: Some(Vec::new()),
         },
     };
-    progress.set_length(alignment.windows.len() as u64);
-    // Each window is read while the previous one is warped.
-    for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
-        let window = &alignment.windows[k];
-        for s in
-            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
-        {
-            if prediction.camera[s] == alignment.reference_camera {
-                fused.reference.push((
-                    prediction.frame[s],
-                    window.T_world_from_camera(&prediction, s),
-                ));
-            }
-            let (points, pixels) = window.world_points(&prediction, s, alignment.lattice_spacing);
-            let offset = s * prediction.height * prediction.width;
-            let map = &mut fused.map;
-            map.positions.extend(
-                points
-                    .chunks_exact(3)
-                    .map(|p| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
-            );
-            let colours = map.rgb.as_mut().expect("the map has colours");
-            colours.extend(pixels.iter().map(|&i| {
-                prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
-                    let j = 3 * (offset + i as usize);
-                    [rgb[j], rgb[j + 1], rgb[j + 2]]
-                })
-            }));
-            let confidence = map.confidence.as_mut().expect("the map has confidences");
-            confidence.extend(pixels.iter().map(|&i| prediction.conf[offset + i as usize]));
+    for_each_fused_image(alignment, load, progress, |image| {
+        let (prediction, s) = (image.prediction, image.image);
+        if prediction.camera[s] == alignment.reference_camera {
+            let window = &alignment.windows[image.window];
+            fused.reference.push((
+                prediction.frame[s],
+                window.T_world_from_camera(prediction, s),
+            ));
         }
-        progress.inc(1);
+        let offset = s * prediction.height * prediction.width;
+        let map = &mut fused.map;
+        map.positions.extend(
+            image
+                .points_in_world
+                .chunks_exact(3)
+                .map(|p| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
+        );
+        let colours = map.rgb.as_mut().expect("the map has colours");
+        colours.extend(image.pixels.iter().map(|&i| {
+            prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
+                let j = 3 * (offset + i as usize);
+                [rgb[j], rgb[j + 1], rgb[j + 2]]
+            })
+        }));
+        let confidence = map.confidence.as_mut().expect("the map has confidences");
+        confidence.extend(
+            image
+                .pixels
+                .iter()
+                .map(|&i| prediction.conf[offset + i as usize]),
+        );
         Ok(())
     })?;
     fused.reference.sort_by_key(|(frame, _)| *frame);
