@@ -440,7 +440,7 @@ impl WindowModel for SimulatedModel {
                         format!("frame {} camera {:?}: no depth map", id.frame, camera.name),
                     )
                 })?;
-                let depth_m = read_depth(&depth_path, camera)?;
+                let depth_m = crate::scene::read_depth_map(&depth_path, camera)?;
                 let truth = cameras.iter().find(|c| c.camera == id.camera).cloned();
                 let truth = truth.unwrap_or_else(|| self.camera_truth(k, id.camera));
                 let T_window_from_camera_true = if i == 0 {
@@ -748,26 +748,6 @@ fn random_direction(rng: &mut ChaCha8Rng) -> Vec3 {
     let v = Vec3::from_fn(|_, _| rng.sample::<f64, _>(StandardNormal));
     let n = v.norm();
     if n > 1e-12 { v / n } else { Vec3::x() }
-}
-
-/// A ground-truth z-depth map, f32 `[height, width]` metres.
-fn read_depth(path: &Path, camera: &Camera) -> Result<Vec<f32>> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| Error::input(path, format!("cannot read the depth map: {e}")))?;
-    let npy = npyz::NpyFile::new(&bytes[..])
-        .map_err(|e| Error::input(path, format!("not a .npy depth map: {e}")))?;
-    let expected = [camera.height as u64, camera.width as u64];
-    if npy.shape() != expected || npy.order() != npyz::Order::C {
-        return Err(Error::input(
-            path,
-            format!(
-                "depth map of shape {:?} (expected f32 {expected:?} in C order)",
-                npy.shape()
-            ),
-        ));
-    }
-    npy.into_vec::<f32>()
-        .map_err(|e| Error::input(path, format!("depth map: {e} (expected f32 values)")))
 }
 
 #[cfg(test)]

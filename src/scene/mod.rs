@@ -58,6 +58,27 @@ pub fn depth_path(camera: &str, frame: u32) -> String {
     format!("depth/{camera}/{frame:06}.npy")
 }
 
+/// Reads a ground-truth depth map (see [`CameraSample::depth`]): z-depth in metres, row by row,
+/// `camera.height × camera.width` values, 0 where nothing was hit.
+pub fn read_depth_map(path: &Path, camera: &Camera) -> Result<Vec<f32>> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| Error::input(path, format!("cannot read the depth map: {e}")))?;
+    let npy = npyz::NpyFile::new(&bytes[..])
+        .map_err(|e| Error::input(path, format!("not a .npy depth map: {e}")))?;
+    let expected = [camera.height as u64, camera.width as u64];
+    if npy.shape() != expected || npy.order() != npyz::Order::C {
+        return Err(Error::input(
+            path,
+            format!(
+                "depth map of shape {:?} (expected f32 {expected:?} in C order)",
+                npy.shape()
+            ),
+        ));
+    }
+    npy.into_vec::<f32>()
+        .map_err(|e| Error::input(path, format!("depth map: {e} (expected f32 values)")))
+}
+
 /// See [`image_path`].
 pub fn lidar_path(frame: u32) -> String {
     format!("lidar/{frame:06}.bin")
