@@ -8,7 +8,7 @@ use std::time::Instant;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use talo::eval::geometry_metrics;
+use talo::eval::{GeometrySettings, geometry_metrics};
 use talo::geom::Vec3;
 
 /// A street-like cloud: points on a ground plane and two façades along a 200 m road, with noise.
@@ -43,12 +43,14 @@ fn main() {
     let mut cpu_seconds = Vec::new();
     for _ in 0..5 {
         let (start, cpu_start) = (Instant::now(), process_cpu_seconds());
-        let metrics = geometry_metrics(&predicted, &gt, 10.0).expect("non-empty clouds");
+        let metrics = geometry_metrics(&predicted, &gt, &GeometrySettings::default())
+            .expect("non-empty clouds");
         seconds.push(start.elapsed().as_secs_f64());
         cpu_seconds.push(process_cpu_seconds() - cpu_start);
         std::hint::black_box(metrics);
     }
-    let metrics = geometry_metrics(&predicted, &gt, 10.0).expect("non-empty clouds");
+    let metrics =
+        geometry_metrics(&predicted, &gt, &GeometrySettings::default()).expect("non-empty clouds");
     seconds.sort_by(f64::total_cmp);
     println!(
         "accuracy {:.4} m, completeness {:.4} m, chamfer {:.4} m",

@@ -74,7 +74,7 @@ enum Command {
     #[command(after_help = reconstruct::EXAMPLES)]
     Reconstruct(reconstruct::ReconstructArgs),
     /// Evaluate runs or TUM/PLY/LAS files against ground truth: ATE, RTE, RRE, accuracy,
-    /// completeness, Chamfer.
+    /// completeness, Chamfer, F-score, and for synthetic scenes the per-point truth error.
     #[command(after_help = eval::EXAMPLES)]
     Eval(eval::EvalArgs),
     /// Export a run's trajectories and map for downstream tools: TUM, KITTI, PLY, LAS 1.4, COLMAP

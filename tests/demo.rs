@@ -24,6 +24,10 @@ fn demo_reconstructs_evaluates_and_says_where() {
         "the metrics are printed: {stdout}"
     );
     assert!(
+        stdout.contains("F@0.2 m") && stdout.contains("truth error"),
+        "the F-score and the truth error are printed beside them: {stdout}"
+    );
+    assert!(
         talo(&["validate", dir.join("scene").to_str().unwrap()])
             .status
             .success()

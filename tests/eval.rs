@@ -206,6 +206,15 @@ fn brute_force_mean(from: &[Vec3], to: &[Vec3], max_dist_m: f64) -> f64 {
     sum / from.len() as f64
 }
 
+/// The fraction of `from` closer than `tau_m` to a point of `to`, by trying every pair.
+fn brute_force_within(from: &[Vec3], to: &[Vec3], tau_m: f64) -> f64 {
+    let within = from
+        .iter()
+        .filter(|p| to.iter().any(|q| (*p - q).norm() < tau_m))
+        .count();
+    within as f64 / from.len() as f64
+}
+
 fn write_las(path: &Path, points: &[Vec3]) {
     let mut builder = las::Builder::from((1, 2));
     let transform = las::Transform {
@@ -257,9 +266,36 @@ fn accuracy_and_completeness_equal_brute_force_through_ply_and_las_files() {
             s(gt_path),
             "--max-dist",
             max_dist,
+            "--fscore-at",
+            "0.5,1,2.5",
             "--json",
             "-q",
         ]));
+        // Precision, recall and F-score at each τ, against every pair tried.
+        let fscores = report["geometry"]["fscore"].as_array().unwrap();
+        assert_eq!(fscores.len(), 3);
+        for (f, tau_m) in fscores.iter().zip([0.5, 1.0, 2.5]) {
+            let precision = brute_force_within(&predicted, &gt, tau_m);
+            let recall = brute_force_within(&gt, &predicted, tau_m);
+            assert_eq!(number(f, "/tau_m"), tau_m);
+            assert!(
+                (number(f, "/precision") - precision).abs() < 1e-12,
+                "{f} vs {precision}"
+            );
+            assert!(
+                (number(f, "/recall") - recall).abs() < 1e-12,
+                "{f} vs {recall}"
+            );
+            let fscore = 2.0 * precision * recall / (precision + recall);
+            assert!(
+                (number(f, "/fscore") - fscore).abs() < 1e-12,
+                "{f} vs {fscore}"
+            );
+            assert!(
+                precision > 0.01 && precision < 0.99,
+                "τ = {tau_m} is exercised"
+            );
+        }
         let accuracy = brute_force_mean(&predicted, &gt, max_dist_m);
         let completeness = brute_force_mean(&gt, &predicted, max_dist_m);
         let found = |key: &str| number(&report, &format!("/geometry/{key}"));
@@ -488,7 +524,7 @@ fn several_runs_give_one_comparison_table_with_failures_marked() {
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), 4, "{stdout}");
     assert!(
-        lines[0].starts_with("run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,status")
+        lines[0].starts_with("run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,fscore_at_0.2_m,fscore_at_0.5_m,truth_error_mean_m,status")
     );
     assert!(
         lines[1].starts_with(s(&good)) && lines[1].contains(",ok,"),
@@ -511,7 +547,7 @@ fn several_runs_give_one_comparison_table_with_failures_marked() {
     assert!(output.status.success(), "{}", describe(&output));
     let table = String::from_utf8_lossy(&output.stdout);
     assert!(table.starts_with(
-        "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | status |"
+        "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | F@0.2 | F@0.5 | Truth (m) | status |"
     ));
     assert!(
         table
@@ -599,4 +635,180 @@ fn bad_inputs_fail_with_exit_code_2_naming_the_file_and_line() {
 
     let output = talo(&["eval"]);
     assert_input_error(&output, &["nothing to evaluate"]);
+}
+
+#[test]
+fn max_range_leaves_the_ground_truth_far_from_the_trajectory_out_of_completeness_and_recall() {
+    let dir = scratch("eval-max-range");
+    // A drive along x; the estimate is the ground truth itself, so the alignment is the identity.
+    let poses: Vec<TumPose> = (0..10)
+        .map(|i| {
+            let x = 2.0 * i as f64;
+            TumPose::new(
+                i as f64,
+                Rigid3::new(Mat3::identity(), Vec3::new(x, 0.1 * x * x / 18.0, 0.0)),
+            )
+        })
+        .collect();
+    let trajectory = dir.join("trajectory.tum");
+    write_tum(&trajectory, &poses).unwrap();
+    // Ground truth: 300 points beside the road (3 m from it), 100 points 60 m away; the map
+    // holds the near points exactly.
+    let near: Vec<Vec3> = (0..300)
+        .map(|i| Vec3::new(0.06 * i as f64, -3.0, 0.5 * (i % 3) as f64))
+        .collect();
+    let far: Vec<Vec3> = (0..100)
+        .map(|i| Vec3::new(0.18 * i as f64, 60.0, 0.0))
+        .collect();
+    let (map, gt_cloud) = (dir.join("map.ply"), dir.join("gt.ply"));
+    write_ply(&map, &PointCloud::from_positions(near.clone())).unwrap();
+    let all: Vec<Vec3> = near.iter().chain(&far).copied().collect();
+    write_ply(&gt_cloud, &PointCloud::from_positions(all)).unwrap();
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--traj",
+            s(&trajectory),
+            "--gt-traj",
+            s(&trajectory),
+            "--cloud",
+            s(&map),
+            "--gt-cloud",
+            s(&gt_cloud),
+            "--json",
+            "-q",
+        ];
+        args.extend_from_slice(extra);
+        json_of(&talo(&args))
+    };
+    // Every point counts by default: the far quarter is clamped at 10 m and never recalled.
+    let paper = eval(&[]);
+    assert!(
+        (number(&paper, "/geometry/completeness_m") - 2.5).abs() < 1e-5,
+        "{paper}"
+    );
+    assert!((number(&paper, "/geometry/fscore/0/recall") - 0.75).abs() < 1e-12);
+    assert!(paper["geometry"].get("max_range_m").is_none());
+    // Within 20 m of the trajectory only the near points count, and the map covers them.
+    let ranged = eval(&["--max-range", "20"]);
+    let g = &ranged["geometry"];
+    assert!(number(g, "/completeness_m") < 1e-5, "{g}");
+    assert_eq!(number(g, "/fscore/0/recall"), 1.0);
+    assert_eq!(number(g, "/fscore/1/recall"), 1.0);
+    assert_eq!(
+        (g["gt_points_in_range"].as_u64(), g["gt_points"].as_u64()),
+        (Some(300), Some(400))
+    );
+    assert_eq!(number(g, "/max_range_m"), 20.0);
+    assert_eq!(
+        number(g, "/accuracy_m"),
+        number(&paper, "/geometry/accuracy_m"),
+        "accuracy is measured against all of the ground truth"
+    );
+    // The range is measured from the ground-truth trajectory: without one it is refused.
+    let output = talo(&[
+        "eval",
+        "--cloud",
+        s(&map),
+        "--gt-cloud",
+        s(&gt_cloud),
+        "--max-range",
+        "20",
+    ]);
+    assert_input_error(&output, &["--max-range", "--gt-traj"]);
+    let output = talo(&[
+        "eval",
+        "--cloud",
+        s(&map),
+        "--gt-cloud",
+        s(&gt_cloud),
+        "--fscore-at",
+        "0.2,12",
+    ]);
+    assert_input_error(&output, &["--fscore-at 12", "--max-dist"]);
+}
+
+#[test]
+fn a_synthetic_run_reports_the_truth_error_and_exact_predictions_have_none() {
+    let dir = scratch("eval-truth-error");
+    let scene_dir = synth_scene(&dir);
+    let reconstruct = |run: &Path, extra: &[&str]| {
+        let mut args = vec!["-q", "reconstruct", s(&scene_dir), "-o", s(run)];
+        args.extend_from_slice(extra);
+        let output = talo(&args);
+        assert!(output.status.success(), "{}", describe(&output));
+    };
+    // A network size that is no integer fraction of the 64×48 images: the pixel mapping matters.
+    let (exact, noisy, imported) = (dir.join("exact"), dir.join("noisy"), dir.join("sim3"));
+    reconstruct(
+        &exact,
+        &[
+            "--simulate",
+            "case1",
+            "--network-size",
+            "40x30",
+            "--sim-rotation-noise-deg",
+            "0",
+            "--sim-translation-noise-m",
+            "0",
+            "--sim-depth-noise",
+            "0",
+            "--sim-outliers",
+            "0",
+        ],
+    );
+    reconstruct(&noisy, &["--simulate", "case3", "--network-size", "40x30"]);
+    let windows = noisy.join("windows");
+    reconstruct(
+        &imported,
+        &["--predictions", s(&windows), "--align", "sim3"],
+    );
+    let truth = |report: &Value| number(report, "/geometry/truth_error_mean_m");
+
+    let exact_report = json_of(&talo(&["eval", s(&exact), "--json", "-q"]));
+    let g = &exact_report["geometry"];
+    let points = g["truth_error_points"].as_u64().unwrap();
+    let predicted = g["predicted_points"].as_u64().unwrap();
+    let skipped = g["truth_error_skipped_points"].as_u64().unwrap();
+    assert!(points > 1000, "{g}");
+    assert_eq!(
+        points + skipped,
+        predicted,
+        "every map point is scored or skipped"
+    );
+    // Exact predictions fuse onto the true surfaces, up to f32 storage and the deformation's fit
+    // (about 4e-7 m); the nearest-neighbour metrics of the same map are far from zero, as the
+    // LiDAR is sparser than the map.
+    assert!(truth(&exact_report) < 1e-4, "{g}");
+    assert!(number(g, "/truth_error_median_m") <= truth(&exact_report) + 1e-9);
+
+    let noisy_report = json_of(&talo(&["eval", s(&noisy), "--json", "-q"]));
+    assert!(
+        truth(&noisy_report) > 0.01 && truth(&noisy_report) > 20.0 * truth(&exact_report),
+        "case 3's errors are measured: {}",
+        noisy_report["geometry"]
+    );
+    // Another alignment of the same predictions is traced to the same pixels.
+    let imported_report = json_of(&talo(&["eval", s(&imported), "--json", "-q"]));
+    assert!(
+        truth(&imported_report) > 0.01,
+        "{}",
+        imported_report["geometry"]
+    );
+    let notes = imported_report["notes"].to_string();
+    assert!(notes.contains("whole image resized"), "{notes}");
+
+    let text = talo(&["eval", s(&noisy), "-q"]);
+    let text = String::from_utf8_lossy(&text.stdout);
+    for word in ["truth error", "F@0.2 m", "F@0.5 m", "precision", "recall"] {
+        assert!(text.contains(word), "{word} missing in:\n{text}");
+    }
+
+    // A run folder without the windows it was fused from: no truth error, and a note says why.
+    let ground_truth = dir.join("ground-truth");
+    ground_truth_run(&scene_dir, &ground_truth, &Sim3::identity());
+    let report = json_of(&talo(&["eval", s(&ground_truth), "--json", "-q"]));
+    assert!(report["geometry"].get("truth_error_mean_m").is_none());
+    let notes = report["notes"].to_string();
+    assert!(notes.contains("truth error not evaluated"), "{notes}");
 }

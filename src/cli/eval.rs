@@ -8,6 +8,7 @@ use super::{progress_bar, say};
 pub const EXAMPLES: &str = "Examples:
   talo eval runs/street --plot street.png
   talo eval runs/talo runs/sim3 runs/sl4 --csv > comparison.csv
+  talo eval runs/street --fscore-at 0.1,0.2,0.5 --max-range 30
   talo eval --traj est.tum --gt-traj gt.tum --cloud est.ply --gt-cloud lidar.las";
 
 /// `talo eval`: a run folder (or several: one comparison table), or standalone files.
@@ -41,6 +42,16 @@ pub struct EvalArgs {
     /// Clamp of every per-point distance of the geometry metrics, metres.
     #[arg(long, value_name = "M", default_value_t = talo::eval::DEFAULT_MAX_DIST_M)]
     max_dist: f64,
+    /// Distance thresholds τ of precision, recall and F-score, metres, comma-separated (each at
+    /// most --max-dist): precision = fraction of map points closer than τ to the ground truth,
+    /// recall = fraction of ground-truth points closer than τ to the map, F = 2PR/(P+R).
+    #[arg(long, value_name = "M,M…", value_delimiter = ',', default_values_t = talo::eval::DEFAULT_FSCORE_AT_M)]
+    fscore_at: Vec<f64>,
+    /// Count only the ground-truth points within this distance (metres) of the nearest
+    /// ground-truth camera centre of the reference trajectory in completeness and recall
+    /// [default: off, all points as in the paper].
+    #[arg(long, value_name = "M")]
+    max_range: Option<f64>,
     /// Downsample both clouds to one point (the mean) per voxel of this edge, metres.
     #[arg(long, value_name = "M")]
     voxel: Option<f64>,
@@ -64,6 +75,8 @@ pub fn run(args: EvalArgs, quiet: bool) -> talo::Result<()> {
         traj_align: args.traj_align,
         all_cameras: args.all_cameras,
         max_dist_m: args.max_dist,
+        fscore_at_m: args.fscore_at.clone(),
+        max_range_m: args.max_range,
         voxel_m: args.voxel,
         max_time_diff_s: args.max_time_diff,
         gt_scene_dir: args.gt.clone(),

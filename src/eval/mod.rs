@@ -2,7 +2,9 @@
 //! §4.1). The trajectory of the reference camera (or of every camera) is aligned to the ground
 //! truth by Umeyama and scored by ATE, RTE and RRE ([`trajectory`]); the map, carried by the same
 //! alignment, is scored against the LiDAR points the used cameras see by accuracy, completeness
-//! and Chamfer distance ([`geometry`], [`ground_truth`]). Inputs are a talo run folder (the scene
+//! and Chamfer distance, and beside them by precision, recall and F-score at distance thresholds,
+//! optionally within a range of the trajectory ([`geometry`], [`ground_truth`]), and for synthetic
+//! scenes by the per-point truth error ([`truth`]). Inputs are a talo run folder (the scene
 //! recorded in `run.json`, or another) or standalone TUM and PLY/LAS files from any tool; results
 //! are a [`Report`] (also `metrics.json` in the run folder), rendered as text or comparison tables
 //! ([`report`]) and as a top-down plot ([`plot`]).
@@ -12,8 +14,12 @@ pub mod ground_truth;
 pub mod plot;
 pub mod report;
 pub mod trajectory;
+pub mod truth;
 
-pub use geometry::{DEFAULT_MAX_DIST_M, GeometryMetrics, geometry_metrics, voxel_downsample};
+pub use geometry::{
+    DEFAULT_FSCORE_AT_M, DEFAULT_MAX_DIST_M, FScore, GeometryMetrics, GeometrySettings,
+    TrajectoryRange, TruthError, geometry_metrics, voxel_downsample,
+};
 pub use report::{ComparisonRow, TableFormat, comparison_table, format_report};
 pub use trajectory::{
     Alignment, TrajAlign, TrajectoryMetrics, align_trajectory, match_by_timestamp,
@@ -51,6 +57,12 @@ pub struct EvalOptions {
     pub all_cameras: bool,
     /// Clamp of per-point distances in the geometry metrics, metres.
     pub max_dist_m: f64,
+    /// Distance thresholds τ of precision, recall and F-score, metres.
+    pub fscore_at_m: Vec<f64>,
+    /// Count only the ground-truth points within this distance (metres) of the nearest
+    /// ground-truth camera centre of the reference trajectory in completeness and recall; `None` =
+    /// all (the paper's).
+    pub max_range_m: Option<f64>,
     /// Downsample both clouds to one point per voxel of this edge (metres) before scoring.
     pub voxel_m: Option<f64>,
     /// Largest time difference of matched poses for standalone TUM files, seconds (evo's default).
@@ -65,6 +77,8 @@ impl Default for EvalOptions {
             traj_align: TrajAlign::Sim3,
             all_cameras: false,
             max_dist_m: DEFAULT_MAX_DIST_M,
+            fscore_at_m: DEFAULT_FSCORE_AT_M.to_vec(),
+            max_range_m: None,
             voxel_m: None,
             max_time_diff_s: 0.01,
             gt_scene_dir: None,
@@ -283,9 +297,21 @@ pub fn evaluate_run(
         }
         progress.inc(1);
         let predicted = read_nonempty_cloud(&map_path, read_ply(&map_path)?.positions)?;
+        let map_points = predicted.len();
         let predicted = transform_points(&alignment, predicted);
         progress.inc(1);
-        report.geometry = Some(score_geometry(predicted, gt_points, options)?);
+        let centres: Vec<Vec3> = gt.iter().map(|pose| pose.translation).collect();
+        let mut geometry = score_geometry(predicted, gt_points, options, &centres)?;
+        geometry.truth_error = truth::run_truth_error(
+            run_dir,
+            &manifest,
+            &scene,
+            &scene_dir,
+            &alignment,
+            map_points,
+            &mut report.notes,
+        )?;
+        report.geometry = Some(geometry);
     }
     progress.inc(1);
     Ok(report)
@@ -331,7 +357,13 @@ pub fn evaluate_files(
         ..Inputs::default()
     });
     progress.set_length(2);
+    if options.max_range_m.is_some() && trajectory_files.is_none() {
+        return Err(Error::Input(
+            "eval: --max-range needs --traj and --gt-traj: the range is measured from the ground-truth camera centres".into(),
+        ));
+    }
     let mut alignment = Sim3::identity();
+    let mut centres = Vec::new();
     if let Some((est_path, gt_path)) = &trajectory_files {
         let (est_poses, gt_poses) = (read_tum(est_path)?, read_tum(gt_path)?);
         let pairs = match_by_timestamp(&gt_poses, &est_poses, options.max_time_diff_s);
@@ -372,6 +404,7 @@ pub fn evaluate_files(
             .map(|&(_, e)| est_poses[e].T_world_from_camera)
             .collect();
         alignment = align_or_fail(&gt, &est, options.traj_align, est_path, &mut report.notes)?;
+        centres = gt.iter().map(|pose| pose.translation).collect();
         let errors = trajectory::errors_after_alignment(&gt, &est, &alignment);
         let unmatched = est_poses.len() - pairs.len();
         if unmatched > 0 {
@@ -406,7 +439,7 @@ pub fn evaluate_files(
             );
         }
         let predicted = transform_points(&alignment, predicted);
-        report.geometry = Some(score_geometry(predicted, gt_points, options)?);
+        report.geometry = Some(score_geometry(predicted, gt_points, options, &centres)?);
     }
     progress.inc(1);
     Ok(report)
@@ -419,13 +452,23 @@ pub fn write_metrics(run_dir: &Path, report: &Report) -> Result<()> {
     atomic::write_bytes(&run_dir.join(METRICS_FILE), &json)
 }
 
-fn check_options(options: &EvalOptions) -> Result<()> {
-    if !(options.max_dist_m > 0.0 && options.max_dist_m.is_finite()) {
-        return Err(Error::Input(format!(
-            "eval: --max-dist must be positive, got {}",
-            options.max_dist_m
-        )));
+impl EvalOptions {
+    /// The geometry metrics' settings, a range limit measured from `camera_centres` (the
+    /// ground-truth camera centres of the reference trajectory).
+    fn geometry_settings(&self, camera_centres: &[Vec3]) -> GeometrySettings {
+        GeometrySettings {
+            max_dist_m: self.max_dist_m,
+            fscore_at_m: self.fscore_at_m.clone(),
+            range: self.max_range_m.map(|max_range_m| TrajectoryRange {
+                camera_centres: camera_centres.to_vec(),
+                max_range_m,
+            }),
+        }
     }
+}
+
+fn check_options(options: &EvalOptions) -> Result<()> {
+    options.geometry_settings(&[]).validate()?;
     if options
         .voxel_m
         .is_some_and(|v| !(v > 0.0) || !v.is_finite())
@@ -551,10 +594,13 @@ fn transform_points(alignment: &Sim3, mut points: Vec<Vec3>) -> Vec<Vec3> {
     points
 }
 
+/// The geometry metrics of the aligned `predicted` against `gt`, completeness and recall within
+/// `--max-range` of `camera_centres` if asked.
 fn score_geometry(
     predicted: Vec<Vec3>,
     gt: Vec<Vec3>,
     options: &EvalOptions,
+    camera_centres: &[Vec3],
 ) -> Result<GeometryMetrics> {
     let (predicted, gt) = match options.voxel_m {
         Some(voxel_m) => rayon::join(
@@ -563,9 +609,8 @@ fn score_geometry(
         ),
         None => (predicted, gt),
     };
-    let mut metrics = geometry_metrics(&predicted, &gt, options.max_dist_m).ok_or_else(|| {
-        Error::Failed("eval: a point cloud is empty or not finite after alignment".into())
-    })?;
+    let mut metrics =
+        geometry_metrics(&predicted, &gt, &options.geometry_settings(camera_centres))?;
     metrics.voxel_m = options.voxel_m;
     Ok(metrics)
 }

@@ -1,6 +1,7 @@
 //! Reports as text: one evaluation as a readable block, several as one comparison table (rows =
-//! runs, columns = ATE RTE RRE Acc Comp Chamfer and a status that marks catastrophic failures and
-//! runs that could not be evaluated) in markdown or CSV. Formatting only; the CLI prints.
+//! runs, columns = ATE RTE RRE Acc Comp Chamfer, the F-score at each threshold, the mean truth
+//! error, and a status that marks catastrophic failures and runs that could not be evaluated) in
+//! markdown or CSV. Formatting only; the CLI prints.
 
 use std::fmt::Write as _;
 
@@ -78,6 +79,30 @@ pub fn format_report(report: &Report) -> String {
             100.0 * g.completeness_clamped_fraction
         );
         let _ = writeln!(text, "  chamfer       {:>12.6} m", g.chamfer_m);
+        if let Some(max_range_m) = g.max_range_m {
+            let _ = writeln!(
+                text,
+                "  (completeness and recall count the {} of {} ground-truth points within {max_range_m} m of the ground-truth trajectory)",
+                g.gt_points_in_range, g.gt_points
+            );
+        }
+        for f in &g.fscore {
+            let _ = writeln!(
+                text,
+                "  {:<13} {:>12.6}     (precision {:.6}, recall {:.6})",
+                format!("F@{} m", f.tau_m),
+                f.fscore,
+                f.precision,
+                f.recall
+            );
+        }
+        if let Some(t) = &g.truth_error {
+            let _ = writeln!(
+                text,
+                "  truth error   {:>12.6} m   mean; median {:.6} m over {} map points ({} without a true depth)",
+                t.mean_m, t.median_m, t.points, t.skipped_points
+            );
+        }
     }
     for note in &report.notes {
         let _ = writeln!(text, "\nnote: {note}");
@@ -108,21 +133,45 @@ pub struct ComparisonRow {
     pub outcome: std::result::Result<Report, String>,
 }
 
+/// The thresholds τ of the F-scores of `rows`, in the order they first appear.
+fn fscore_thresholds(rows: &[ComparisonRow]) -> Vec<f64> {
+    let mut taus: Vec<f64> = Vec::new();
+    let scores = rows
+        .iter()
+        .filter_map(|row| row.outcome.as_ref().ok()?.geometry.as_ref())
+        .flat_map(|g| &g.fscore);
+    for f in scores {
+        if !taus.contains(&f.tau_m) {
+            taus.push(f.tau_m);
+        }
+    }
+    taus
+}
+
 /// The comparison table of `rows`: columns run, ATE, RTE, RRE, accuracy, completeness, Chamfer,
-/// status (`ok`, `failed` for a catastrophic failure, `error` for a run that could not be
-/// evaluated; markdown also bolds a failed run's ATE). Missing values are empty (CSV) or `–`.
+/// the F-score at each threshold the rows have, the mean truth error, status (`ok`, `failed` for
+/// a catastrophic failure, `error` for a run that could not be evaluated; markdown also bolds a
+/// failed run's ATE). Missing values are empty (CSV) or `–`.
 pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
+    let taus = fscore_thresholds(rows);
     let mut text = String::new();
     match format {
         TableFormat::Markdown => {
-            text.push_str(
-                "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | status |\n\
-                 |---|---:|---:|---:|---:|---:|---:|---|\n",
+            let fscores: String = taus.iter().map(|tau| format!(" F@{tau} |")).collect();
+            let _ = writeln!(
+                text,
+                "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) |{fscores} Truth (m) | status |"
             );
+            let _ = writeln!(text, "|---|{}---|", "---:|".repeat(7 + taus.len()));
         }
         TableFormat::Csv => {
-            text.push_str(
-                "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,status,message\n",
+            let fscores: String = taus
+                .iter()
+                .map(|tau| format!("fscore_at_{tau}_m,"))
+                .collect();
+            let _ = writeln!(
+                text,
+                "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,{fscores}truth_error_mean_m,status,message"
             );
         }
     }
@@ -131,7 +180,7 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
             Ok(report) => {
                 let t = report.trajectory.as_ref();
                 let g = report.geometry.as_ref();
-                let values = [
+                let mut values = vec![
                     t.map(|t| t.ate_m),
                     t.map(|t| t.rte_m),
                     t.map(|t| t.rre_deg),
@@ -139,10 +188,15 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
                     g.map(|g| g.completeness_m),
                     g.map(|g| g.chamfer_m),
                 ];
+                values.extend(taus.iter().map(|tau| {
+                    g.and_then(|g| g.fscore.iter().find(|f| f.tau_m == *tau))
+                        .map(|f| f.fscore)
+                }));
+                values.push(g.and_then(|g| g.truth_error.as_ref()).map(|t| t.mean_m));
                 let status = if report.failed() { "failed" } else { "ok" };
                 (values, status, String::new())
             }
-            Err(message) => ([None; 6], "error", message.clone()),
+            Err(message) => (vec![None; 7 + taus.len()], "error", message.clone()),
         };
         match format {
             TableFormat::Markdown => {
@@ -196,7 +250,7 @@ fn csv_field(value: &str) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{Inputs, Report, TrajAlign};
+    use super::super::{FScore, GeometryMetrics, Inputs, Report, TrajAlign, TruthError};
     use super::*;
     use crate::geom::Sim3;
 
@@ -243,16 +297,15 @@ mod tests {
         assert_eq!(lines.len(), 5);
         assert_eq!(
             lines[2],
-            "| runs/talo | 0.1250 | 0.2500 | 0.5000 | – | – | – | ok |"
+            "| runs/talo | 0.1250 | 0.2500 | 0.5000 | – | – | – | – | ok |"
         );
         assert_eq!(
             lines[3],
-            "| runs/sl4 | **2.0000** | 0.2500 | 0.5000 | – | – | – | failed |"
+            "| runs/sl4 | **2.0000** | 0.2500 | 0.5000 | – | – | – | – | failed |"
         );
-        assert!(
-            lines[4]
-                .starts_with("| runs/broken | – | – | – | – | – | – | error: runs/broken/run.json")
-        );
+        assert!(lines[4].starts_with(
+            "| runs/broken | – | – | – | – | – | – | – | error: runs/broken/run.json"
+        ));
     }
 
     #[test]
@@ -261,14 +314,100 @@ mod tests {
         let lines: Vec<&str> = table.lines().collect();
         assert_eq!(
             lines[0],
-            "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,status,message"
+            "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,truth_error_mean_m,status,message"
         );
-        assert_eq!(lines[1], "runs/talo,0.125,0.25,0.5,,,,ok,");
-        assert_eq!(lines[2], "runs/sl4,2,0.25,0.5,,,,failed,");
+        assert_eq!(lines[1], "runs/talo,0.125,0.25,0.5,,,,,ok,");
+        assert_eq!(lines[2], "runs/sl4,2,0.25,0.5,,,,,failed,");
         assert_eq!(
             lines[3],
-            "runs/broken,,,,,,,error,\"runs/broken/run.json: cannot read, \"\"missing\"\"\""
+            "runs/broken,,,,,,,,error,\"runs/broken/run.json: cannot read, \"\"missing\"\"\""
         );
+    }
+
+    fn geometry(fscore: &[(f64, f64)], truth_mean_m: Option<f64>) -> GeometryMetrics {
+        GeometryMetrics {
+            accuracy_m: 0.25,
+            completeness_m: 0.5,
+            chamfer_m: 0.375,
+            max_dist_m: 10.0,
+            voxel_m: None,
+            predicted_points: 100,
+            gt_points: 80,
+            accuracy_clamped_fraction: 0.0,
+            completeness_clamped_fraction: 0.0,
+            fscore: fscore
+                .iter()
+                .map(|&(tau_m, fscore)| FScore {
+                    tau_m,
+                    precision: fscore,
+                    recall: fscore,
+                    fscore,
+                })
+                .collect(),
+            max_range_m: Some(30.0),
+            gt_points_in_range: 60,
+            truth_error: truth_mean_m.map(|mean_m| TruthError {
+                mean_m,
+                median_m: 0.5 * mean_m,
+                points: 90,
+                skipped_points: 10,
+            }),
+        }
+    }
+
+    #[test]
+    fn tables_have_a_column_per_fscore_threshold_and_the_truth_error() {
+        let mut with = report(0.125);
+        with.geometry = Some(geometry(&[(0.2, 0.75), (0.5, 0.875)], Some(0.0625)));
+        // A run scored at one threshold only, without the truth error (not a synthetic scene).
+        let mut without = report(0.125);
+        without.geometry = Some(geometry(&[(0.5, 0.5)], None));
+        let rows = [
+            ComparisonRow {
+                run: "a".into(),
+                outcome: Ok(with),
+            },
+            ComparisonRow {
+                run: "b".into(),
+                outcome: Ok(without),
+            },
+        ];
+        let csv = comparison_table(&rows, TableFormat::Csv);
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines[0],
+            "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,fscore_at_0.2_m,fscore_at_0.5_m,truth_error_mean_m,status,message"
+        );
+        assert_eq!(
+            lines[1],
+            "a,0.125,0.25,0.5,0.25,0.5,0.375,0.75,0.875,0.0625,ok,"
+        );
+        assert_eq!(lines[2], "b,0.125,0.25,0.5,0.25,0.5,0.375,,0.5,,ok,");
+        let markdown = comparison_table(&rows, TableFormat::Markdown);
+        let lines: Vec<&str> = markdown.lines().collect();
+        assert_eq!(
+            lines[0],
+            "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | F@0.2 | F@0.5 | Truth (m) | status |"
+        );
+        assert_eq!(
+            lines[1],
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"
+        );
+        assert_eq!(
+            lines[2],
+            "| a | 0.1250 | 0.2500 | 0.5000 | 0.2500 | 0.5000 | 0.3750 | 0.7500 | 0.8750 | 0.0625 | ok |"
+        );
+        let text = format_report(&rows[0].outcome.clone().unwrap());
+        for needle in [
+            "F@0.2 m",
+            "F@0.5 m",
+            "(precision 0.750000, recall 0.750000)",
+            "truth error",
+            "median 0.031250 m over 90 map points (10 without a true depth)",
+            "the 60 of 80 ground-truth points within 30 m",
+        ] {
+            assert!(text.contains(needle), "`{needle}` missing in:\n{text}");
+        }
     }
 
     #[test]
