@@ -1,13 +1,18 @@
 #!/usr/bin/env bash
-# TALO against the Sim(3) (VGGT-Long) and SL(4) (VGGT-SLAM) alignments on the same cached
-# predictions, over synthetic scenes: every rig × case × seed is synthesised, predicted once by the
-# simulated model (cached in the TALO run), re-aligned by each baseline from that cache, evaluated,
-# and summarised as the paper-style table (per scene, then averaged per case and method; failures,
-# ATE > 5% of the path length, marked with !).
+# TALO against registration alone (`--tps-at never`), the Sim(3) (VGGT-Long) and the SL(4)
+# (VGGT-SLAM) alignments on the same cached predictions, over synthetic scenes: every rig × case ×
+# seed is synthesised, predicted once by the simulated model (cached in the TALO run), re-aligned by
+# each other method from that cache, evaluated, and summarised as the paper-style table with the
+# F-score at 0.2 and 0.5 m and the mean per-point truth error beside it (per scene, then averaged per
+# case and method; failures, ATE > 5% of the path length, marked with !).
 #
 #   tools/compare.sh [OUT_DIR]          # defaults below; override with the environment:
 #   RIGS="waymo5 nuscenes6 mono" CASES="case1 case2 case3" SEEDS="0 1" FRAMES=16 SIZE=320x192 \
-#   NETWORK=224x126 TALO=target/release/talo tools/compare.sh /tmp/talo-compare
+#   NETWORK=auto TALO=target/release/talo SIM_OPTS="--sim-outliers 0" tools/compare.sh /tmp/talo-compare
+#
+# NETWORK is the simulated network size, `auto` (518 wide, as `talo reconstruct` by default) or WxH
+# (224x126 for a quick look); SIM_OPTS holds extra `talo reconstruct` options for the simulated
+# model, word-split, added to every TALO run (the others import its predictions).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/talo-compare}
@@ -16,7 +21,8 @@ CASES=${CASES:-"case1 case2 case3"}
 SEEDS=${SEEDS:-"0 1"}
 FRAMES=${FRAMES:-16}
 SIZE=${SIZE:-320x192}
-NETWORK=${NETWORK:-224x126}
+NETWORK=${NETWORK:-auto}
+SIM_OPTS=${SIM_OPTS:-}
 TALO=${TALO:-target/release/talo}
 [ -x "$TALO" ] || cargo build --release --bin talo
 mkdir -p "$OUT"
@@ -29,16 +35,22 @@ for rig in $RIGS; do
       --width "${SIZE%x*}" --height "${SIZE#*x}" --seed "$seed"
     for case in $CASES; do
       base="$OUT/$rig-seed$seed/$case"
-      "$TALO" -q reconstruct "$scene" -o "$base-talo" --simulate "$case" --sim-seed "$seed" --network-size "$NETWORK"
+      # shellcheck disable=SC2086 # SIM_OPTS is a list of options
+      "$TALO" -q reconstruct "$scene" -o "$base-talo" --simulate "$case" --sim-seed "$seed" \
+        --network-size "$NETWORK" $SIM_OPTS
+      "$TALO" -q reconstruct "$scene" -o "$base-never" --predictions "$base-talo/windows" \
+        --align talo --tps-at never
       for method in sim3 sl4; do
         "$TALO" -q reconstruct "$scene" -o "$base-$method" --predictions "$base-talo/windows" --align "$method"
       done
-      for method in talo sim3 sl4; do
+      for method in talo never sim3 sl4; do
         "$TALO" -q eval "$base-$method" --json | python3 -c "
 import json, sys
 m = json.load(sys.stdin); t = m['trajectory']; g = m['geometry']
+f = {round(s['tau_m'], 6): s['fscore'] for s in g.get('fscore', [])}
 print(json.dumps({'scene': '$rig-seed$seed', 'case': '$case', 'method': '$method', 'ate': t['ate_m'], 'rte': t['rte_m'],
-  'rre': t['rre_deg'], 'acc': g['accuracy_m'], 'comp': g['completeness_m'], 'chamfer': g['chamfer_m'], 'failure': t['failure']}))" >> "$results"
+  'rre': t['rre_deg'], 'acc': g['accuracy_m'], 'comp': g['completeness_m'], 'chamfer': g['chamfer_m'],
+  'f02': f.get(0.2), 'f05': f.get(0.5), 'truth': g.get('truth_error_mean_m'), 'failure': t['failure']}))" >> "$results"
       done
     done
   done
@@ -46,21 +58,26 @@ done
 python3 - "$results" <<'PY'
 import json, sys
 rows = [json.loads(line) for line in open(sys.argv[1])]
-keys = ['ate', 'rte', 'rre', 'acc', 'comp', 'chamfer']
+keys = ['ate', 'rte', 'rre', 'acc', 'comp', 'chamfer', 'f02', 'f05', 'truth']
+header = "ATE m | RTE m | RRE ° | Acc m | Comp m | Chamfer m | F@0.2 | F@0.5 | Truth m"
 def cell(row, k):
+    if row[k] is None:
+        return "–"
     return f"{row[k]:.3f}" + ("!" if row['failure'] and k in ('ate', 'rte', 'rre') else "")
-print("| scene | case | method | ATE m | RTE m | RRE ° | Acc m | Comp m | Chamfer m |")
-print("|---|---|---|---|---|---|---|---|---|")
+def mean(group, k):
+    values = [r[k] for r in group if r[k] is not None]
+    return f"{sum(values) / len(values):.3f}" if values else "–"
+print(f"| scene | case | method | {header} |")
+print("|---|---|---|" + "---|" * len(keys))
 for r in rows:
     print(f"| {r['scene']} | {r['case']} | {r['method']} | " + " | ".join(cell(r, k) for k in keys) + " |")
 print()
-print("| case | method | ATE m | RTE m | RRE ° | Acc m | Comp m | Chamfer m | failures |")
-print("|---|---|---|---|---|---|---|---|---|")
+print(f"| case | method | {header} | failures |")
+print("|---|---|" + "---|" * len(keys) + "---|")
 for case in sorted({r['case'] for r in rows}):
-    for method in ['talo', 'sim3', 'sl4']:
+    for method in ['talo', 'never', 'sim3', 'sl4']:
         group = [r for r in rows if r['case'] == case and r['method'] == method]
         if group:
-            mean = {k: sum(r[k] for r in group) / len(group) for k in keys}
             failures = sum(r['failure'] for r in group)
-            print(f"| {case} | {method} | " + " | ".join(f"{mean[k]:.3f}" for k in keys) + f" | {failures}/{len(group)} |")
+            print(f"| {case} | {method} | " + " | ".join(mean(group, k) for k in keys) + f" | {failures}/{len(group)} |")
 PY
