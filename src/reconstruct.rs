@@ -67,9 +67,22 @@ pub struct Predictions {
 }
 
 impl Predictions {
-    /// Reads and validates the cached prediction of `window`.
+    /// Reads and validates the cached prediction of `window`, checking that it is at the network
+    /// resolution its record (and so every window) has.
     pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
-        self.cache.load(window)
+        let prediction = self.cache.load(window)?;
+        if let Some(record) = self.windows.get(window.index) {
+            if (prediction.height, prediction.width) != (record.height, record.width) {
+                return Err(Error::input(
+                    &self.cache.prediction_path(window.index),
+                    format!(
+                        "the prediction is at {}×{} px (H×W) but its record says {}×{} (expected the window file talo cached)",
+                        prediction.height, prediction.width, record.height, record.width
+                    ),
+                ));
+            }
+        }
+        Ok(prediction)
     }
 }
 
@@ -233,11 +246,15 @@ pub fn predict(
     progress.set_length(schedule.windows.len() as u64);
     let mut windows = Vec::with_capacity(schedule.windows.len());
     for window in &schedule.windows {
+        let first = windows.first();
         let record = match cache.lookup(window.index)? {
-            Some(record) if record.frames == window.frames => WindowRecord {
-                cached: true,
-                ..record
-            },
+            Some(record) if record.frames == window.frames => {
+                check_resolution(first, &record, &cache.prediction_path(window.index))?;
+                WindowRecord {
+                    cached: true,
+                    ..record
+                }
+            }
             Some(_) | None => {
                 let made = match (&model, &record.predictions_dir) {
                     (Some(model), _) => run_model(model.as_ref(), scene, scene_dir, window)?,
@@ -248,6 +265,11 @@ pub fn predict(
                         ));
                     }
                 };
+                let source = match &record.predictions_dir {
+                    Some(dir) => dir.join(window::window_file_name(window.index)),
+                    None => cache.prediction_path(window.index),
+                };
+                check_resolution(first, &made.record, &source)?;
                 let writing = Instant::now();
                 cache.write_prediction(window.index, &made.prediction)?;
                 let record = WindowRecord {
@@ -266,6 +288,35 @@ pub fn predict(
         model: record,
         windows,
     })
+}
+
+/// Refuses a window whose network resolution (H×W) differs from the first window's: the
+/// alignment compares consecutive windows pixel by pixel over the images they share, which needs
+/// one resolution for all. `file` is where the window's prediction came from.
+fn check_resolution(
+    first: Option<&WindowRecord>,
+    record: &WindowRecord,
+    file: &Path,
+) -> Result<()> {
+    let Some(first) = first else {
+        return Ok(());
+    };
+    if (record.height, record.width) == (first.height, first.width) {
+        return Ok(());
+    }
+    Err(Error::input(
+        file,
+        format!(
+            "window {} is at a network resolution of {}×{} px (H×W) but window {} ({}) is at {}×{} (expected every window at one resolution: talo aligns windows pixel by pixel over their shared images)",
+            record.index,
+            record.height,
+            record.width,
+            first.index,
+            first.file,
+            first.height,
+            first.width
+        ),
+    ))
 }
 
 /// A model with the record `run.json` and the cache key keep of it.
