@@ -896,3 +896,75 @@ fn unreadable_image_fails_naming_its_topic_and_leaves_no_scene() {
         &out,
     );
 }
+
+/// The byte offset of the first chunk record of an MCAP file (its opcode).
+fn first_chunk_at(bytes: &[u8]) -> usize {
+    let mut at = 8;
+    while bytes[at] != 0x06 {
+        at += 9 + u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+    }
+    at
+}
+
+/// `bytes` with bit `bit` of byte `at` flipped, written to `dir/name`.
+fn flipped(dir: &Path, name: &str, bytes: &[u8], at: usize, bit: u8) -> PathBuf {
+    let mut bytes = bytes.to_vec();
+    bytes[at] ^= 1 << bit;
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+/// Regression (issue 15, defect 2): one flipped bit in a record length (the header's, a chunk's)
+/// made the reader allocate 2.9e17 bytes and abort; lengths and a chunk's declared uncompressed
+/// size are now checked against the file's size first, for the real ROS 2 recording and a
+/// Foxglove one, listed and ingested.
+#[test]
+fn lengths_beyond_the_file_are_refused_before_allocating() {
+    let dir = scratch("ingest-mcap-flipped");
+    let synthetic_dir = dir.join("synthetic");
+    let synthetic = synth_scene(&synthetic_dir, "mono", 3);
+    let foxglove = exported(
+        &synthetic,
+        &synthetic_dir,
+        Flavour::Foxglove,
+        "foxglove",
+        &Export::default(),
+    );
+    let mut recordings = vec![std::fs::read(&foxglove).unwrap()];
+    recordings.extend(shared_mcap("ros2_talker.mcap").map(|p| std::fs::read(p).unwrap()));
+    for (r, bytes) in recordings.iter().enumerate() {
+        // A chunk: opcode, length, start and end time, then the uncompressed size.
+        let chunk_at = first_chunk_at(bytes);
+        let size_at = chunk_at + 9 + 16;
+        // High bytes of the uncompressed size, of the chunk's length and of the first record's
+        // length (the header record after the 8-byte magic).
+        for (name, at, bit, field) in [
+            ("uncompressed.mcap", size_at + 7, 3, "uncompressed size"),
+            ("uncompressed-low.mcap", size_at + 4, 6, "uncompressed size"),
+            (
+                "chunk-length.mcap",
+                chunk_at + 1 + 7,
+                2,
+                "declares a record of",
+            ),
+            ("length.mcap", 8 + 1 + 7, 2, "declares a record of"),
+        ] {
+            let name = format!("r{r}-{name}");
+            let path = flipped(&dir, &name, bytes, at, bit);
+            let path = path.to_str().unwrap();
+            let out = dir.join("out").join(&name);
+            std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+            common::refuses(
+                &["-q", "ingest", "mcap", path, "-o", out.to_str().unwrap()],
+                &[&name, field],
+                &[&out],
+            );
+            common::refuses(
+                &["-q", "ingest", "mcap", path, "--list"],
+                &[&name, field],
+                &[],
+            );
+        }
+    }
+}

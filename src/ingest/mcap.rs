@@ -15,6 +15,7 @@
 
 mod cdr;
 mod foxglove;
+mod framing;
 mod messages;
 mod tf;
 
@@ -366,6 +367,7 @@ fn for_each_message(
     progress: &ProgressBar,
     mut visit: impl FnMut(u64, &mcap::Message<'static>) -> Result<()>,
 ) -> Result<u64> {
+    let record_length_limit = framing::record_length_limit(path)?;
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
     if let Ok(meta) = file.metadata() {
         progress.set_length(meta.len());
@@ -378,7 +380,9 @@ fn for_each_message(
         },
     );
     let mut ordinal = 0;
-    for message in mcap::io::MessageReader::new(reader) {
+    let options =
+        mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(record_length_limit);
+    for message in mcap::io::MessageReader::new_with_options(reader, options) {
         let message = message.map_err(|e| {
             Error::input(
                 path,

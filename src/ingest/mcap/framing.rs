@@ -1,0 +1,143 @@
+//! The lengths an MCAP file declares, checked against the file's real size before the `mcap` crate
+//! reads it: the crate allocates what a record or a chunk says it holds, so one flipped bit in a
+//! length would make it ask for exabytes. This walks the top-level records (opcode, length, and for
+//! a chunk its header) by seeking over their bodies, and returns the largest record the crate may
+//! then be allowed to buffer.
+
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+const OPCODE_FOOTER: u8 = 0x02;
+const OPCODE_CHUNK: u8 = 0x06;
+/// Opcode and record length.
+const RECORD_PREFIX: u64 = 9;
+/// Start time, end time, uncompressed size, uncompressed CRC, the compression string's length.
+const CHUNK_FIXED: usize = 8 + 8 + 8 + 4 + 4;
+
+/// How many times its compressed size a zstd chunk can be uncompressed, at most: a zstd block
+/// holds at most 128 KiB and takes at least 4 bytes (a 3-byte block header and one RLE byte), so
+/// no valid zstd payload expands more than 32768-fold. lz4, which the crate also knows, expands at
+/// most about 255-fold. A larger declared size is corrupt, never a real file.
+const MAX_CHUNK_EXPANSION: u64 = 32 * 1024;
+
+/// Checks every top-level record length of the MCAP file at `path` against the bytes left in the
+/// file, and each chunk's declared uncompressed size against its compressed size (equal when
+/// uncompressed, at most [`MAX_CHUNK_EXPANSION`] times it when compressed). Returns the length
+/// limit to give the crate: the largest top-level record or declared uncompressed chunk, which no
+/// record inside a chunk can exceed. A file too short to walk or without the MCAP magic is left
+/// to the crate, which reports it.
+pub fn record_length_limit(path: &Path) -> Result<usize> {
+    let cannot_read = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
+    let mut file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
+    let file_len = file.metadata().map_err(cannot_read)?.len();
+    let mut limit = 0u64;
+    let mut magic = [0u8; 8];
+    if file.read_exact(&mut magic).is_err() || &magic != MAGIC {
+        return Ok(usize::try_from(file_len).unwrap_or(usize::MAX));
+    }
+    let mut at = MAGIC.len() as u64;
+    while at + RECORD_PREFIX <= file_len {
+        let mut prefix = [0u8; RECORD_PREFIX as usize];
+        file.read_exact(&mut prefix).map_err(cannot_read)?;
+        let opcode = prefix[0];
+        let mut length_bytes = [0u8; 8];
+        length_bytes.copy_from_slice(&prefix[1..]);
+        let length = u64::from_le_bytes(length_bytes);
+        let body = at + RECORD_PREFIX;
+        let left = file_len - body;
+        if length > left {
+            return Err(corrupt(
+                path,
+                at,
+                opcode,
+                format!(
+                    "declares a record of {length} bytes but only {left} bytes follow in the file"
+                ),
+            ));
+        }
+        limit = limit.max(length);
+        if opcode == OPCODE_CHUNK {
+            let uncompressed = check_chunk(path, &mut file, at, length)?;
+            limit = limit.max(uncompressed);
+        }
+        if opcode == OPCODE_FOOTER {
+            break;
+        }
+        at = body + length;
+        file.seek(SeekFrom::Start(at)).map_err(cannot_read)?;
+    }
+    Ok(usize::try_from(limit).unwrap_or(usize::MAX))
+}
+
+/// Checks the header of the chunk record at `at` (its body of `length` bytes follows the prefix;
+/// the file is positioned there) and returns its declared uncompressed size.
+fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64> {
+    let bad = |why: String| corrupt(path, at, OPCODE_CHUNK, why);
+    let short = || bad(format!("is {length} bytes, too short for a chunk header"));
+    let mut fixed = [0u8; CHUNK_FIXED];
+    if length < CHUNK_FIXED as u64 {
+        return Err(short());
+    }
+    file.read_exact(&mut fixed)
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    let u64_at = |i: usize| {
+        let mut bytes = [0u8; 8];
+        bytes.copy_from_slice(&fixed[i..i + 8]);
+        u64::from_le_bytes(bytes)
+    };
+    let uncompressed = u64_at(16);
+    let mut name_len = [0u8; 4];
+    name_len.copy_from_slice(&fixed[28..32]);
+    let name_len = u64::from(u32::from_le_bytes(name_len));
+    let records_at = CHUNK_FIXED as u64 + name_len;
+    if records_at + 8 > length {
+        return Err(short());
+    }
+    let mut compression = vec![0u8; name_len as usize];
+    let mut records_len = [0u8; 8];
+    file.read_exact(&mut compression)
+        .and_then(|()| file.read_exact(&mut records_len))
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    let compressed = u64::from_le_bytes(records_len);
+    let room = length - records_at - 8;
+    if compressed > room {
+        return Err(bad(format!(
+            "declares {compressed} bytes of records but holds {room}"
+        )));
+    }
+    let compression = String::from_utf8_lossy(&compression);
+    let most = if compression.is_empty() {
+        compressed
+    } else {
+        compressed.saturating_mul(MAX_CHUNK_EXPANSION)
+    };
+    if uncompressed > most {
+        return Err(bad(format!(
+            "declares an uncompressed size of {uncompressed} bytes for {compressed} bytes of {} records (expected {})",
+            if compression.is_empty() {
+                "uncompressed".to_string()
+            } else {
+                format!("{compression}-compressed")
+            },
+            if compression.is_empty() {
+                format!("{compressed}, the same size")
+            } else {
+                format!("at most {MAX_CHUNK_EXPANSION} times the compressed size, {most}")
+            }
+        )));
+    }
+    Ok(uncompressed)
+}
+
+fn corrupt(path: &Path, at: u64, opcode: u8, why: String) -> Error {
+    Error::input(
+        path,
+        format!(
+            "not a readable MCAP file: the record at byte {at} (opcode {opcode:#04x}) {why} (expected a complete MCAP file; `mcap recover` can repair a truncated one)"
+        ),
+    )
+}
