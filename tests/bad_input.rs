@@ -106,3 +106,82 @@ fn windows_at_different_network_resolutions_are_refused_naming_the_file() {
     }
 }
 
+/// A LAS 1.2 file of point format 0 (20-byte records) holding `points`, whose header declares
+/// `declared` points and x scale `x_scale`.
+fn las_bytes(points: &[[i32; 3]], declared: u32, x_scale: f64) -> Vec<u8> {
+    let mut header = vec![0u8; 227];
+    header[..4].copy_from_slice(b"LASF");
+    header[24] = 1;
+    header[25] = 2;
+    header[94..96].copy_from_slice(&227u16.to_le_bytes());
+    header[96..100].copy_from_slice(&227u32.to_le_bytes());
+    header[104] = 0;
+    header[105..107].copy_from_slice(&20u16.to_le_bytes());
+    header[107..111].copy_from_slice(&declared.to_le_bytes());
+    header[111..115].copy_from_slice(&declared.to_le_bytes());
+    for (i, scale) in [x_scale, 0.001, 0.001].into_iter().enumerate() {
+        header[131 + 8 * i..139 + 8 * i].copy_from_slice(&scale.to_le_bytes());
+    }
+    for (i, bound) in [10.0f64, 0.0, 10.0, 0.0, 10.0, 0.0].into_iter().enumerate() {
+        header[179 + 8 * i..187 + 8 * i].copy_from_slice(&bound.to_le_bytes());
+    }
+    for p in points {
+        for c in p {
+            header.extend(c.to_le_bytes());
+        }
+        header.extend([0u8; 8]);
+    }
+    header
+}
+
+/// Regression (issue 15, defects 3 and 13): a LAS header whose legacy point count (4e9) lies made
+/// `eval --gt-cloud` allocate 144 GB and abort; a scale factor of 0 was accepted.
+#[test]
+fn las_headers_that_lie_are_refused_before_reading_the_points() {
+    let dir = scratch("bad-input-las");
+    let estimate = dir.join("estimate.ply");
+    std::fs::write(
+        &estimate,
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n",
+    )
+    .unwrap();
+    let points = [[0, 0, 0], [1000, 0, 0], [0, 1000, 0]];
+    let good = dir.join("good.las");
+    std::fs::write(&good, las_bytes(&points, 3, 0.001)).unwrap();
+    let output = talo(&[
+        "-q",
+        "eval",
+        "--cloud",
+        path(&estimate),
+        "--gt-cloud",
+        path(&good),
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    for (name, declared, x_scale, words) in [
+        (
+            "count.las",
+            4_000_000_000,
+            0.001,
+            &["legacy number of point records", "4000000000"][..],
+        ),
+        ("scale.las", 3, 0.0, &["x scale factor", "non-zero"][..]),
+    ] {
+        let las = dir.join(name);
+        std::fs::write(&las, las_bytes(&points, declared, x_scale)).unwrap();
+        let mut words = words.to_vec();
+        words.push(name);
+        refuses(
+            &[
+                "-q",
+                "eval",
+                "--cloud",
+                path(&estimate),
+                "--gt-cloud",
+                path(&las),
+            ],
+            &words,
+            &[&dir],
+        );
+    }
+}
+

@@ -162,6 +162,7 @@ pub fn read_cloud_positions(path: &Path) -> Result<Vec<Vec3>> {
 }
 
 fn read_las_positions(path: &Path) -> Result<Vec<Vec3>> {
+    check_las_header(path)?;
     let mut reader = las::Reader::from_path(path).map_err(|e| match e {
         las::Error::LaszipNotEnabled => Error::input(
             path,
@@ -188,6 +189,79 @@ fn read_las_positions(path: &Path) -> Result<Vec<Vec3>> {
         ));
     }
     Ok(positions)
+}
+
+/// Checks what the `las` crate trusts in a LAS public header block before it reads the file: the
+/// point count times the point record length must fit in the bytes after the header (a lying
+/// count would make it allocate for points the file does not hold), and the scale factors must be
+/// finite and non-zero (a zero scale maps every point to the offset). Compressed (LAZ) points are
+/// left to the crate, which refuses them.
+fn check_las_header(path: &Path) -> Result<()> {
+    use std::io::Read;
+    let mut file =
+        std::fs::File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
+    let file_len = file
+        .metadata()
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?
+        .len();
+    let mut header = Vec::with_capacity(375);
+    file.by_ref()
+        .take(375)
+        .read_to_end(&mut header)
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    if header.len() < 227 || &header[..4] != b"LASF" {
+        return Err(Error::input(
+            path,
+            "not a LAS file (expected the signature LASF and a public header block of at least 227 bytes)",
+        ));
+    }
+    let u16_at = |at: usize| u16::from_le_bytes([header[at], header[at + 1]]);
+    let u32_at = |at: usize| u32::from_le_bytes(header[at..at + 4].try_into().unwrap_or_default());
+    let u64_at = |at: usize| u64::from_le_bytes(header[at..at + 8].try_into().unwrap_or_default());
+    let f64_at = |at: usize| f64::from_le_bytes(header[at..at + 8].try_into().unwrap_or_default());
+    for (axis, at) in [("x", 131), ("y", 139), ("z", 147)] {
+        let scale = f64_at(at);
+        if !scale.is_finite() || scale == 0.0 {
+            return Err(Error::input(
+                path,
+                format!(
+                    "header field {axis} scale factor is {scale} (expected a finite, non-zero scale, e.g. 0.001)"
+                ),
+            ));
+        }
+        let offset = f64_at(at + 24);
+        if !offset.is_finite() {
+            return Err(Error::input(
+                path,
+                format!("header field {axis} offset is {offset} (expected a finite offset)"),
+            ));
+        }
+    }
+    let compressed = header[104] & 0x80 != 0;
+    if compressed {
+        return Ok(());
+    }
+    let point_data_offset = u64::from(u32_at(96));
+    let record_length = u64::from(u16_at(105));
+    let mut counts = vec![("legacy number of point records", u64::from(u32_at(107)))];
+    if header.len() >= 255 && (header[24], header[25]) >= (1, 4) {
+        counts.push(("number of point records", u64_at(247)));
+    }
+    let room = file_len.saturating_sub(point_data_offset);
+    for (field, count) in counts {
+        if count
+            .checked_mul(record_length)
+            .is_none_or(|bytes| bytes > room)
+        {
+            return Err(Error::input(
+                path,
+                format!(
+                    "header field {field} is {count}, but {count} records of {record_length} bytes do not fit in the {room} bytes after the point data offset {point_data_offset} (expected the count of the points the file holds)"
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
