@@ -185,3 +185,56 @@ fn las_headers_that_lie_are_refused_before_reading_the_points() {
     }
 }
 
+/// Regression (issue 15, defect 4): `ingest video --resize 100000` was accepted and allocated
+/// 18 GB per frame; a width that keeps the aspect ratio but makes the height too large is refused
+/// too, and so is a network size of the same kind.
+#[test]
+fn image_sizes_beyond_the_limits_are_refused() {
+    let dir = scratch("bad-input-resize");
+    let frames = dir.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    for i in 0..2 {
+        image::RgbImage::new(16, 32)
+            .save(frames.join(format!("{i:03}.png")))
+            .unwrap();
+    }
+    let out = dir.join("out");
+    for (resize, words) in [
+        ("100000", &["--resize", "100000", "8192"][..]),
+        ("100000x10", &["--resize", "100000x10"][..]),
+        ("8000", &["--resize 8000", "8000×16000", "8192"][..]),
+    ] {
+        refuses(
+            &[
+                "-q",
+                "ingest",
+                "video",
+                path(&frames),
+                "-o",
+                path(&out),
+                "--resize",
+                resize,
+            ],
+            words,
+            &[&out, &frames],
+        );
+    }
+    let scene = small_scene(&dir, "mono", 2);
+    let run = dir.join("run");
+    refuses(
+        &[
+            "-q",
+            "reconstruct",
+            path(&scene),
+            "-o",
+            path(&run),
+            "--simulate",
+            "case1",
+            "--network-size",
+            "100000x10",
+        ],
+        &["--network-size", "4096"],
+        &[&run],
+    );
+}
+

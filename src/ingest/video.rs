@@ -22,8 +22,8 @@ use super::{Rate, SceneOutput};
 use crate::error::{Error, Result};
 use crate::geom::Rigid3;
 use crate::scene::{
-    self, Camera, CameraSample, Distortion, Frame, Intrinsics, SCHEMA_VERSION, Scene,
-    T_EGO_FROM_CAMERA_UNKNOWN, Unknown,
+    self, Camera, CameraSample, Distortion, Frame, Intrinsics, MAX_IMAGE_SIDE, SCHEMA_VERSION,
+    Scene, T_EGO_FROM_CAMERA_UNKNOWN, Unknown,
 };
 
 /// The camera name of a single input when `--camera` does not give one.
@@ -91,8 +91,16 @@ impl FromStr for Resize {
 
     /// `WIDTH` (keeping the aspect ratio) or `WIDTHxHEIGHT`, in pixels.
     fn from_str(text: &str) -> std::result::Result<Self, Self::Err> {
-        let bad = || format!("{text:?} is not a size (expected WIDTH or WIDTHxHEIGHT in pixels)");
-        let positive = |part: &str| part.parse::<u32>().ok().filter(|&n| n > 0);
+        let bad = || {
+            format!(
+                "{text:?} is not a size (expected WIDTH or WIDTHxHEIGHT in pixels, each from 1 to {MAX_IMAGE_SIDE})"
+            )
+        };
+        let positive = |part: &str| {
+            part.parse::<u32>()
+                .ok()
+                .filter(|&n| (1..=MAX_IMAGE_SIDE).contains(&n))
+        };
         match text.split_once(['x', 'X']) {
             None => Ok(Resize {
                 width: positive(text).ok_or_else(bad)?,
@@ -510,7 +518,19 @@ fn store_images(
     progress: &ProgressBar,
 ) -> Result<(Vec<CameraSample>, (u32, u32))> {
     let stored_size = match resize {
-        Some(r) if !camera.resized => r.apply(camera.input_size.0, camera.input_size.1),
+        Some(r) if !camera.resized => {
+            let (width, height) = r.apply(camera.input_size.0, camera.input_size.1);
+            if height > MAX_IMAGE_SIDE {
+                return Err(Error::input(
+                    &camera.images[0].path,
+                    format!(
+                        "--resize {} makes the {}×{} images {width}×{height} (expected each side at most {MAX_IMAGE_SIDE} pixels; give WIDTHxHEIGHT)",
+                        r.width, camera.input_size.0, camera.input_size.1
+                    ),
+                ));
+            }
+            (width, height)
+        }
         _ => image::image_dimensions(&camera.images[0].path).map_err(|e| {
             Error::input(
                 &camera.images[0].path,

@@ -176,6 +176,9 @@ pub enum NetworkSize {
 
 /// VGGT's network width, pixels.
 pub const AUTO_NETWORK_WIDTH: usize = 518;
+/// The largest side of a network resolution, pixels: eight times VGGT's width (a window's arrays
+/// grow with its square).
+pub const MAX_NETWORK_SIDE: usize = 4096;
 /// The network's patch size: `auto` heights are multiples of it.
 pub const PATCH_PX: usize = 14;
 
@@ -200,14 +203,17 @@ impl FromStr for NetworkSize {
         if text == "auto" {
             return Ok(NetworkSize::Auto);
         }
-        let expected =
-            || format!("{text:?} is not a network size (expected auto or WxH, e.g. 518x350)");
+        let expected = || {
+            format!(
+                "{text:?} is not a network size (expected auto or WxH, e.g. 518x350, each side from 1 to {MAX_NETWORK_SIDE})"
+            )
+        };
         let (w, h) = text.split_once(['x', '×']).ok_or_else(expected)?;
         let (width, height): (usize, usize) = (
             w.parse().map_err(|_| expected())?,
             h.parse().map_err(|_| expected())?,
         );
-        if width == 0 || height == 0 {
+        if !(1..=MAX_NETWORK_SIDE).contains(&width) || !(1..=MAX_NETWORK_SIDE).contains(&height) {
             return Err(expected());
         }
         Ok(NetworkSize::Fixed { width, height })

@@ -22,6 +22,11 @@ use std::path::Path;
 use crate::atomic;
 use crate::error::{Error, Result};
 
+/// The largest image side talo makes (`ingest video --resize`, `synth`), pixels: above 8K video
+/// (7680 × 4320) and every camera of the supported datasets, and a frame of at most 8192² RGB
+/// pixels (200 MB) once decoded.
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
 /// The manifest's file name inside a scene folder.
 pub const MANIFEST: &str = "scene.json";
 

@@ -62,9 +62,14 @@ pub fn synthesize(
     scene_dir: &Path,
     progress: &ProgressBar,
 ) -> Result<Scene> {
-    if options.frames == 0 || !(options.hz > 0.0) || options.width < 16 || options.height < 16 {
+    let side = 16..=crate::scene::MAX_IMAGE_SIDE;
+    if options.frames == 0
+        || !(options.hz > 0.0)
+        || !side.contains(&options.width)
+        || !side.contains(&options.height)
+    {
         return Err(Error::Input(format!(
-            "synth: need at least 1 frame, a positive rate and images of at least 16×16 pixels (got {} frames at {} Hz, {}×{})",
+            "synth: need at least 1 frame, a positive rate and images of 16 to 8192 pixels a side (got {} frames at {} Hz, {}×{})",
             options.frames, options.hz, options.width, options.height
         )));
     }
