@@ -17,7 +17,7 @@ use crate::run::{
     AlignmentRecord, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR,
     WindowCache, WindowRecord, fuse, write_outputs,
 };
-use crate::scene::Scene;
+use crate::scene::{Scene, validate_scene};
 use crate::window::{self, ScaleKind, Schedule, ScheduleOptions, Window, WindowPrediction};
 
 /// Where the window predictions come from.
@@ -90,7 +90,7 @@ impl Predictions {
 pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunManifest> {
     let started = Instant::now();
     let scene_dir = absolute(&options.scene_dir)?;
-    let scene = Scene::read(&scene_dir)?;
+    let scene = validate_scene(&scene_dir)?;
     let schedule = plan(&scene, &options.schedule)?;
     let schedule_s = started.elapsed().as_secs_f64();
 

@@ -238,3 +238,109 @@ fn image_sizes_beyond_the_limits_are_refused() {
     );
 }
 
+/// Regression (issue 15, defect 5): `reconstruct` did not validate its scene, so a camera named
+/// `../../../escaped_cam` wrote its trajectory outside the run folder and an image path could
+/// name any file. Every command that reads a scene refuses paths that leave it, before writing.
+#[test]
+fn scene_paths_outside_the_scene_folder_are_refused_by_every_command() {
+    let dir = scratch("bad-input-escape");
+    let scene = small_scene(&dir, "mono", 3);
+    let good_run = dir.join("good-run");
+    simulate(&scene, &good_run, &["--network-size", "16x12"]);
+
+    let escaped = dir.parent().unwrap().join("escaped_cam.tum");
+    let _ = std::fs::remove_file(&escaped);
+    type Edit = fn(&mut serde_json::Value);
+    let rename: Edit = |m| {
+        m["cameras"][0]["name"] = "../../../escaped_cam".into();
+        for frame in m["frames"].as_array_mut().unwrap() {
+            frame["samples"][0]["camera"] = "../../../escaped_cam".into();
+        }
+    };
+    let dot_dot: Edit = |m| {
+        m["cameras"][0]["name"] = "..".into();
+        for frame in m["frames"].as_array_mut().unwrap() {
+            frame["samples"][0]["camera"] = "..".into();
+        }
+    };
+    let absolute: Edit = |m| m["frames"][1]["samples"][0]["image"] = "/etc/passwd".into();
+    let parent: Edit = |m| m["frames"][1]["samples"][0]["image"] = "../scene/x.png".into();
+    let depth: Edit = |m| m["frames"][0]["samples"][0]["depth"] = "../../depth.npy".into();
+    for (name, edit, words) in [
+        ("rename", rename, &["cameras[0].name", "escaped_cam"][..]),
+        ("dot-dot", dot_dot, &["cameras[0].name", "\"..\""][..]),
+        (
+            "absolute",
+            absolute,
+            &["frames[1].samples[0].image", "/etc/passwd"][..],
+        ),
+        (
+            "parent",
+            parent,
+            &["frames[1].samples[0].image", "`..`", "inside"][..],
+        ),
+        (
+            "depth",
+            depth,
+            &["frames[0].samples[0].depth", "`..`", "inside"][..],
+        ),
+    ] {
+        let bad = dir.join(format!("scene-{name}"));
+        copy_dir(&scene, &bad);
+        edit_manifest(&bad, edit);
+        let run = dir.join(format!("run-{name}"));
+        refuses(
+            &["validate", path(&bad)],
+            words,
+            &[&bad, &escaped, &dir.join("escaped_cam.tum")],
+        );
+        refuses(
+            &[
+                "-q",
+                "reconstruct",
+                path(&bad),
+                "-o",
+                path(&run),
+                "--simulate",
+                "case1",
+                "--network-size",
+                "16x12",
+            ],
+            words,
+            &[&run, &bad, &escaped, &dir.join("escaped_cam.tum")],
+        );
+        // A run whose scene was changed afterwards: export and eval read it, and refuse it too.
+        let run = dir.join(format!("later-{name}"));
+        copy_dir(&good_run, &run);
+        let mut manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap();
+        manifest["scene_dir"] = path(&bad).into();
+        std::fs::write(
+            run.join("run.json"),
+            serde_json::to_vec_pretty(&manifest).unwrap(),
+        )
+        .unwrap();
+        let ply = dir.join(format!("export-{name}.ply"));
+        refuses(
+            &["-q", "export", path(&run), "--ply", path(&ply)],
+            words,
+            &[&ply, &run, &escaped],
+        );
+        refuses(&["-q", "eval", path(&run)], words, &[&run, &escaped]);
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    let _ = std::fs::remove_dir_all(to);
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+

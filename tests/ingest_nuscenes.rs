@@ -808,3 +808,52 @@ fn a_table_missing_a_field_or_a_broken_sweep_fails_naming_the_file() {
     );
     assert_only(&dir, &["nuscenes"]);
 }
+
+/// Regression (issue 15, defect 5): a `sample_data` filename with `../` or an absolute path was
+/// read from outside the data root; both are refused, naming the table, the record and the field.
+#[test]
+fn a_filename_outside_the_data_root_is_refused() {
+    let dir = scratch("ingest_nuscenes_outside");
+    let fixture = write_dataroot(&dir.join("nuscenes"));
+    let outside = dir.join("outside.jpg");
+    std::fs::write(&outside, jpeg(7)).unwrap();
+    let path = fixture.root.join("v1.0-mini/sample_data.json");
+    let original: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    for filename in ["../outside.jpg", outside.to_str().unwrap()] {
+        let mut table = original.clone();
+        let record = table
+            .as_array_mut()
+            .unwrap()
+            .iter_mut()
+            .find(|r| {
+                r["sample_token"] == token(0x60, 1)
+                    && r["filename"].as_str().unwrap().contains("CAM_BACK__")
+            })
+            .unwrap();
+        record["filename"] = json!(filename);
+        let record_token = record["token"].as_str().unwrap().to_string();
+        std::fs::write(&path, serde_json::to_vec(&table).unwrap()).unwrap();
+        let scene_dir = dir.join("scene");
+        common::refuses(
+            &[
+                "-q",
+                "ingest",
+                "nuscenes",
+                fixture.root.to_str().unwrap(),
+                "--scene",
+                "scene-0061",
+                "-o",
+                scene_dir.to_str().unwrap(),
+            ],
+            &[
+                "sample_data.json",
+                &record_token,
+                "filename",
+                filename,
+                "data root",
+            ],
+            &[&scene_dir],
+        );
+        assert_only(&dir, &["nuscenes", "outside.jpg"]);
+    }
+}

@@ -33,7 +33,7 @@ use crate::geom::{Rigid3, Sim3, Vec3};
 use crate::run::RunManifest;
 use crate::run::ply::read_ply;
 use crate::run::tum::{TumPose, read_tum, timestamp_s_from_ns};
-use crate::scene::{Camera, Frame, MANIFEST, Scene};
+use crate::scene::{Camera, Frame, MANIFEST, Scene, validate_scene};
 
 /// The file `talo eval` writes into a run folder.
 pub const METRICS_FILE: &str = "metrics.json";
@@ -155,7 +155,7 @@ pub fn evaluate_run(
         None if manifest.scene_dir.is_relative() => run_dir.join(&manifest.scene_dir),
         None => manifest.scene_dir.clone(),
     };
-    let scene = Scene::read(&scene_dir)?;
+    let scene = validate_scene(&scene_dir)?;
     let mut report = Report::new(Inputs {
         run_dir: Some(run_dir.to_path_buf()),
         scene_dir: Some(scene_dir.clone()),

@@ -25,7 +25,7 @@ use crate::geom::{Rigid3, Sim3, Vec3, umeyama};
 use crate::run::ply::{PlyOptions, PointCloud, write_ply_with};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest, WINDOWS_DIR};
-use crate::scene::{Intrinsics, Scene};
+use crate::scene::{Intrinsics, Scene, validate_scene};
 use crate::window::{read_prediction, window_file_name};
 
 /// Grey for points of predictions made without their images (as in the run's own `map.ply`).
@@ -213,7 +213,7 @@ impl RunData {
 pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) -> Result<RunData> {
     let manifest = RunManifest::read(run_dir)?;
     let alignment = Alignment::read(run_dir)?;
-    let mut scene = Scene::read(&manifest.scene_dir)?;
+    let mut scene = validate_scene(&manifest.scene_dir)?;
     use_predicted_intrinsics(&mut scene, &manifest);
     let cameras = manifest
         .cameras

@@ -604,7 +604,7 @@ fn camera_names(cameras: &[CameraTopic]) -> Vec<String> {
                 }
             })
             .collect();
-        let base = if base.is_empty() {
+        let base = if crate::scene::bad_camera_name(&base).is_some() {
             "camera".to_string()
         } else {
             base

@@ -361,6 +361,22 @@ impl Database {
             })
     }
 
+    /// The file of a `sample_data` record under the data root; a `filename` that would leave the
+    /// data root (absolute, or with `..`) is refused.
+    fn data_file(&self, sd: &SampleDataRecord) -> Result<PathBuf> {
+        match scene::escapes_folder(&sd.filename) {
+            None => Ok(self.dataroot.join(&sd.filename)),
+            Some(why) => Err(self.record_error(
+                "sample_data",
+                sd.token,
+                format!(
+                    "filename {:?} {why} (expected a path relative to the data root, inside it)",
+                    sd.filename
+                ),
+            )),
+        }
+    }
+
     fn channel(&self, sd: &SampleDataRecord) -> Result<&str> {
         let calibrated = self.calibrated_sensor(sd)?;
         self.sensors
@@ -577,7 +593,7 @@ impl Database {
         };
         let (mut width, mut height) = (sd.width, sd.height);
         if width == 0 || height == 0 {
-            let path = self.dataroot.join(&sd.filename);
+            let path = self.data_file(sd)?;
             (width, height) = image::image_dimensions(&path).map_err(|e| {
                 Error::input(
                     &path,
@@ -605,7 +621,7 @@ impl Database {
         index: u32,
         sd: &SampleDataRecord,
     ) -> Result<CameraSample> {
-        let source = self.dataroot.join(&sd.filename);
+        let source = self.data_file(sd)?;
         let bytes = std::fs::read(&source).map_err(|e| {
             Error::input(
                 &source,
@@ -653,7 +669,7 @@ impl Database {
                 T_ego_key_from_world * self.T_world_from_ego(sd)? * self.T_ego_from_sensor(sd)?
             };
             let time_lag_s = (key.timestamp - sd.timestamp) as f32 * 1e-6;
-            let path = self.dataroot.join(&sd.filename);
+            let path = self.data_file(sd)?;
             let points = read_pcd_bin(&path, sd.token)?;
             records.reserve(points.len() / PCD_FIELDS * (PCD_FIELDS + with_time as usize));
             for point in points.chunks_exact(PCD_FIELDS) {

@@ -67,7 +67,7 @@ impl SceneOutput {
     /// Writes `bytes` to the scene-relative path `relative` (an image as it is), creating folders.
     /// Plain writes suffice: the folder as a whole only appears at [`SceneOutput::finish`].
     pub fn write_bytes(&self, relative: &str, bytes: &[u8]) -> Result<()> {
-        let path = self.staging_dir.join(relative);
+        let path = self.inside(relative)?;
         if let Some(parent) = path.parent() {
             fs::create_dir_all(parent)
                 .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
@@ -77,7 +77,21 @@ impl SceneOutput {
 
     /// Writes a LiDAR sweep of f32 records to the scene-relative path `relative`.
     pub fn write_lidar(&self, relative: &str, records: &[f32]) -> Result<()> {
-        scene::write_lidar(&self.staging_dir.join(relative), records)
+        scene::write_lidar(&self.inside(relative)?, records)
+    }
+
+    /// The path of the scene-relative `relative` in the folder being written, refused if it would
+    /// leave it (a camera name from the input such as `..`).
+    fn inside(&self, relative: &str) -> Result<PathBuf> {
+        match scene::escapes_folder(relative) {
+            None => Ok(self.staging_dir.join(relative)),
+            Some(why) => Err(Error::input(
+                &self.scene_dir,
+                format!(
+                    "the scene file {relative:?} {why} (expected a path inside the scene folder; check the camera names of the input)"
+                ),
+            )),
+        }
     }
 
     /// Writes the manifest, validates the folder ([`scene::validate_scene`]) and renames it to the

@@ -31,7 +31,8 @@ pub const MAX_IMAGE_SIDE: u32 = 8192;
 pub const MANIFEST: &str = "scene.json";
 
 impl Scene {
-    /// Reads `SCENE_DIR/scene.json`, checking its structure (not its files: see [`validate_scene`]).
+    /// Reads `SCENE_DIR/scene.json`, checking its structure only (not its paths or files): the
+    /// commands read a scene with [`validate_scene`], which refuses paths outside the folder.
     pub fn read(scene_dir: &Path) -> Result<Scene> {
         let path = scene_dir.join(MANIFEST);
         let text = std::fs::read_to_string(&path)
@@ -50,6 +51,35 @@ impl Scene {
     /// The camera called `name`.
     pub fn camera(&self, name: &str) -> Option<&Camera> {
         self.cameras.iter().find(|c| c.name == name)
+    }
+}
+
+/// Why `path`, a path a file gives (a scene's image, a dataset's `filename`), is not a plain
+/// relative path that stays inside the folder it is relative to: absolute, or with a `..` (or a
+/// Windows drive prefix). `None` if it is one. Nothing is looked up on disk.
+pub fn escapes_folder(path: &str) -> Option<&'static str> {
+    use std::path::Component;
+    if path.is_empty() {
+        return Some("is empty");
+    }
+    for component in Path::new(path).components() {
+        match component {
+            Component::Normal(_) | Component::CurDir => {}
+            Component::ParentDir => return Some("has a `..` component"),
+            Component::RootDir | Component::Prefix(_) => return Some("is an absolute path"),
+        }
+    }
+    None
+}
+
+/// Why `name` cannot be a camera name, which is also a folder name (`images/<name>/`) and a file
+/// name (`cameras/<name>.tum`): empty, `.`, `..`, or with a path separator. `None` if it can.
+pub fn bad_camera_name(name: &str) -> Option<&'static str> {
+    match name {
+        "" => Some("is empty"),
+        "." | ".." => Some("names a folder (`.` or `..`)"),
+        _ if name.contains(['/', '\\', '\0']) => Some("contains a path separator"),
+        _ => None,
     }
 }
 

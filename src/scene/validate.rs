@@ -78,6 +78,12 @@ fn content_problems(scene: &Scene, scene_dir: &Path) -> Vec<String> {
     let mut problems = Vec::new();
     let mut names = HashSet::new();
     for (c, camera) in scene.cameras.iter().enumerate() {
+        if let Some(why) = super::bad_camera_name(&camera.name) {
+            problems.push(format!(
+                "cameras[{c}].name: {:?} {why} (expected a plain name: it is a folder and a file name in scene and run folders)",
+                camera.name
+            ));
+        }
         if !names.insert(camera.name.as_str()) {
             problems.push(format!(
                 "cameras[{c}].name: duplicate camera name {:?} (expected unique names)",
@@ -137,13 +143,23 @@ fn content_problems(scene: &Scene, scene_dir: &Path) -> Vec<String> {
                     lidar.fields
                 ));
             }
-            let expected = lidar.num_points * 4 * lidar.fields.len() as u64;
+            if let Some(why) = super::escapes_folder(&lidar.path) {
+                problems.push(outside(&format!("{at}.path"), &lidar.path, why));
+                continue;
+            }
+            let expected = lidar.num_points.checked_mul(4 * lidar.fields.len() as u64);
             match std::fs::metadata(scene_dir.join(&lidar.path)) {
-                Ok(meta) if meta.len() == expected => {}
+                _ if expected.is_none() => problems.push(format!(
+                    "{at}.num_points: {} points × {} f32 fields is more bytes than a file can hold (expected the sweep's point count)",
+                    lidar.num_points,
+                    lidar.fields.len()
+                )),
+                Ok(meta) if Some(meta.len()) == expected => {}
                 Ok(meta) => problems.push(format!(
-                    "{at}.path: {} has {} bytes (expected {expected}: {} points × {} f32 fields)",
+                    "{at}.path: {} has {} bytes (expected {}: {} points × {} f32 fields)",
                     lidar.path,
                     meta.len(),
+                    expected.unwrap_or_default(),
                     lidar.num_points,
                     lidar.fields.len()
                 )),
@@ -178,6 +194,18 @@ fn check_samples(problems: &mut Vec<String>, scene: &Scene, scene_dir: &Path, f:
         if let Some(T) = &sample.T_world_from_ego {
             check_rigid(problems, &format!("{at}.T_world_from_ego"), T);
         }
+        if let Some(why) = super::escapes_folder(&sample.image) {
+            problems.push(outside(&format!("{at}.image"), &sample.image, why));
+            continue;
+        }
+        if let Some(why) = sample.depth.as_deref().and_then(super::escapes_folder) {
+            problems.push(outside(
+                &format!("{at}.depth"),
+                sample.depth.as_deref().unwrap_or_default(),
+                why,
+            ));
+            continue;
+        }
         match image::ImageReader::open(scene_dir.join(&sample.image))
             .and_then(|r| r.with_guessed_format())
         {
@@ -211,6 +239,13 @@ fn check_samples(problems: &mut Vec<String>, scene: &Scene, scene_dir: &Path, f:
             ));
         }
     }
+}
+
+/// The problem of a path that leaves the scene folder; the file is not looked at.
+fn outside(at: &str, path: &str, why: &str) -> String {
+    format!(
+        "{at}: {path:?} {why} (expected a path relative to the scene folder and inside it; talo reads nothing outside the folders it is given)"
+    )
 }
 
 fn check_depth_map(path: &Path, height: u32, width: u32) -> std::result::Result<(), String> {
