@@ -344,3 +344,31 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// Regression (issue 15, defect 10): frame index 4,000,000,000 passed `validate`, was written as
+/// int32 into the window cache and then refused as a negative value in talo's own file. Frame
+/// indices are bounded to int32 everywhere; the scene is refused naming the field.
+#[test]
+fn frame_indices_beyond_int32_are_refused_by_validate() {
+    let dir = scratch("bad-input-frame-index");
+    let scene = small_scene(&dir, "mono", 3);
+    edit_manifest(&scene, |m| {
+        m["frames"][2]["index"] = 4_000_000_000u64.into()
+    });
+    let words = ["frames[2].index", "4000000000", "2147483647"];
+    refuses(&["validate", path(&scene)], &words, &[&scene]);
+    let run = dir.join("run");
+    refuses(
+        &[
+            "-q",
+            "reconstruct",
+            path(&scene),
+            "-o",
+            path(&run),
+            "--simulate",
+            "case1",
+        ],
+        &words,
+        &[&run, &scene],
+    );
+}
+

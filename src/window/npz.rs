@@ -157,8 +157,21 @@ fn encode(p: &WindowPrediction) -> std::io::Result<Vec<u8>> {
     let s = p.len() as u64;
     let (h, w) = (p.height as u64, p.width as u64);
     let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
-    let frame: Vec<i32> = p.frame.iter().map(|&f| f as i32).collect();
-    let camera: Vec<i32> = p.camera.iter().map(|&c| c as i32).collect();
+    let int32 = |name: &str, values: &[u32]| {
+        values
+            .iter()
+            .map(|&v| {
+                i32::try_from(v).map_err(|_| {
+                    std::io::Error::new(
+                        std::io::ErrorKind::InvalidInput,
+                        format!("array `{name}` has the value {v} (expected at most {MAX_INDEX}, as int32)"),
+                    )
+                })
+            })
+            .collect::<std::io::Result<Vec<i32>>>()
+    };
+    let frame = int32("frame", &p.frame)?;
+    let camera = int32("camera", &p.camera)?;
     let k: Vec<f64> =
         p.K.iter()
             .flat_map(|m| (0..9).map(move |i| m[(i / 3, i % 3)]))
@@ -396,12 +409,21 @@ fn expect_shape(
     }
 }
 
+/// The largest frame or camera index: the `.npz` files hold them as int32, the scene schema and
+/// every reader bound them to it, so an index means the same everywhere.
+pub const MAX_INDEX: u32 = i32::MAX as u32;
+
 fn to_u32(values: &[i64]) -> std::result::Result<Vec<u32>, String> {
     values
         .iter()
         .enumerate()
         .map(|(i, &v)| {
-            u32::try_from(v).map_err(|_| format!("value {v} at image {i} (expected an index ≥ 0)"))
+            u32::try_from(v)
+                .ok()
+                .filter(|&v| v <= MAX_INDEX)
+                .ok_or_else(|| {
+                    format!("value {v} at image {i} (expected an index from 0 to {MAX_INDEX})")
+                })
         })
         .collect()
 }
