@@ -372,3 +372,45 @@ fn frame_indices_beyond_int32_are_refused_by_validate() {
     );
 }
 
+/// Regression (issue 15, defect 9): `eval` accepted a ground-truth trajectory whose centres all
+/// coincide (path 0 m, ATE 0, status ok) while it refused the same estimate.
+#[test]
+fn a_ground_truth_that_does_not_move_is_refused_like_an_estimate() {
+    let dir = scratch("bad-input-static-gt");
+    let tum = |name: &str, moving: bool| {
+        let text: String = (0..5)
+            .map(|i| {
+                let x = if moving { i as f64 } else { 2.0 };
+                let y = if moving { 0.1 * (i * i) as f64 } else { 1.0 };
+                format!("{i}.0 {x} {y} 0 0 0 0 1\n")
+            })
+            .collect();
+        let file = dir.join(name);
+        std::fs::write(&file, text).unwrap();
+        file
+    };
+    let (moving, still) = (tum("moving.tum", true), tum("still.tum", false));
+    for (est, gt, named) in [
+        (&moving, &still, "still.tum"),
+        (&still, &moving, "still.tum"),
+    ] {
+        refuses(
+            &["-q", "eval", "--traj", path(est), "--gt-traj", path(gt)],
+            &[named],
+            &[&dir],
+        );
+    }
+    let stderr = refuses(
+        &[
+            "-q",
+            "eval",
+            "--traj",
+            path(&moving),
+            "--gt-traj",
+            path(&still),
+        ],
+        &["coincide", "ground-truth"],
+        &[&dir],
+    );
+    assert!(stderr.contains(path(&still)), "{stderr}");
+}

@@ -220,7 +220,7 @@ pub fn evaluate_run(
         &gt,
         &est,
         options.traj_align,
-        &trajectory_path,
+        (&scene_dir.join(MANIFEST), &trajectory_path),
         &mut report.notes,
     )?;
     let errors = trajectory::errors_after_alignment(&gt, &est, &alignment);
@@ -371,7 +371,13 @@ pub fn evaluate_files(
             .iter()
             .map(|&(_, e)| est_poses[e].T_world_from_camera)
             .collect();
-        alignment = align_or_fail(&gt, &est, options.traj_align, est_path, &mut report.notes)?;
+        alignment = align_or_fail(
+            &gt,
+            &est,
+            options.traj_align,
+            (gt_path.as_path(), est_path.as_path()),
+            &mut report.notes,
+        )?;
         let errors = trajectory::errors_after_alignment(&gt, &est, &alignment);
         let unmatched = est_poses.len() - pairs.len();
         if unmatched > 0 {
@@ -500,14 +506,27 @@ fn match_run_poses<'a>(
     Ok(matched)
 }
 
-/// The alignment, with a note in `notes` when the centres were collinear.
+/// The alignment, with a note in `notes` when the centres were collinear. A ground truth whose
+/// centres all coincide is refused like such an estimate: it has no path to score against.
 fn align_or_fail(
     gt: &[Rigid3],
     est: &[Rigid3],
     align: TrajAlign,
-    path: &Path,
+    (gt_path, path): (&Path, &Path),
     notes: &mut Vec<String>,
 ) -> Result<Sim3> {
+    if let Some(first) = gt.first() {
+        if gt.iter().all(|p| p.translation == first.translation) {
+            return Err(Error::input(
+                gt_path,
+                format!(
+                    "the camera centres of the {} ground-truth poses matched with {} all coincide (a path of 0 m; expected a trajectory that moves, at least 3 distinct centres)",
+                    gt.len(),
+                    path.display()
+                ),
+            ));
+        }
+    }
     let alignment = trajectory::align_trajectory(gt, est, align).ok_or_else(|| {
         Error::input(
             path,
