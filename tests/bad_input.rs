@@ -414,3 +414,65 @@ fn a_ground_truth_that_does_not_move_is_refused_like_an_estimate() {
     );
     assert!(stderr.contains(path(&still)), "{stderr}");
 }
+
+/// Regression (issue 15, defect 8): `export` wrote NaN and infinite points from a finite but huge
+/// number in `alignment.json` and accepted a non-rigid rotation there; every number read back is
+/// now checked, naming the field.
+#[test]
+fn alignment_states_with_impossible_numbers_are_refused_by_export() {
+    let dir = scratch("bad-input-alignment");
+    let scene = small_scene(&dir, "mono", 5);
+    let good_run = dir.join("good-run");
+    simulate(&scene, &good_run, &["--network-size", "16x12"]);
+    type Edit = fn(&mut serde_json::Value);
+    let huge: Edit = |a| a["windows"][1]["scale"] = 1e300.into();
+    let translation: Edit = |a| a["windows"][2]["T_world_from_window"][1][3] = (-3e15).into();
+    let stretched: Edit = |a| {
+        let value = a["windows"][1]["T_world_from_window"][0][0]
+            .as_f64()
+            .unwrap();
+        a["windows"][1]["T_world_from_window"][0][0] = (1.5 * value).into();
+    };
+    let method: Edit = |a| a["method"] = "magic".into();
+    for (name, edit, words) in [
+        ("huge", huge, &["windows[1].scale", "1e300"][..]),
+        (
+            "translation",
+            translation,
+            &["windows[2].T_world_from_window", "magnitude"][..],
+        ),
+        (
+            "stretched",
+            stretched,
+            &["windows[1].T_world_from_window", "rotation"][..],
+        ),
+        ("method", method, &["method", "magic"][..]),
+    ] {
+        let run = dir.join(format!("run-{name}"));
+        copy_dir(&good_run, &run);
+        let file = run.join("alignment.json");
+        let mut alignment: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+        edit(&mut alignment);
+        std::fs::write(&file, serde_json::to_vec(&alignment).unwrap()).unwrap();
+        let mut words = words.to_vec();
+        words.push("alignment.json");
+        let (ply, tum) = (
+            dir.join(format!("{name}.ply")),
+            dir.join(format!("{name}.tum")),
+        );
+        refuses(
+            &[
+                "-q",
+                "export",
+                path(&run),
+                "--ply",
+                path(&ply),
+                "--tum",
+                path(&tum),
+            ],
+            &words,
+            &[&ply, &tum, &run],
+        );
+    }
+}

@@ -54,12 +54,90 @@ pub struct RigCamera {
 }
 
 impl Alignment {
+    /// Reads `RUN_DIR/alignment.json` and checks every number in it ([`Alignment::check`]).
     pub fn read(run_dir: &Path) -> Result<Alignment> {
         let path = run_dir.join(ALIGNMENT);
         let text = std::fs::read_to_string(&path)
             .map_err(|e| Error::input(&path, format!("cannot read the alignment state: {e}")))?;
-        serde_json::from_str(&text)
-            .map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))
+        let alignment: Alignment = serde_json::from_str(&text)
+            .map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))?;
+        alignment.check().map_err(|why| Error::input(&path, why))?;
+        Ok(alignment)
+    }
+
+    /// Whether every number is one talo can have written, the field and the reason if not: the
+    /// method is known; scales are positive; every value is finite and at most
+    /// [`MAX_MAGNITUDE`] in magnitude, so that the points carried through stay finite in f32;
+    /// placements of `talo` and `sim3` and every rig transform are rigid; an `sl4` placement is
+    /// invertible; deformations have one weight per centre.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let rigid_placement = match self.method.as_str() {
+            "talo" | "sim3" => true,
+            "sl4" => false,
+            other => return Err(format!("method: {other:?} (expected talo, sim3 or sl4)")),
+        };
+        let rows = |T: &Rows4| T.iter().flatten().copied().collect::<Vec<f64>>();
+        bounded("lattice_spacing", std::iter::once(self.lattice_spacing))?;
+        if self.lattice_spacing < 0.0 {
+            return Err(format!(
+                "lattice_spacing: {} (expected ≥ 0)",
+                self.lattice_spacing
+            ));
+        }
+        for (k, window) in self.windows.iter().enumerate() {
+            let at = format!("windows[{k}]");
+            bounded(&format!("{at}.scale"), std::iter::once(window.scale))?;
+            if !(window.scale > 0.0) {
+                return Err(format!("{at}.scale: {} (expected > 0)", window.scale));
+            }
+            let field = format!("{at}.T_world_from_window");
+            bounded(&field, rows(&window.T_world_from_window))?;
+            if rigid_placement {
+                check_rigid(&field, &window.T_world_from_window)?;
+            } else if !(Mat4::from_fn(|r, c| window.T_world_from_window[r][c])
+                .determinant()
+                .abs()
+                > 1e-12)
+            {
+                return Err(format!(
+                    "{field}: a singular matrix (expected an invertible projective map)"
+                ));
+            }
+            let threshold = f64::from(window.confidence_threshold);
+            bounded(
+                &format!("{at}.confidence_threshold"),
+                std::iter::once(threshold),
+            )?;
+            if threshold < 0.0 {
+                return Err(format!(
+                    "{at}.confidence_threshold: {threshold} (expected ≥ 0)"
+                ));
+            }
+            if let Some(tps) = &window.tps {
+                let field = format!("{at}.tps");
+                if tps.centres.len() != tps.weights.len() {
+                    return Err(format!(
+                        "{field}: {} centres and {} weights (expected one weight per centre)",
+                        tps.centres.len(),
+                        tps.weights.len()
+                    ));
+                }
+                let values = tps
+                    .centres
+                    .iter()
+                    .chain(&tps.weights)
+                    .chain(&tps.affine)
+                    .flatten()
+                    .copied();
+                bounded(&field, values)?;
+            }
+        }
+        for (i, rig) in self.rig.iter().enumerate() {
+            let field = format!("rig[{i}].T_reference_from_camera");
+            bounded(&field, rows(&rig.T_reference_from_camera))?;
+            check_rigid(&field, &rig.T_reference_from_camera)?;
+        }
+        Ok(())
     }
 
     pub fn write(&self, run_dir: &Path) -> Result<()> {
@@ -136,6 +214,50 @@ impl WindowAlignment {
         }
         (points, kept)
     }
+}
+
+/// The largest magnitude of a number in the alignment state: a world of a million kilometres in
+/// metres, far beyond any run, and small enough that points carried through it stay finite in f32.
+pub const MAX_MAGNITUDE: f64 = 1e9;
+
+/// Tolerance on `RᵀR = I`, `det R = 1` and the last row `0 0 0 1` of a rigid transform read back.
+const RIGID_TOLERANCE: f64 = 1e-6;
+
+fn bounded(field: &str, values: impl IntoIterator<Item = f64>) -> std::result::Result<(), String> {
+    match values
+        .into_iter()
+        .find(|v| !(v.is_finite() && v.abs() <= MAX_MAGNITUDE))
+    {
+        Some(v) => Err(format!(
+            "{field}: the value {} (expected finite values of magnitude at most {MAX_MAGNITUDE:e})",
+            if v.abs() < 1e6 {
+                v.to_string()
+            } else {
+                format!("{v:e}")
+            }
+        )),
+        None => Ok(()),
+    }
+}
+
+fn check_rigid(field: &str, T: &Rows4) -> std::result::Result<(), String> {
+    let rotation = crate::geom::Mat3::from_fn(|r, c| T[r][c]);
+    if !is_rotation(&rotation, RIGID_TOLERANCE) {
+        return Err(format!(
+            "{field}: the rotation block is not orthonormal with determinant 1 (expected a rigid transform, tolerance {RIGID_TOLERANCE:e})"
+        ));
+    }
+    if T[3]
+        .iter()
+        .zip([0.0, 0.0, 0.0, 1.0])
+        .any(|(a, b)| (a - b).abs() > RIGID_TOLERANCE)
+    {
+        return Err(format!(
+            "{field}: the last row is {:?} (expected [0, 0, 0, 1])",
+            T[3]
+        ));
+    }
+    Ok(())
 }
 
 /// Upper bound on the lattice a window's deformation is evaluated on.
