@@ -1,0 +1,478 @@
+//! The bad-input suite (issue 15): each broken input, kept small and made here, is refused with
+//! exit 2 and a message naming the file and the field, and nothing is written — no output, no
+//! temporary file, nothing outside the folders given. MCAP and nuScenes inputs are in the tests of
+//! their readers, with the same check ([`common::refuses`]).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{describe, refuses, scratch, talo};
+
+fn path(p: &Path) -> &str {
+    p.to_str().expect("a UTF-8 path")
+}
+
+/// A small synthetic scene without LiDAR, `DIR/scene`.
+fn small_scene(dir: &Path, rig: &str, frames: u32) -> PathBuf {
+    let scene = dir.join("scene");
+    common::synth(
+        &scene,
+        &[
+            "--rig",
+            rig,
+            "--frames",
+            &frames.to_string(),
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--no-lidar",
+        ],
+    );
+    scene
+}
+
+/// `talo -q reconstruct SCENE -o RUN --simulate case1 EXTRA…`, failing the test if it fails.
+fn simulate(scene: &Path, run: &Path, extra: &[&str]) {
+    let mut args = vec![
+        "-q",
+        "reconstruct",
+        path(scene),
+        "-o",
+        path(run),
+        "--simulate",
+        "case1",
+    ];
+    args.extend_from_slice(extra);
+    let output = talo(&args);
+    assert!(output.status.success(), "{}", describe(&output));
+}
+
+fn edit_manifest(scene: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let file = scene.join("scene.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+    edit(&mut manifest);
+    std::fs::write(&file, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+}
+
+/// The outputs a refused `reconstruct` must not have written.
+fn run_outputs(run: &Path) -> [PathBuf; 4] {
+    ["run.json", "alignment.json", "map.ply", "trajectory.tum"].map(|name| run.join(name))
+}
+
+/// Regression (issue 15, defects 1 and 6): a window at another network resolution than its
+/// neighbours panicked (index out of bounds) when smaller and was aligned as if it had their size
+/// when larger; both are refused, naming the window file.
+#[test]
+fn windows_at_different_network_resolutions_are_refused_naming_the_file() {
+    let dir = scratch("bad-input-resolutions");
+    let scene = small_scene(&dir, "mono", 5);
+    let windows = |size: &str| {
+        let run = dir.join(format!("run-{size}"));
+        simulate(&scene, &run, &["--network-size", size]);
+        run.join("windows")
+    };
+    let (usual, smaller, larger) = (windows("32x24"), windows("16x12"), windows("64x48"));
+    for (name, odd) in [("smaller", &smaller), ("larger", &larger)] {
+        let predictions = dir.join(format!("predictions-{name}"));
+        std::fs::create_dir_all(&predictions).unwrap();
+        for k in 0..3 {
+            let file = format!("w{k:05}.npz");
+            let from = if k == 1 { odd } else { &usual };
+            std::fs::copy(from.join(&file), predictions.join(&file)).unwrap();
+        }
+        let run = dir.join(format!("run-{name}"));
+        let outputs = run_outputs(&run);
+        let untouched: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
+        refuses(
+            &[
+                "-q",
+                "reconstruct",
+                path(&scene),
+                "-o",
+                path(&run),
+                "--predictions",
+                path(&predictions),
+            ],
+            &[
+                path(&predictions.join("w00001.npz")),
+                "network resolution",
+                "24×32",
+            ],
+            &untouched,
+        );
+    }
+}
+
+/// A LAS 1.2 file of point format 0 (20-byte records) holding `points`, whose header declares
+/// `declared` points and x scale `x_scale`.
+fn las_bytes(points: &[[i32; 3]], declared: u32, x_scale: f64) -> Vec<u8> {
+    let mut header = vec![0u8; 227];
+    header[..4].copy_from_slice(b"LASF");
+    header[24] = 1;
+    header[25] = 2;
+    header[94..96].copy_from_slice(&227u16.to_le_bytes());
+    header[96..100].copy_from_slice(&227u32.to_le_bytes());
+    header[104] = 0;
+    header[105..107].copy_from_slice(&20u16.to_le_bytes());
+    header[107..111].copy_from_slice(&declared.to_le_bytes());
+    header[111..115].copy_from_slice(&declared.to_le_bytes());
+    for (i, scale) in [x_scale, 0.001, 0.001].into_iter().enumerate() {
+        header[131 + 8 * i..139 + 8 * i].copy_from_slice(&scale.to_le_bytes());
+    }
+    for (i, bound) in [10.0f64, 0.0, 10.0, 0.0, 10.0, 0.0].into_iter().enumerate() {
+        header[179 + 8 * i..187 + 8 * i].copy_from_slice(&bound.to_le_bytes());
+    }
+    for p in points {
+        for c in p {
+            header.extend(c.to_le_bytes());
+        }
+        header.extend([0u8; 8]);
+    }
+    header
+}
+
+/// Regression (issue 15, defects 3 and 13): a LAS header whose legacy point count (4e9) lies made
+/// `eval --gt-cloud` allocate 144 GB and abort; a scale factor of 0 was accepted.
+#[test]
+fn las_headers_that_lie_are_refused_before_reading_the_points() {
+    let dir = scratch("bad-input-las");
+    let estimate = dir.join("estimate.ply");
+    std::fs::write(
+        &estimate,
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n",
+    )
+    .unwrap();
+    let points = [[0, 0, 0], [1000, 0, 0], [0, 1000, 0]];
+    let good = dir.join("good.las");
+    std::fs::write(&good, las_bytes(&points, 3, 0.001)).unwrap();
+    let output = talo(&[
+        "-q",
+        "eval",
+        "--cloud",
+        path(&estimate),
+        "--gt-cloud",
+        path(&good),
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    for (name, declared, x_scale, words) in [
+        (
+            "count.las",
+            4_000_000_000,
+            0.001,
+            &["legacy number of point records", "4000000000"][..],
+        ),
+        ("scale.las", 3, 0.0, &["x scale factor", "non-zero"][..]),
+    ] {
+        let las = dir.join(name);
+        std::fs::write(&las, las_bytes(&points, declared, x_scale)).unwrap();
+        let mut words = words.to_vec();
+        words.push(name);
+        refuses(
+            &[
+                "-q",
+                "eval",
+                "--cloud",
+                path(&estimate),
+                "--gt-cloud",
+                path(&las),
+            ],
+            &words,
+            &[&dir],
+        );
+    }
+}
+
+/// Regression (issue 15, defect 4): `ingest video --resize 100000` was accepted and allocated
+/// 18 GB per frame; a width that keeps the aspect ratio but makes the height too large is refused
+/// too, and so is a network size of the same kind.
+#[test]
+fn image_sizes_beyond_the_limits_are_refused() {
+    let dir = scratch("bad-input-resize");
+    let frames = dir.join("frames");
+    std::fs::create_dir_all(&frames).unwrap();
+    for i in 0..2 {
+        image::RgbImage::new(16, 32)
+            .save(frames.join(format!("{i:03}.png")))
+            .unwrap();
+    }
+    let out = dir.join("out");
+    for (resize, words) in [
+        ("100000", &["--resize", "100000", "8192"][..]),
+        ("100000x10", &["--resize", "100000x10"][..]),
+        ("8000", &["--resize 8000", "8000×16000", "8192"][..]),
+    ] {
+        refuses(
+            &[
+                "-q",
+                "ingest",
+                "video",
+                path(&frames),
+                "-o",
+                path(&out),
+                "--resize",
+                resize,
+            ],
+            words,
+            &[&out, &frames],
+        );
+    }
+    let scene = small_scene(&dir, "mono", 2);
+    let run = dir.join("run");
+    refuses(
+        &[
+            "-q",
+            "reconstruct",
+            path(&scene),
+            "-o",
+            path(&run),
+            "--simulate",
+            "case1",
+            "--network-size",
+            "100000x10",
+        ],
+        &["--network-size", "4096"],
+        &[&run],
+    );
+}
+
+/// Regression (issue 15, defect 5): `reconstruct` did not validate its scene, so a camera named
+/// `../../../escaped_cam` wrote its trajectory outside the run folder and an image path could
+/// name any file. Every command that reads a scene refuses paths that leave it, before writing.
+#[test]
+fn scene_paths_outside_the_scene_folder_are_refused_by_every_command() {
+    let dir = scratch("bad-input-escape");
+    let scene = small_scene(&dir, "mono", 3);
+    let good_run = dir.join("good-run");
+    simulate(&scene, &good_run, &["--network-size", "16x12"]);
+
+    let escaped = dir.parent().unwrap().join("escaped_cam.tum");
+    let _ = std::fs::remove_file(&escaped);
+    type Edit = fn(&mut serde_json::Value);
+    let rename: Edit = |m| {
+        m["cameras"][0]["name"] = "../../../escaped_cam".into();
+        for frame in m["frames"].as_array_mut().unwrap() {
+            frame["samples"][0]["camera"] = "../../../escaped_cam".into();
+        }
+    };
+    let dot_dot: Edit = |m| {
+        m["cameras"][0]["name"] = "..".into();
+        for frame in m["frames"].as_array_mut().unwrap() {
+            frame["samples"][0]["camera"] = "..".into();
+        }
+    };
+    let absolute: Edit = |m| m["frames"][1]["samples"][0]["image"] = "/etc/passwd".into();
+    let parent: Edit = |m| m["frames"][1]["samples"][0]["image"] = "../scene/x.png".into();
+    let depth: Edit = |m| m["frames"][0]["samples"][0]["depth"] = "../../depth.npy".into();
+    for (name, edit, words) in [
+        ("rename", rename, &["cameras[0].name", "escaped_cam"][..]),
+        ("dot-dot", dot_dot, &["cameras[0].name", "\"..\""][..]),
+        (
+            "absolute",
+            absolute,
+            &["frames[1].samples[0].image", "/etc/passwd"][..],
+        ),
+        (
+            "parent",
+            parent,
+            &["frames[1].samples[0].image", "`..`", "inside"][..],
+        ),
+        (
+            "depth",
+            depth,
+            &["frames[0].samples[0].depth", "`..`", "inside"][..],
+        ),
+    ] {
+        let bad = dir.join(format!("scene-{name}"));
+        copy_dir(&scene, &bad);
+        edit_manifest(&bad, edit);
+        let run = dir.join(format!("run-{name}"));
+        refuses(
+            &["validate", path(&bad)],
+            words,
+            &[&bad, &escaped, &dir.join("escaped_cam.tum")],
+        );
+        refuses(
+            &[
+                "-q",
+                "reconstruct",
+                path(&bad),
+                "-o",
+                path(&run),
+                "--simulate",
+                "case1",
+                "--network-size",
+                "16x12",
+            ],
+            words,
+            &[&run, &bad, &escaped, &dir.join("escaped_cam.tum")],
+        );
+        // A run whose scene was changed afterwards: export and eval read it, and refuse it too.
+        let run = dir.join(format!("later-{name}"));
+        copy_dir(&good_run, &run);
+        let mut manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join("run.json")).unwrap()).unwrap();
+        manifest["scene_dir"] = path(&bad).into();
+        std::fs::write(
+            run.join("run.json"),
+            serde_json::to_vec_pretty(&manifest).unwrap(),
+        )
+        .unwrap();
+        let ply = dir.join(format!("export-{name}.ply"));
+        refuses(
+            &["-q", "export", path(&run), "--ply", path(&ply)],
+            words,
+            &[&ply, &run, &escaped],
+        );
+        refuses(&["-q", "eval", path(&run)], words, &[&run, &escaped]);
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    let _ = std::fs::remove_dir_all(to);
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+/// Regression (issue 15, defect 10): frame index 4,000,000,000 passed `validate`, was written as
+/// int32 into the window cache and then refused as a negative value in talo's own file. Frame
+/// indices are bounded to int32 everywhere; the scene is refused naming the field.
+#[test]
+fn frame_indices_beyond_int32_are_refused_by_validate() {
+    let dir = scratch("bad-input-frame-index");
+    let scene = small_scene(&dir, "mono", 3);
+    edit_manifest(&scene, |m| {
+        m["frames"][2]["index"] = 4_000_000_000u64.into()
+    });
+    let words = ["frames[2].index", "4000000000", "2147483647"];
+    refuses(&["validate", path(&scene)], &words, &[&scene]);
+    let run = dir.join("run");
+    refuses(
+        &[
+            "-q",
+            "reconstruct",
+            path(&scene),
+            "-o",
+            path(&run),
+            "--simulate",
+            "case1",
+        ],
+        &words,
+        &[&run, &scene],
+    );
+}
+
+/// Regression (issue 15, defect 9): `eval` accepted a ground-truth trajectory whose centres all
+/// coincide (path 0 m, ATE 0, status ok) while it refused the same estimate.
+#[test]
+fn a_ground_truth_that_does_not_move_is_refused_like_an_estimate() {
+    let dir = scratch("bad-input-static-gt");
+    let tum = |name: &str, moving: bool| {
+        let text: String = (0..5)
+            .map(|i| {
+                let x = if moving { i as f64 } else { 2.0 };
+                let y = if moving { 0.1 * (i * i) as f64 } else { 1.0 };
+                format!("{i}.0 {x} {y} 0 0 0 0 1\n")
+            })
+            .collect();
+        let file = dir.join(name);
+        std::fs::write(&file, text).unwrap();
+        file
+    };
+    let (moving, still) = (tum("moving.tum", true), tum("still.tum", false));
+    for (est, gt, named) in [
+        (&moving, &still, "still.tum"),
+        (&still, &moving, "still.tum"),
+    ] {
+        refuses(
+            &["-q", "eval", "--traj", path(est), "--gt-traj", path(gt)],
+            &[named],
+            &[&dir],
+        );
+    }
+    let stderr = refuses(
+        &[
+            "-q",
+            "eval",
+            "--traj",
+            path(&moving),
+            "--gt-traj",
+            path(&still),
+        ],
+        &["coincide", "ground-truth"],
+        &[&dir],
+    );
+    assert!(stderr.contains(path(&still)), "{stderr}");
+}
+
+/// Regression (issue 15, defect 8): `export` wrote NaN and infinite points from a finite but huge
+/// number in `alignment.json` and accepted a non-rigid rotation there; every number read back is
+/// now checked, naming the field.
+#[test]
+fn alignment_states_with_impossible_numbers_are_refused_by_export() {
+    let dir = scratch("bad-input-alignment");
+    let scene = small_scene(&dir, "mono", 5);
+    let good_run = dir.join("good-run");
+    simulate(&scene, &good_run, &["--network-size", "16x12"]);
+    type Edit = fn(&mut serde_json::Value);
+    let huge: Edit = |a| a["windows"][1]["scale"] = 1e300.into();
+    let translation: Edit = |a| a["windows"][2]["T_world_from_window"][1][3] = (-3e15).into();
+    let stretched: Edit = |a| {
+        let value = a["windows"][1]["T_world_from_window"][0][0]
+            .as_f64()
+            .unwrap();
+        a["windows"][1]["T_world_from_window"][0][0] = (1.5 * value).into();
+    };
+    let method: Edit = |a| a["method"] = "magic".into();
+    for (name, edit, words) in [
+        ("huge", huge, &["windows[1].scale", "1e300"][..]),
+        (
+            "translation",
+            translation,
+            &["windows[2].T_world_from_window", "magnitude"][..],
+        ),
+        (
+            "stretched",
+            stretched,
+            &["windows[1].T_world_from_window", "rotation"][..],
+        ),
+        ("method", method, &["method", "magic"][..]),
+    ] {
+        let run = dir.join(format!("run-{name}"));
+        copy_dir(&good_run, &run);
+        let file = run.join("alignment.json");
+        let mut alignment: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+        edit(&mut alignment);
+        std::fs::write(&file, serde_json::to_vec(&alignment).unwrap()).unwrap();
+        let mut words = words.to_vec();
+        words.push("alignment.json");
+        let (ply, tum) = (
+            dir.join(format!("{name}.ply")),
+            dir.join(format!("{name}.tum")),
+        );
+        refuses(
+            &[
+                "-q",
+                "export",
+                path(&run),
+                "--ply",
+                path(&ply),
+                "--tum",
+                path(&tum),
+            ],
+            &words,
+            &[&ply, &tum, &run],
+        );
+    }
+}
