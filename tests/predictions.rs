@@ -439,6 +439,7 @@ fn each_case_adds_only_its_own_error() {
     assert_eq!(
         predict(SimulatedSettings {
             depth_bias: 0.0,
+            window_distortion: 0.0,
             ..case3.clone()
         }),
         predict(case2.clone())
@@ -456,6 +457,7 @@ fn each_case_adds_only_its_own_error() {
     assert_ne!(p3.points, p2.points);
 }
 
+/// Without the per-window displacement (which moves points off their rays, not the poses).
 #[test]
 fn points_lie_on_the_rays_of_their_pixels_at_any_network_size() {
     let scene_dir = synth("predictions-rays", "nuscenes6", 5);
@@ -468,6 +470,7 @@ fn points_lie_on_the_rays_of_their_pixels_at_any_network_size() {
             width: 42,
             height: 28,
         },
+        window_distortion: 0.0,
         ..SimulatedSettings::for_case(Case::Case3)
     };
     let model = SimulatedModel::new(settings, &scene, &scene_dir).unwrap();
@@ -851,4 +854,299 @@ fn corrupted_prediction_files_are_rejected_naming_the_file_and_the_array() {
             "{corrupt}: no run.json after a failed import"
         );
     }
+}
+
+/// Each pixel's point of image `s` in the world frame, metres, the recorded window pose and scale
+/// undone; `None` where the confidence is 0.
+fn world_points(output: &ModelOutput, s: usize) -> Vec<Option<Vec3>> {
+    let truth = output.truth.as_ref().unwrap();
+    let T_world_from_window = Rigid3::from_rows(&truth.T_world_from_window);
+    let p = &output.prediction;
+    let n = p.pixels();
+    (0..n)
+        .map(|i| {
+            (p.conf[s * n + i] > 0.0).then(|| {
+                T_world_from_window
+                    .transform_point(&(p.point(s, i / p.width, i % p.width) / truth.scale))
+            })
+        })
+        .collect()
+}
+
+/// The predicted camera centres of a window in the world frame, metres.
+fn world_centres(output: &ModelOutput) -> Vec<Vec3> {
+    let truth = output.truth.as_ref().unwrap();
+    let T_world_from_window = Rigid3::from_rows(&truth.T_world_from_window);
+    output
+        .prediction
+        .T_window_from_camera
+        .iter()
+        .map(|T| T_world_from_window.transform_point(&(T.translation / truth.scale)))
+        .collect()
+}
+
+fn nearest_distance(centres: &[Vec3], p: &Vec3) -> f64 {
+    centres
+        .iter()
+        .map(|c| (p - c).norm())
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// How two windows predict the images they share (same frame, same camera), in the world frame:
+/// `(Σ |Δ|² / (ρ_a² + ρ_b²), Σ |Δ|², pixels)`, with `Δ` the difference of a pixel's two points and
+/// `ρ` its distance from each window's nearest camera.
+fn disagreement(a: &ModelOutput, b: &ModelOutput) -> (f64, f64, usize) {
+    let (centres_a, centres_b) = (world_centres(a), world_centres(b));
+    let (mut relative2, mut metres2, mut n) = (0.0, 0.0, 0);
+    for s in 0..a.prediction.len() {
+        let id = (a.prediction.frame[s], a.prediction.camera[s]);
+        let Some(t) = (0..b.prediction.len())
+            .find(|&t| (b.prediction.frame[t], b.prediction.camera[t]) == id)
+        else {
+            continue;
+        };
+        for (p, q) in world_points(a, s).iter().zip(world_points(b, t)) {
+            let (Some(p), Some(q)) = (p, q) else { continue };
+            let mid = (p + q) / 2.0;
+            let (ra, rb) = (
+                nearest_distance(&centres_a, &mid),
+                nearest_distance(&centres_b, &mid),
+            );
+            let d2 = (p - q).norm_squared();
+            relative2 += d2 / (ra * ra + rb * rb);
+            metres2 += d2;
+            n += 1;
+        }
+    }
+    (relative2, metres2, n)
+}
+
+/// Over every pair of consecutive windows of the scene and the seeds: the RMS of `|Δ| / √(ρ_a² +
+/// ρ_b²)` (the configured distortion when the two windows' fields are independent) and the RMS
+/// of `|Δ|` in metres.
+fn consecutive_disagreement(
+    scene_dir: &Path,
+    settings: &SimulatedSettings,
+    seeds: u64,
+) -> (f64, f64) {
+    let scene = Scene::read(scene_dir).unwrap();
+    let windows = schedule(&scene).windows.len();
+    let (mut relative2, mut metres2, mut n) = (0.0, 0.0, 0);
+    for seed in 0..seeds {
+        let settings = SimulatedSettings {
+            seed,
+            ..settings.clone()
+        };
+        let outputs: Vec<ModelOutput> = (0..windows)
+            .map(|k| simulate(scene_dir, settings.clone(), k).2)
+            .collect();
+        for pair in outputs.windows(2) {
+            let (r, m, count) = disagreement(&pair[0], &pair[1]);
+            relative2 += r;
+            metres2 += m;
+            n += count;
+        }
+    }
+    assert!(n > 10_000, "only {n} shared pixels");
+    ((relative2 / n as f64).sqrt(), (metres2 / n as f64).sqrt())
+}
+
+#[test]
+fn consecutive_windows_predict_their_shared_images_differently_by_the_window_distortion() {
+    let scene_dir = synth("predictions-window-distortion", "waymo5", 8);
+    // Every other corruption off: the two windows' points of a shared pixel differ by their
+    // independent displacements alone, about √2 × the configured fraction of the distance.
+    let distortion = 0.03;
+    let only_distortion = SimulatedSettings {
+        window_distortion: distortion,
+        ..no_noise(Case::Case3)
+    };
+    let (relative, metres) = consecutive_disagreement(&scene_dir, &only_distortion, 3);
+    eprintln!(
+        "window distortion {distortion}: RMS relative disagreement {relative:.4}, {metres:.3} m"
+    );
+    assert!(
+        (relative / distortion - 1.0).abs() < 0.25,
+        "RMS disagreement {relative} of the distance, configured {distortion}"
+    );
+    // Off, with every other corruption off too, the windows agree to round-off.
+    let (relative, metres) = consecutive_disagreement(&scene_dir, &no_noise(Case::Case3), 1);
+    assert!(relative < 1e-5 && metres < 1e-4, "{relative}, {metres} m");
+
+    // At the defaults, case 3 disagrees between windows more than before it had the component.
+    let case3 = SimulatedSettings {
+        outlier_fraction: 0.0,
+        ..SimulatedSettings::for_case(Case::Case3)
+    };
+    let old_case3 = SimulatedSettings {
+        window_distortion: 0.0,
+        ..case3.clone()
+    };
+    let (_, with) = consecutive_disagreement(&scene_dir, &case3, 1);
+    let (_, without) = consecutive_disagreement(&scene_dir, &old_case3, 1);
+    eprintln!(
+        "case3 defaults: RMS disagreement {with:.3} m; without the window distortion {without:.3} m"
+    );
+    assert!(with > 1.2 * without, "{with} m vs {without} m");
+}
+
+#[test]
+fn the_window_distortion_moves_only_the_points_and_alike_in_every_camera_of_a_window() {
+    let scene_dir = synth("predictions-distortion-alike", "waymo5", 4);
+    let case3 = SimulatedSettings::for_case(Case::Case3);
+    let off = SimulatedSettings {
+        window_distortion: 0.0,
+        ..case3.clone()
+    };
+    let (_, window, on) = simulate(&scene_dir, case3, 1);
+    let (_, _, off) = simulate(&scene_dir, off, 1);
+    // Poses, intrinsics and confidences are those of the prediction without it, and the points
+    // differ by the recorded field at the point the prediction put without it: the component
+    // draws from its own stream and leaves every other corruption as it was.
+    assert_eq!(
+        (
+            &on.prediction.K,
+            &on.prediction.T_window_from_camera,
+            &on.prediction.conf
+        ),
+        (
+            &off.prediction.K,
+            &off.prediction.T_window_from_camera,
+            &off.prediction.conf
+        )
+    );
+    assert_eq!(off.truth.as_ref().unwrap().distortion, None);
+    let truth = on.truth.as_ref().unwrap();
+    let field = truth.distortion.as_ref().unwrap();
+    assert_eq!(field.strength, 0.02);
+    let (p_on, p_off) = (&on.prediction, &off.prediction);
+    let mut moved = 0;
+    for s in 0..p_on.len() {
+        for i in 0..p_on.pixels() {
+            let (v, u) = (i / p_on.width, i % p_on.width);
+            let (a, b) = (p_on.point(s, v, u), p_off.point(s, v, u));
+            if p_on.conf[s * p_on.pixels() + i] == 0.0 {
+                assert_eq!(a, b, "the sky is not displaced");
+                continue;
+            }
+            let expected = truth.scale * field.displacement_m(&(b / truth.scale));
+            assert!(
+                (a - b - expected).norm() < 1e-5 * b.norm().max(1.0),
+                "image {s} pixel {i}: moved {:?}, expected {expected:?}",
+                a - b
+            );
+            moved += usize::from(expected.norm() > 1e-3 * b.norm());
+        }
+    }
+    assert!(moved > p_on.points.len() / 6, "only {moved} points moved");
+
+    // Different images of the window seeing the same surface point (their points without the
+    // component within 2 cm, every other corruption off) are displaced alike: the field is one
+    // of the position in the window frame, not of the camera.
+    let only = |window_distortion| SimulatedSettings {
+        window_distortion,
+        ..no_noise(Case::Case3)
+    };
+    let (_, _, on) = simulate(&scene_dir, only(0.02), 1);
+    let (_, _, off) = simulate(&scene_dir, only(0.0), 1);
+    let cell = 0.02;
+    let key = |p: &Vec3| [p.x, p.y, p.z].map(|x| (x / cell).floor() as i64);
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<(usize, Vec3, Vec3)>> =
+        Default::default();
+    for s in 0..window.images.len() {
+        for (b, a) in world_points(&off, s).into_iter().zip(world_points(&on, s)) {
+            if let (Some(b), Some(a)) = (b, a) {
+                grid.entry(key(&b)).or_default().push((s, b, a - b));
+            }
+        }
+    }
+    let (mut pairs, mut difference2, mut size2) = (0, 0.0, 0.0);
+    for points in grid.values() {
+        for (i, (s, b, d)) in points.iter().enumerate() {
+            for (t, c, e) in &points[i + 1..] {
+                if s != t && (b - c).norm() < cell {
+                    pairs += 1;
+                    difference2 += (d - e).norm_squared();
+                    size2 += (d.norm_squared() + e.norm_squared()) / 2.0;
+                }
+            }
+        }
+    }
+    assert!(
+        pairs > 50,
+        "only {pairs} pairs of images see the same point"
+    );
+    let ratio = (difference2 / size2).sqrt();
+    assert!(
+        ratio < 0.05,
+        "{pairs} shared points: displacements differ by {ratio} of their size"
+    );
+}
+
+/// The value at `percentile` of the non-zero confidences (as the alignment takes it).
+fn percentile(conf: &[f32], percentile: f64) -> f32 {
+    let mut positive: Vec<f32> = conf.iter().copied().filter(|c| *c > 0.0).collect();
+    positive.sort_by(f32::total_cmp);
+    let rank = ((percentile / 100.0) * (positive.len() - 1) as f64).round() as usize;
+    positive[rank]
+}
+
+#[test]
+fn outliers_get_a_lower_confidence_and_some_still_pass_the_threshold() {
+    let scene_dir = synth("predictions-outlier-conf", "waymo5", 4);
+    // Many outliers, to count them; the default confidence factor against an unchanged one.
+    let settings = SimulatedSettings {
+        outlier_fraction: 0.05,
+        ..SimulatedSettings::for_case(Case::Case1)
+    };
+    assert_eq!(settings.outlier_conf, Span::new(0.9, 1.0));
+    let unchanged = SimulatedSettings {
+        outlier_conf: Span::new(1.0, 1.0),
+        ..settings.clone()
+    };
+    let (scene, window, lowered) = simulate(&scene_dir, settings, 1);
+    let (_, _, unchanged) = simulate(&scene_dir, unchanged, 1);
+    let (p, q) = (&lowered.prediction, &unchanged.prediction);
+    // Only the confidences change.
+    assert_eq!(
+        (&p.points, &p.K, &p.T_window_from_camera),
+        (&q.points, &q.K, &q.T_window_from_camera)
+    );
+    let (threshold, threshold_unchanged) = (percentile(&p.conf, 60.0), percentile(&q.conf, 60.0));
+    let n = p.pixels();
+    let (mut outliers, mut passing, mut passing_unchanged) = (0, 0, 0);
+    for (s, id) in window.images.iter().enumerate() {
+        let depth = depth_map(&scene_dir, &scene, id.frame, id.camera);
+        let T_camera_from_window = p.T_window_from_camera[s].inverse();
+        for i in 0..n {
+            let (c, c_unchanged) = (p.conf[s * n + i], q.conf[s * n + i]);
+            if c_unchanged == 0.0 {
+                continue;
+            }
+            // An outlier's depth is off by 2^±¼ or more; the depth noise is 0.75%.
+            let z = T_camera_from_window
+                .transform_point(&p.point(s, i / p.width, i % p.width))
+                .z
+                / lowered.truth.as_ref().unwrap().scale;
+            let ratio = z / depth[i] as f64;
+            if (ratio.ln()).abs() > 0.1 {
+                outliers += 1;
+                assert!(c < c_unchanged, "image {s} pixel {i}: {c} vs {c_unchanged}");
+                passing += usize::from(c >= threshold);
+                passing_unchanged += usize::from(c_unchanged >= threshold_unchanged);
+            } else {
+                assert_eq!(c, c_unchanged, "image {s} pixel {i} is not an outlier");
+            }
+        }
+    }
+    let share = passing as f64 / outliers as f64;
+    let share_unchanged = passing_unchanged as f64 / outliers as f64;
+    eprintln!(
+        "{outliers} outliers: {share:.3} pass the 60th percentile ({share_unchanged:.3} at unchanged confidence)"
+    );
+    assert!(outliers > 1000, "{outliers} outliers");
+    assert!(
+        share > 0.1 && share < 0.75 * share_unchanged,
+        "{share} of the outliers pass the threshold, {share_unchanged} at unchanged confidence"
+    );
 }

@@ -265,9 +265,18 @@ struct SimArgs {
     /// Standard deviation of the per-pixel relative depth noise [default: 0.0075].
     #[arg(long, value_name = "FRACTION")]
     sim_depth_noise: Option<f64>,
-    /// Fraction of pixels with a gross depth error at unchanged confidence [default: 0.005].
+    /// RMS displacement of each window's points by a smooth 3D field drawn independently for
+    /// every window (alike in all its cameras), as a fraction of the distance from the window's
+    /// nearest camera; 0 = off [default: 0 for case1 and case2, 0.02 for case3].
+    #[arg(long, value_name = "FRACTION")]
+    sim_window_distortion: Option<f64>,
+    /// Fraction of pixels with a gross depth error (a factor of 2^±¼ to 2^±1) [default: 0.005].
     #[arg(long, value_name = "FRACTION")]
     sim_outliers: Option<f64>,
+    /// Factor on an outlier pixel's confidence, drawn log-uniformly per pixel; 1 = unchanged
+    /// [default: 0.9..1].
+    #[arg(long, value_name = "MIN..MAX")]
+    sim_outlier_conf: Option<Span>,
     /// Fraction of pixels marked invalid (confidence 0), besides the sky [default: 0].
     #[arg(long, value_name = "FRACTION")]
     sim_invalid: Option<f64>,
@@ -302,7 +311,12 @@ impl SimArgs {
                 "--sim-depth-bias-drift-deg",
             ),
             (self.sim_depth_noise.is_some(), "--sim-depth-noise"),
+            (
+                self.sim_window_distortion.is_some(),
+                "--sim-window-distortion",
+            ),
             (self.sim_outliers.is_some(), "--sim-outliers"),
+            (self.sim_outlier_conf.is_some(), "--sim-outlier-conf"),
             (self.sim_invalid.is_some(), "--sim-invalid"),
             (self.sim_conf_distance_m.is_some(), "--sim-conf-distance-m"),
             (self.sim_conf_error.is_some(), "--sim-conf-error"),
@@ -330,7 +344,9 @@ impl SimArgs {
         set(&mut s.depth_bias, self.sim_depth_bias);
         set(&mut s.depth_bias_drift_deg, self.sim_depth_bias_drift_deg);
         set(&mut s.depth_noise, self.sim_depth_noise);
+        set(&mut s.window_distortion, self.sim_window_distortion);
         set(&mut s.outlier_fraction, self.sim_outliers);
+        s.outlier_conf = self.sim_outlier_conf.unwrap_or(s.outlier_conf);
         set(&mut s.invalid_fraction, self.sim_invalid);
         set(&mut s.conf_distance_m, self.sim_conf_distance_m);
         set(&mut s.conf_error, self.sim_conf_error);

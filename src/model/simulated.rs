@@ -9,12 +9,19 @@
 //!   projective (affine) image of the truth, `T · diag(1/φ, 1/φ, 1) · T⁻¹`, that no Sim(3) fits.
 //! - `case3`, non-linear depth distortion: case 2 plus a smooth depth bias `D' = D · (1 + b(u, v, D))`
 //!   that depends non-linearly on distance and linearly on image position, of opposite sign in
-//!   neighbouring cameras and drifting from window to window, so no linear map fits.
+//!   neighbouring cameras and drifting from window to window, so no linear map fits; and a smooth
+//!   3D displacement of the points drawn independently for every window
+//!   ([`crate::window::WindowDistortion`], a function of the position in the window frame, so
+//!   alike in every camera of the window), so that two consecutive windows predict the images
+//!   they share differently, as two independent inferences do (paper Fig. 1).
 //!
 //! A case only chooses the default magnitudes; every magnitude is a setting. Each window is
 //! expressed in its own frame, the camera frame of its first reference image, whose pose is the
 //! identity. Each image's pointmap is rigidly attached to its (noisy) predicted pose and lies on
-//! the rays of its predicted intrinsics, as a depth-and-camera head's output does. Every random
+//! the rays of its predicted intrinsics, as a depth-and-camera head's output does, up to the
+//! per-window displacement, which moves the points but not the poses (it vanishes at the
+//! window's camera centres): predicted poses are more reliable than predicted points (paper
+//! §3.1). Every random
 //! draw comes from a stream keyed by the seed, the window and the image (and the row, for pixels),
 //! so predictions are deterministic, independent of threading, and switching one corruption off
 //! leaves the others' draws unchanged.
@@ -38,7 +45,8 @@ use crate::error::{Error, Result};
 use crate::geom::{Mat3, Rigid3, Vec3};
 use crate::scene::{Camera, Scene};
 use crate::window::{
-    CameraTruth, DepthBias, ImageTruth, ScaleKind, SimulationTruth, WindowPrediction,
+    CameraTruth, DepthBias, DistortionWave, ImageTruth, ScaleKind, SimulationTruth,
+    WindowDistortion, WindowPrediction,
 };
 
 /// Which error structure of the supplementary analysis to simulate.
@@ -153,9 +161,16 @@ pub struct SimulatedSettings {
     pub depth_bias_drift_deg: f64,
     /// Standard deviation of the per-pixel relative depth noise: `--sim-depth-noise`.
     pub depth_noise: f64,
+    /// RMS displacement of each window's points by a smooth random 3D field drawn for that
+    /// window alone, as a fraction of their distance from the window's nearest camera (0 = off):
+    /// `--sim-window-distortion`. See [`crate::window::WindowDistortion`].
+    pub window_distortion: f64,
     /// Fraction of valid pixels whose depth is replaced by a gross error (a factor between 2^±¼
-    /// and 2^±1) at unchanged confidence: `--sim-outliers`.
+    /// and 2^±1): `--sim-outliers`.
     pub outlier_fraction: f64,
+    /// Factor on an outlier pixel's confidence, drawn log-uniformly per pixel (`1` = unchanged):
+    /// `--sim-outlier-conf`.
+    pub outlier_conf: Span,
     /// Fraction of valid pixels marked invalid (confidence 0), besides the sky: `--sim-invalid`.
     pub invalid_fraction: f64,
     /// Confidence falls as `exp(−depth / conf_distance_m)` with the true depth (0 = off):
@@ -181,8 +196,22 @@ pub const DEFAULT_DEPTH_BIAS: f64 = 0.08;
 pub const DEFAULT_DEPTH_BIAS_DRIFT_DEG: f64 = 30.0;
 /// Default relative depth noise.
 pub const DEFAULT_DEPTH_NOISE: f64 = 0.0075;
+/// Default RMS per-window displacement of case 3, a fraction of the distance (README,
+/// "Simulated model": consecutive windows then disagree by about 2.8% of the distance, 0.4 m at
+/// 15 m, the scale of the ghosted walls of the paper's Fig. 1).
+pub const DEFAULT_WINDOW_DISTORTION: f64 = 0.02;
+/// Correlation length of the per-window displacement field, metres.
+pub const WINDOW_DISTORTION_LENGTH_M: f64 = 10.0;
+/// Random Fourier components of the per-window displacement field.
+const WINDOW_DISTORTION_WAVES: usize = 16;
 /// Default outlier fraction.
 pub const DEFAULT_OUTLIER_FRACTION: f64 = 0.005;
+/// Default range of the factor on an outlier's confidence: the confident pixels of a simulated
+/// window lie within about 10% of its 60th-percentile confidence, so this lowers the share of
+/// outliers that pass that threshold from about 41% (as any pixel) to about 22% (README).
+pub const DEFAULT_OUTLIER_CONF: Span = Span::new(0.9, 1.0);
+/// The outlier-confidence factor that leaves an outlier's confidence unchanged.
+pub const UNCHANGED_OUTLIER_CONF: Span = Span::new(1.0, 1.0);
 /// Default confidence fall-off distance, metres.
 pub const DEFAULT_CONF_DISTANCE_M: f64 = 50.0;
 /// Default confidence fall-off with the injected error.
@@ -198,10 +227,14 @@ pub const SKY_DEPTH_M: f64 = 500.0;
 impl SimulatedSettings {
     /// The defaults of `case`, seed 0, normalised units, `auto` network size.
     pub fn for_case(case: Case) -> Self {
-        let (focal_error, depth_bias) = match case {
-            Case::Case1 => (Span::ZERO, 0.0),
-            Case::Case2 => (DEFAULT_FOCAL_ERROR, 0.0),
-            Case::Case3 => (DEFAULT_FOCAL_ERROR, DEFAULT_DEPTH_BIAS),
+        let (focal_error, depth_bias, window_distortion) = match case {
+            Case::Case1 => (Span::ZERO, 0.0, 0.0),
+            Case::Case2 => (DEFAULT_FOCAL_ERROR, 0.0, 0.0),
+            Case::Case3 => (
+                DEFAULT_FOCAL_ERROR,
+                DEFAULT_DEPTH_BIAS,
+                DEFAULT_WINDOW_DISTORTION,
+            ),
         };
         SimulatedSettings {
             case,
@@ -215,7 +248,9 @@ impl SimulatedSettings {
             depth_bias,
             depth_bias_drift_deg: DEFAULT_DEPTH_BIAS_DRIFT_DEG,
             depth_noise: DEFAULT_DEPTH_NOISE,
+            window_distortion,
             outlier_fraction: DEFAULT_OUTLIER_FRACTION,
+            outlier_conf: DEFAULT_OUTLIER_CONF,
             invalid_fraction: 0.0,
             conf_distance_m: DEFAULT_CONF_DISTANCE_M,
             conf_error: DEFAULT_CONF_ERROR,
@@ -231,6 +266,7 @@ impl SimulatedSettings {
             focal_error: Span::ZERO,
             depth_bias: 0.0,
             depth_noise: 0.0,
+            window_distortion: 0.0,
             outlier_fraction: 0.0,
             ..Self::for_case(case)
         }
@@ -277,11 +313,28 @@ impl SimulatedSettings {
         if !(0.0..1.0).contains(&self.depth_noise) {
             return bad("--sim-depth-noise", &self.depth_noise, "0 ≤ noise < 1");
         }
+        if !(0.0..1.0).contains(&self.window_distortion) {
+            return bad(
+                "--sim-window-distortion",
+                &self.window_distortion,
+                "0 ≤ fraction < 1 (0 = off)",
+            );
+        }
         if !fraction(self.outlier_fraction) {
             return bad(
                 "--sim-outliers",
                 &self.outlier_fraction,
                 "a fraction in [0, 1]",
+            );
+        }
+        if !(self.outlier_conf.is_ordered(0.0)
+            && self.outlier_conf.min > 0.0
+            && self.outlier_conf.max <= 1.0)
+        {
+            return bad(
+                "--sim-outlier-conf",
+                &self.outlier_conf,
+                "factors 0 < min ≤ max ≤ 1 (1 = unchanged)",
             );
         }
         if !fraction(self.invalid_fraction) {
@@ -324,6 +377,8 @@ const STREAM_FOCAL: u64 = 2;
 const STREAM_POSE: u64 = 3;
 const STREAM_PIXELS: u64 = 4;
 const STREAM_PHASE: u64 = 5;
+const STREAM_DISTORTION: u64 = 6;
+const STREAM_OUTLIER_CONF: u64 = 7;
 
 impl SimulatedModel {
     /// A simulator for the scene in `scene_dir`, which must be synthetic: every image needs its
@@ -385,6 +440,42 @@ impl SimulatedModel {
                 reference_m: DEPTH_BIAS_REFERENCE_M,
             },
         }
+    }
+}
+
+impl SimulatedModel {
+    /// The displacement field of window `k` (case 3), vanishing at the window's predicted camera
+    /// centres `centres_m` (metres, window frame); `None` when off. Its stream is its own, so
+    /// drawing it shifts no other corruption's draws.
+    fn window_distortion(&self, k: u64, centres_m: Vec<[f64; 3]>) -> Option<WindowDistortion> {
+        let s = &self.settings;
+        if s.window_distortion == 0.0 {
+            return None;
+        }
+        let mut rng = stream(s.seed, &[STREAM_DISTORTION, k]);
+        let waves = (0..WINDOW_DISTORTION_WAVES)
+            .map(|_| {
+                // ω ~ N(0, I / L²) gives the field a squared-exponential correlation of length
+                // L; a ~ N(0, I / 3) gives it E|g|² = 1.
+                let wavevector_per_m = std::array::from_fn(|_| {
+                    rng.sample::<f64, _>(StandardNormal) / WINDOW_DISTORTION_LENGTH_M
+                });
+                let amplitude =
+                    std::array::from_fn(|_| rng.sample::<f64, _>(StandardNormal) / 3f64.sqrt());
+                let phase_rad = 2.0 * PI * rng.random::<f64>();
+                DistortionWave {
+                    wavevector_per_m,
+                    phase_rad,
+                    amplitude,
+                }
+            })
+            .collect();
+        Some(WindowDistortion {
+            strength: s.window_distortion,
+            length_m: WINDOW_DISTORTION_LENGTH_M,
+            centres_m,
+            waves,
+        })
     }
 }
 
@@ -476,6 +567,13 @@ impl WindowModel for SimulatedModel {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
+        let distortion = self.window_distortion(
+            k,
+            plans
+                .iter()
+                .map(|p| p.centre_m.into())
+                .collect::<Vec<[f64; 3]>>(),
+        );
 
         let s = plans.len();
         let mut points = vec![0f32; 3 * s * height * width];
@@ -488,7 +586,8 @@ impl WindowModel for SimulatedModel {
             .enumerate()
             .for_each(|(row, ((points, conf), rgb))| {
                 let plan = &plans[row / height];
-                plan.fill_row(&self.settings, k, row % height, points, conf, rgb);
+                let rows = RowOutput { points, conf, rgb };
+                plan.fill_row(&self.settings, k, distortion.as_ref(), row % height, rows);
             });
 
         let prediction = WindowPrediction {
@@ -507,6 +606,7 @@ impl WindowModel for SimulatedModel {
             T_world_from_window: T_world_from_window.to_rows(),
             cameras,
             images: plans.iter().map(|p| p.image_truth).collect(),
+            distortion,
         };
         Ok(ModelOutput {
             prediction,
@@ -557,6 +657,10 @@ struct ImagePlan<'a> {
     /// `point_in_window = scale · (R · point_in_camera + t_metres)`.
     R_scaled: Mat3,
     t_scaled: Vec3,
+    /// The window scale, model units per metre.
+    scale: f64,
+    /// The predicted camera centre, metres, window frame.
+    centre_m: Vec3,
     bias: DepthBias,
     image_truth: ImageTruth,
     frame: u32,
@@ -609,6 +713,8 @@ impl<'a> ImagePlan<'a> {
             ),
             R_scaled: scale * T_window_from_camera.rotation,
             t_scaled: scale * T_window_from_camera.translation,
+            scale,
+            centre_m: T_window_from_camera.translation,
             bias: truth.depth_bias,
             image_truth,
             frame,
@@ -621,21 +727,29 @@ impl<'a> ImagePlan<'a> {
         &self,
         settings: &SimulatedSettings,
         k: u64,
+        distortion: Option<&WindowDistortion>,
         v: usize,
-        points: &mut [f32],
-        conf: &mut [f32],
-        rgb: &mut [u8],
+        RowOutput { points, conf, rgb }: RowOutput<'_>,
     ) {
-        let mut rng = stream(
-            settings.seed,
-            &[
-                STREAM_PIXELS,
+        let row_keys = |stream_key| {
+            [
+                stream_key,
                 k,
                 self.frame as u64,
                 self.camera as u64,
                 v as u64,
-            ],
-        );
+            ]
+        };
+        let mut rng = stream(settings.seed, &row_keys(STREAM_PIXELS));
+        // The outliers' confidence factors have a stream of their own, so that they shift none of
+        // the four draws per pixel above.
+        let mut outlier_conf = (settings.outlier_conf != UNCHANGED_OUTLIER_CONF).then(|| {
+            let (a, b) = (
+                settings.outlier_conf.min.ln(),
+                settings.outlier_conf.max.ln(),
+            );
+            (stream(settings.seed, &row_keys(STREAM_OUTLIER_CONF)), a, b)
+        });
         let K = &self.K_predicted;
         let R: [[f64; 3]; 3] =
             std::array::from_fn(|r| std::array::from_fn(|c| self.R_scaled[(r, c)]));
@@ -688,6 +802,9 @@ impl<'a> ImagePlan<'a> {
                 if u_outlier < settings.outlier_fraction {
                     let t = 2.0 * u_factor - 1.0;
                     depth *= 2f64.powf(t.signum() * (0.25 + 0.75 * t.abs()));
+                    if let Some((rng, a, b)) = &mut outlier_conf {
+                        confidence *= (*a + rng.random::<f64>() * (*b - *a)).exp();
+                    }
                 }
                 // A valid pixel keeps a positive confidence; 0 means invalid.
                 confidence = confidence.max(1e-30);
@@ -700,14 +817,33 @@ impl<'a> ImagePlan<'a> {
             // window frame: scale · (R · point_in_camera + t).
             let x = depth * (u as f64 - cx_p - skew * y_ray) / fx;
             let (y, z) = (depth * y_ray, depth);
-            for (r, out) in points[3 * u..3 * u + 3].iter_mut().enumerate() {
-                *out = (R[r][0] * x + R[r][1] * y + R[r][2] * z + t[r]) as f32;
+            let mut point: [f64; 3] =
+                std::array::from_fn(|r| R[r][0] * x + R[r][1] * y + R[r][2] * z + t[r]);
+            // The window's own displacement, of the point where the prediction put it (metres),
+            // not of the sky.
+            if let Some(distortion) = distortion.filter(|_| d > 0.0 && d.is_finite()) {
+                let point_m = Vec3::from(point) / self.scale;
+                let displacement_m = distortion.displacement_m(&point_m);
+                for (r, p) in point.iter_mut().enumerate() {
+                    *p += self.scale * displacement_m[r];
+                }
+            }
+            for (out, p) in points[3 * u..3 * u + 3].iter_mut().zip(point) {
+                *out = p as f32;
             }
             conf[u] = confidence as f32;
             rgb[3 * u..3 * u + 3]
                 .copy_from_slice(&self.image.data[3 * scene_pixel..3 * scene_pixel + 3]);
         }
     }
+}
+
+/// One network row of an image's outputs: points (3 per pixel), confidences and colours (3 per
+/// pixel).
+struct RowOutput<'a> {
+    points: &'a mut [f32],
+    conf: &'a mut [f32],
+    rgb: &'a mut [u8],
 }
 
 /// +1 / −1 alternating over the cameras sorted by the yaw of their optical axes in the ego frame,
@@ -808,10 +944,13 @@ mod tests {
             SimulatedSettings {
                 case: Case::Case2,
                 depth_bias: 0.0,
+                window_distortion: 0.0,
                 ..three.clone()
             },
             two
         );
+        assert_eq!(one.window_distortion, 0.0);
+        assert_eq!(three.window_distortion, DEFAULT_WINDOW_DISTORTION);
         for settings in [one, two, three, SimulatedSettings::exact(Case::Case3)] {
             settings.validate().unwrap();
         }
@@ -845,10 +984,126 @@ mod tests {
         assert!(
             error(SimulatedSettings {
                 depth_noise: f64::NAN,
-                ..base
+                ..base.clone()
             })
             .starts_with("--sim-depth-noise")
         );
+        for window_distortion in [-0.1, 1.0, f64::NAN] {
+            assert!(
+                error(SimulatedSettings {
+                    window_distortion,
+                    ..base.clone()
+                })
+                .starts_with("--sim-window-distortion")
+            );
+        }
+        for outlier_conf in [
+            Span::new(0.0, 1.0),
+            Span::new(0.5, 2.0),
+            Span::new(0.8, 0.2),
+        ] {
+            assert!(
+                error(SimulatedSettings {
+                    outlier_conf,
+                    ..base.clone()
+                })
+                .starts_with("--sim-outlier-conf")
+            );
+        }
+    }
+
+    /// A simulator without a scene, for the draws that need none.
+    fn model(settings: SimulatedSettings) -> SimulatedModel {
+        SimulatedModel {
+            settings,
+            bias_signs: Vec::new(),
+            bias_phases: Vec::new(),
+        }
+    }
+
+    /// Points of a street-sized box around a camera path along z (metres, window frame).
+    fn street_points(n: usize) -> Vec<Vec3> {
+        let mut rng = stream(99, &[0]);
+        (0..n)
+            .map(|_| {
+                Vec3::new(
+                    80.0 * rng.random::<f64>() - 40.0,
+                    6.0 * rng.random::<f64>() - 4.0,
+                    80.0 * rng.random::<f64>() - 20.0,
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn window_distortion_has_its_rms_magnitude_and_vanishes_at_the_cameras() {
+        let settings = SimulatedSettings::for_case(Case::Case3);
+        let centres = vec![[0.0, 0.0, 0.0], [1.5, 0.0, 4.0], [0.0, 0.0, 8.0]];
+        let simulator = model(settings.clone());
+        let mut sum_relative2 = 0.0;
+        let mut windows = 0;
+        for k in 0..40 {
+            let field = simulator.window_distortion(k, centres.clone()).unwrap();
+            assert_eq!(field.strength, settings.window_distortion);
+            assert_eq!(field.waves.len(), WINDOW_DISTORTION_WAVES);
+            for c in &centres {
+                assert_eq!(field.displacement_m(&Vec3::from(*c)), Vec3::zeros());
+            }
+            for p in street_points(500) {
+                let relative = field.displacement_m(&p).norm() / field.distance_m(&p);
+                sum_relative2 += relative * relative;
+            }
+            windows += 1;
+        }
+        // The RMS over windows and space is the configured fraction of the distance.
+        let rms = (sum_relative2 / (windows * 500) as f64).sqrt();
+        let expected = settings.window_distortion;
+        assert!(
+            (rms / expected - 1.0).abs() < 0.1,
+            "RMS relative displacement {rms}, configured {expected}"
+        );
+    }
+
+    #[test]
+    fn window_distortion_is_smooth_and_drawn_independently_for_every_window() {
+        let simulator = model(SimulatedSettings::for_case(Case::Case3));
+        let centres = vec![[0.0, 0.0, 0.0]];
+        let field = |k| simulator.window_distortion(k, centres.clone()).unwrap();
+        // Deterministic for a window, different for the next one.
+        assert_eq!(field(3), field(3));
+        assert_ne!(field(3).waves, field(4).waves);
+        // The unit fields of consecutive windows are uncorrelated: their mean product over
+        // many windows and points is about 0, while each field's mean square is about 1.
+        let (mut cross, mut square) = (0.0, 0.0);
+        let points = street_points(200);
+        for k in 0..40 {
+            let (a, b) = (field(k), field(k + 1));
+            for p in &points {
+                cross += a.field(p).dot(&b.field(p));
+                square += a.field(p).norm_squared();
+            }
+        }
+        let n = (40 * points.len()) as f64;
+        assert!(
+            (square / n - 1.0).abs() < 0.15,
+            "mean square {}",
+            square / n
+        );
+        assert!((cross / n).abs() < 0.15, "mean cross product {}", cross / n);
+        // Low frequency: 1 m apart the unit field changes by a small part of its size.
+        let a = field(0);
+        let mut change = 0.0;
+        for p in &points {
+            change += (a.field(&(p + Vec3::new(1.0, 0.0, 0.0))) - a.field(p)).norm_squared();
+        }
+        let change = (change / points.len() as f64).sqrt();
+        assert!(
+            change < 0.25,
+            "RMS change of the unit field over 1 m: {change}"
+        );
+        // Off: no field at all.
+        let off = model(SimulatedSettings::for_case(Case::Case2));
+        assert_eq!(off.window_distortion(0, centres.clone()), None);
     }
 
     /// A camera looking horizontally at `yaw_deg` (left positive) in the ego frame.

@@ -11,7 +11,9 @@ pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
     Window,
 };
-pub use truth::{CameraTruth, DepthBias, ImageTruth, SimulationTruth};
+pub use truth::{
+    CameraTruth, DepthBias, DistortionWave, ImageTruth, SimulationTruth, WindowDistortion,
+};
 
 use serde::{Deserialize, Serialize};
 

@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geom::Rows4;
+use crate::geom::{Rows4, Vec3};
 
 /// The known truth of one simulated window prediction (DESIGN.md §6).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,6 +19,82 @@ pub struct SimulationTruth {
     pub cameras: Vec<CameraTruth>,
     /// The pose noise injected per image, in the window's image order.
     pub images: Vec<ImageTruth>,
+    /// The distortion of this window's points drawn for this window alone (case 3); absent when
+    /// off (and in runs made before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distortion: Option<WindowDistortion>,
+}
+
+/// A smooth random displacement of one window's predicted points, drawn independently for every
+/// window, so that two windows predict the images they share differently, as two independent
+/// inferences do (paper Fig. 1). It is a function of the position in the window frame alone, so
+/// the cameras of one window distort a surface they both see alike, as a joint prediction does.
+///
+/// A point `p` (metres, window frame, where the prediction put it before this distortion) moves to
+/// `p + strength · ρ(p) · g(p)`, where `ρ(p)` is the distance from `p` to the nearest of the
+/// window's predicted camera centres (so the displacement grows with distance, and vanishes at the
+/// cameras, whose predicted poses it leaves unchanged) and `g` is a random vector field with
+/// `E|g|² = 1` and a squared-exponential correlation of length `length_m`, sampled by random
+/// Fourier features: `g(p) = √(2/N) Σⱼ aⱼ cos(ωⱼ · p + φⱼ)`, `aⱼ ~ N(0, I/3)`,
+/// `ωⱼ ~ N(0, I/length_m²)`. The RMS displacement is `strength` times the distance, and two
+/// windows' predictions of one surface differ by about `√2 · strength` times the distance.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindowDistortion {
+    /// RMS displacement as a fraction of the distance from the nearest camera (0 = none).
+    pub strength: f64,
+    /// Correlation length of the field, metres.
+    pub length_m: f64,
+    /// The window's predicted camera centres, metres, window frame.
+    pub centres_m: Vec<[f64; 3]>,
+    /// The field's Fourier components.
+    pub waves: Vec<DistortionWave>,
+}
+
+/// One random Fourier component of a [`WindowDistortion`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DistortionWave {
+    /// Wave vector `ω`, radians per metre, window frame.
+    pub wavevector_per_m: [f64; 3],
+    /// Phase `φ`, radians.
+    pub phase_rad: f64,
+    /// Amplitude `a` (unitless: a fraction of the distance before `strength`), window frame.
+    pub amplitude: [f64; 3],
+}
+
+impl WindowDistortion {
+    /// The distance from `point_m` to the nearest camera centre, metres (0 without centres).
+    pub fn distance_m(&self, point_m: &Vec3) -> f64 {
+        if self.centres_m.is_empty() {
+            return 0.0;
+        }
+        self.centres_m
+            .iter()
+            .map(|c| (point_m - Vec3::from(*c)).norm_squared())
+            .fold(f64::INFINITY, f64::min)
+            .sqrt()
+    }
+
+    /// The unit field `g(point_m)`, before `strength` and the distance.
+    pub fn field(&self, point_m: &Vec3) -> Vec3 {
+        let mut g = Vec3::zeros();
+        for wave in &self.waves {
+            let phase = Vec3::from(wave.wavevector_per_m).dot(point_m) + wave.phase_rad;
+            g += Vec3::from(wave.amplitude) * phase.cos();
+        }
+        if self.waves.is_empty() {
+            g
+        } else {
+            g * (2.0 / self.waves.len() as f64).sqrt()
+        }
+    }
+
+    /// The displacement of a point at `point_m` (metres, window frame), metres.
+    pub fn displacement_m(&self, point_m: &Vec3) -> Vec3 {
+        if self.strength == 0.0 || self.centres_m.is_empty() {
+            return Vec3::zeros();
+        }
+        self.field(point_m) * (self.strength * self.distance_m(point_m))
+    }
 }
 
 /// The per-window errors of one camera (supplementary cases 2 and 3).
