@@ -1150,3 +1150,164 @@ fn outliers_get_a_lower_confidence_and_some_still_pass_the_threshold() {
         "{share} of the outliers pass the threshold, {share_unchanged} at unchanged confidence"
     );
 }
+
+/// Per-window errors of a prediction against the exact prediction of the same window (every
+/// corruption off, the same window scale), in metres of the window frame: the median rotation
+/// (°) and camera-centre (m) errors of the images' predicted poses, and the median error of the
+/// points (m, and as a fraction of their distance from their camera).
+#[derive(Debug)]
+struct Errors {
+    rotation_deg: f64,
+    centre_m: f64,
+    point_m: f64,
+    point_relative: f64,
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+fn errors_against_exact(
+    scene_dir: &Path,
+    settings: &SimulatedSettings,
+    network: NetworkSize,
+    windows: usize,
+) -> Errors {
+    let scene = Scene::read(scene_dir).unwrap();
+    let predict = |settings: SimulatedSettings, window: &Window| {
+        let settings = SimulatedSettings {
+            network,
+            ..settings
+        };
+        let model = SimulatedModel::new(settings, &scene, scene_dir).unwrap();
+        let input = WindowInput::load(scene_dir, &scene, window).unwrap();
+        model.predict(&input).unwrap()
+    };
+    let (mut rotation, mut centre, mut point, mut relative) = (vec![], vec![], vec![], vec![]);
+    for window in schedule(&scene).windows.iter().skip(1).take(windows) {
+        let noisy = predict(settings.clone(), window);
+        let exact = predict(SimulatedSettings::exact(settings.case), window);
+        let scale = exact.truth.as_ref().unwrap().scale;
+        let (p, q) = (&noisy.prediction, &exact.prediction);
+        for s in 1..p.len() {
+            let (T, T_true) = (&p.T_window_from_camera[s], &q.T_window_from_camera[s]);
+            rotation.push(rotation_angle_deg(
+                &(T.rotation * T_true.rotation.transpose()),
+            ));
+            centre.push((T.translation - T_true.translation).norm() / scale);
+        }
+        for s in 0..p.len() {
+            let c = q.T_window_from_camera[s].translation;
+            for i in (0..p.pixels()).step_by(3) {
+                if q.conf[s * p.pixels() + i] == 0.0 {
+                    continue;
+                }
+                let (v, u) = (i / p.width, i % p.width);
+                let (a, b) = (p.point(s, v, u), q.point(s, v, u));
+                point.push((a - b).norm() / scale);
+                relative.push((a - b).norm() / (b - c).norm());
+            }
+        }
+    }
+    Errors {
+        rotation_deg: median(rotation),
+        centre_m: median(centre),
+        point_m: median(point),
+        point_relative: median(relative),
+    }
+}
+
+/// The corruptions of case 3 one at a time, then all together (outliers off: they are gross
+/// errors of 0.5% of the pixels, not the typical error).
+fn case3_error_table(
+    scene_dir: &Path,
+    network: NetworkSize,
+    windows: usize,
+) -> Vec<(&'static str, Errors)> {
+    let case3 = SimulatedSettings {
+        outlier_fraction: 0.0,
+        ..SimulatedSettings::for_case(Case::Case3)
+    };
+    let exact = SimulatedSettings::exact(Case::Case3);
+    let rows = [
+        (
+            "pose noise",
+            SimulatedSettings {
+                rotation_noise_deg: case3.rotation_noise_deg,
+                translation_noise_m: case3.translation_noise_m,
+                ..exact.clone()
+            },
+        ),
+        (
+            "depth noise",
+            SimulatedSettings {
+                depth_noise: case3.depth_noise,
+                ..exact.clone()
+            },
+        ),
+        (
+            "focal error",
+            SimulatedSettings {
+                focal_error: case3.focal_error,
+                ..exact.clone()
+            },
+        ),
+        (
+            "depth bias",
+            SimulatedSettings {
+                depth_bias: case3.depth_bias,
+                ..exact.clone()
+            },
+        ),
+        (
+            "window distortion",
+            SimulatedSettings {
+                window_distortion: case3.window_distortion,
+                ..exact.clone()
+            },
+        ),
+        ("all of case 3", case3),
+    ];
+    rows.into_iter()
+        .map(|(name, settings)| {
+            let errors = errors_against_exact(scene_dir, &settings, network, windows);
+            eprintln!(
+                "{name:>18}: poses {:.3}° {:.3} m; points {:.3} m ({:.2}% of the distance)",
+                errors.rotation_deg,
+                errors.centre_m,
+                errors.point_m,
+                100.0 * errors.point_relative
+            );
+            (name, errors)
+        })
+        .collect()
+}
+
+#[test]
+fn predicted_poses_are_more_reliable_than_predicted_points() {
+    let scene_dir = synth("predictions-pose-vs-points", "waymo5", 8);
+    let network = NetworkSize::Fixed {
+        width: WIDTH as usize,
+        height: HEIGHT as usize,
+    };
+    let table = case3_error_table(&scene_dir, network, 3);
+    // The points' error that the pose noise alone causes is a small part of case 3's (paper
+    // §3.1: the overlapping poses are more stable than the points).
+    let (pose, all) = (&table[0].1, &table[5].1);
+    assert!(pose.rotation_deg > 0.05 && pose.centre_m > 0.02, "{pose:?}");
+    assert!(
+        pose.point_m < 0.5 * all.point_m,
+        "points moved by the pose noise alone {pose:?}, by all of case 3 {all:?}"
+    );
+}
+
+/// The same table on a default-size scene (`talo synth` defaults, network size `auto`), for the
+/// README: `cargo test --test predictions -- --ignored --nocapture`.
+#[test]
+#[ignore = "a measurement on a default-size scene (about a minute)"]
+fn measure_pose_and_point_errors_on_a_default_scene() {
+    let scene_dir = scratch("predictions-measure-default").join("scene");
+    common::synth(&scene_dir, &["--no-lidar", "--seed", "3"]);
+    case3_error_table(&scene_dir, NetworkSize::Auto, 6);
+}
