@@ -1118,7 +1118,7 @@ fn outliers_get_a_lower_confidence_and_some_still_pass_the_threshold() {
     for (s, id) in window.images.iter().enumerate() {
         let depth = depth_map(&scene_dir, &scene, id.frame, id.camera);
         let T_camera_from_window = p.T_window_from_camera[s].inverse();
-        for i in 0..n {
+        for (i, &true_depth) in depth.iter().enumerate().take(n) {
             let (c, c_unchanged) = (p.conf[s * n + i], q.conf[s * n + i]);
             if c_unchanged == 0.0 {
                 continue;
@@ -1128,7 +1128,7 @@ fn outliers_get_a_lower_confidence_and_some_still_pass_the_threshold() {
                 .transform_point(&p.point(s, i / p.width, i % p.width))
                 .z
                 / lowered.truth.as_ref().unwrap().scale;
-            let ratio = z / depth[i] as f64;
+            let ratio = z / true_depth as f64;
             if (ratio.ln()).abs() > 0.1 {
                 outliers += 1;
                 assert!(c < c_unchanged, "image {s} pixel {i}: {c} vs {c_unchanged}");
