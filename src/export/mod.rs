@@ -252,7 +252,10 @@ pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) ->
         {
             let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
             if camera == alignment.reference_camera {
-                reference.push((frame, window.T_world_from_camera(&prediction, s)));
+                reference.push((
+                    frame,
+                    alignment.T_world_from_reference(&window, &prediction, s),
+                ));
             }
             if !filter.frames.contains(frame) || !keep_camera.contains(&camera) {
                 continue;

@@ -9,7 +9,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, decompose_projection, is_rotation};
+use crate::geom::{
+    Mat3, Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, chordal_mean, decompose_projection,
+    is_rotation,
+};
 use crate::window::WindowPrediction;
 
 /// The alignment state's file name inside a run folder.
@@ -154,6 +157,40 @@ impl Alignment {
             .map_or(Rigid3::identity(), |r| {
                 Rigid3::from_rows(&r.T_reference_from_camera)
             })
+    }
+
+    /// The world pose of the reference camera at the frame of image `s` (a reference-camera image)
+    /// of `window`'s `prediction`. With a rig, the mean (chordal L2 rotation, mean translation) of
+    /// the poses that each of the frame's images implies through its camera's rig transform: as
+    /// rig averaging (supplementary) pools each camera's pose relative to the reference over time,
+    /// this pools the frame's images, so that one image's pose noise is averaged with the others'.
+    /// Without a rig, the image's own pose.
+    pub fn T_world_from_reference(
+        &self,
+        window: &WindowAlignment,
+        prediction: &WindowPrediction,
+        s: usize,
+    ) -> Rigid3 {
+        let own = window.T_world_from_camera(prediction, s);
+        if self.rig.is_empty() {
+            return own;
+        }
+        let implied: Vec<Rigid3> = (0..prediction.len())
+            .filter(|&j| prediction.frame[j] == prediction.frame[s])
+            .filter_map(|j| {
+                let rig = self.rig.iter().find(|r| r.camera == prediction.camera[j])?;
+                let T_reference_from_camera = Rigid3::from_rows(&rig.T_reference_from_camera);
+                Some(window.T_world_from_camera(prediction, j) * T_reference_from_camera.inverse())
+            })
+            .collect();
+        let rotations: Vec<Mat3> = implied.iter().map(|T| T.rotation).collect();
+        match chordal_mean(&rotations) {
+            Some(rotation) => Rigid3::new(
+                rotation,
+                implied.iter().map(|T| T.translation).sum::<Vec3>() / implied.len() as f64,
+            ),
+            None => own,
+        }
     }
 }
 

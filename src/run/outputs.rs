@@ -92,7 +92,7 @@ pub fn fuse(
             let window = &alignment.windows[image.window];
             fused.reference.push((
                 prediction.frame[s],
-                window.T_world_from_camera(prediction, s),
+                alignment.T_world_from_reference(window, prediction, s),
             ));
         }
         let offset = s * prediction.height * prediction.width;
