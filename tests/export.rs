@@ -480,3 +480,137 @@ fn a_missing_or_corrupted_window_fails_naming_the_file_with_exit_2_and_writes_no
         );
     }
 }
+
+/// TUM lines (after the header) as `[t, x, y, z, qx, qy, qz, qw]`.
+fn tum_rows(path: &Path) -> Vec<Vec<f64>> {
+    String::from_utf8(read(path))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split(' ').map(|x| x.parse().unwrap()).collect())
+        .collect()
+}
+
+/// Rotation matrix of a TUM quaternion `qx qy qz qw`.
+fn rotation_of(q: &[f64]) -> [[f64; 3]; 3] {
+    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - z * w),
+            2.0 * (x * z + y * w),
+        ],
+        [
+            2.0 * (x * y + z * w),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - x * w),
+        ],
+        [
+            2.0 * (x * z - y * w),
+            2.0 * (y * z + x * w),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
+
+/// Asserts that `talo export RUN --metric-from-gt` places the reference camera exactly where
+/// `talo eval RUN`'s Sim(3) (metrics.json) puts the run's trajectory: the same alignment.
+fn assert_export_and_eval_align_alike(run: &Path, dir: &Path) {
+    let tum = dir.join("gt.tum");
+    let out = talo(&["-q", "export", s(run), "--tum", s(&tum), "--metric-from-gt"]);
+    assert!(out.status.success(), "{}", describe(&out));
+    let out = talo(&["-q", "eval", s(run), "--json"]);
+    assert!(out.status.success(), "{}", describe(&out));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let T: [[f64; 4]; 4] =
+        serde_json::from_value(report["trajectory"]["T_world_from_estimate"].clone()).unwrap();
+    let estimate = tum_rows(&run.join("trajectory.tum"));
+    let exported = tum_rows(&tum);
+    assert_eq!(estimate.len(), exported.len());
+    for (e, x) in estimate.iter().zip(&exported) {
+        // Centre: T · c; orientation: (T's rotation part, s·R, normalised) · R_estimate.
+        let scale = (0..3).map(|r| T[r][0] * T[r][0]).sum::<f64>().sqrt();
+        for r in 0..3 {
+            let c = (0..3).map(|k| T[r][k] * e[1 + k]).sum::<f64>() + T[r][3];
+            assert!(
+                (c - x[1 + r]).abs() < 1e-4,
+                "centre {e:?} → {x:?} under {T:?}"
+            );
+        }
+        let (re, rx) = (rotation_of(&e[4..8]), rotation_of(&x[4..8]));
+        for r in 0..3 {
+            for c in 0..3 {
+                let aligned = (0..3).map(|k| T[r][k] / scale * re[k][c]).sum::<f64>();
+                assert!(
+                    (aligned - rx[r][c]).abs() < 1e-4,
+                    "orientation {e:?} → {x:?} under {T:?}"
+                );
+            }
+        }
+    }
+}
+
+/// Regression (issue 15, defect 11): on a straight drive `--metric-from-gt` took a plain Umeyama
+/// on the centres, which left the roll about the road free and turned the map and the cameras
+/// 180° about it; export and eval now share one alignment, on a straight and a curved drive.
+#[test]
+fn metric_from_gt_uses_the_same_alignment_as_eval_on_straight_and_curved_drives() {
+    // The shared fixture drives 28 m straight.
+    let dir = scratch("export-metric-straight");
+    assert_export_and_eval_align_alike(run_dir(), &dir);
+    // 30 frames at 2 Hz and 8 m/s of seed 1 turn right at the first corner.
+    let dir = scratch("export-metric-curved");
+    let scene = dir.join("scene");
+    let run = dir.join("run");
+    common::synth(
+        &scene,
+        &[
+            "--seed",
+            "1",
+            "--rig",
+            "mono",
+            "--frames",
+            "30",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--no-lidar",
+        ],
+    );
+    let out = talo(&[
+        "-q",
+        "reconstruct",
+        s(&scene),
+        "-o",
+        s(&run),
+        "--simulate",
+        "case3",
+        "--network-size",
+        "32x24",
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+    assert_export_and_eval_align_alike(&run, &dir);
+    // It did turn: the centres leave the chord from the first to the last by metres.
+    let centres: Vec<[f64; 3]> = tum_rows(&dir.join("gt.tum"))
+        .iter()
+        .map(|r| [r[1], r[2], r[3]])
+        .collect();
+    let (a, b) = (centres[0], centres[centres.len() - 1]);
+    let chord = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let length = chord.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let off_chord_m = centres
+        .iter()
+        .map(|c| {
+            let d = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let along = (0..3).map(|k| d[k] * chord[k]).sum::<f64>() / length;
+            (d.iter().map(|x| x * x).sum::<f64>() - along * along)
+                .max(0.0)
+                .sqrt()
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        off_chord_m > 2.0,
+        "the curved drive is straight ({off_chord_m} m off its chord)"
+    );
+}

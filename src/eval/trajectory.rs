@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::geom::{Mat3, Rigid3, Rows4, Sim3, Vec3, umeyama};
+use crate::geom::{Mat3, Rigid3, Rows4, Sim3, Vec3, align_poses};
 use crate::run::tum::TumPose;
 
 /// How the estimated camera centres are aligned to the ground truth before the errors are taken.
@@ -85,16 +85,10 @@ pub struct Alignment {
     pub collinear: bool,
 }
 
-/// Ratio of the second to the first singular value of the centres' cross-covariance below which
-/// they count as collinear (a lateral spread of about 0.1% of the path's length).
-pub const COLLINEAR_RATIO: f64 = 1e-6;
-
-/// The alignment of `est` to `gt` (paired poses) by Umeyama on the camera centres, as evo
-/// computes it; `None` when it is undetermined (fewer than 3 pairs, or centres that all coincide).
-/// Centres on a straight line (a straight drive) fix every degree of freedom but the rotation about
-/// that line; then the rotation about it is the one that best aligns the camera orientations
-/// (least squares in the chordal metric), so that a map carried by the alignment is not spun
-/// around the road.
+/// The alignment of `est` to `gt` (paired poses) by [`align_poses`] (Umeyama on the camera
+/// centres, as evo computes it, with the rotation about a straight path taken from the camera
+/// orientations); `None` when it is undetermined (fewer than 3 pairs, or centres that all
+/// coincide).
 pub fn align_trajectory(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign) -> Option<Alignment> {
     if gt.len() != est.len() || gt.len() < 2 {
         return None;
@@ -109,45 +103,10 @@ pub fn align_trajectory(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign) -> Opti
         TrajAlign::Sim3 => true,
         TrajAlign::Se3 => false,
     };
-    let centres = |poses: &[Rigid3]| poses.iter().map(|p| p.translation).collect::<Vec<_>>();
-    let (src, dst) = (centres(est), centres(gt));
-    let found = umeyama(&src, &dst, with_scale)?;
-    let n = src.len() as f64;
-    let (mean_src, mean_dst) = (src.iter().sum::<Vec3>() / n, dst.iter().sum::<Vec3>() / n);
-    let covariance: Mat3 = src
-        .iter()
-        .zip(&dst)
-        .map(|(s, d)| (d - mean_dst) * (s - mean_src).transpose())
-        .sum();
-    let svd = covariance.svd(true, false);
-    let mut order = [0, 1, 2];
-    order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
-    let (first, second) = (svd.singular_values[order[0]], svd.singular_values[order[1]]);
-    let Some(u) = svd.u.filter(|_| second <= COLLINEAR_RATIO * first) else {
-        return Some(Alignment {
-            T_world_from_estimate: found,
-            collinear: false,
-        });
-    };
-    // Rotations Rot(a, θ)·R₀ about the ground-truth line direction a all fit the centres equally;
-    // θ maximises tr(Rot(a, θ)·B), B = Σ R₀·R_est_i·R_gt_iᵀ (Rodrigues' formula, closed form).
-    let axis: Vec3 = u.column(order[0]).into();
-    let b: Mat3 = est
-        .iter()
-        .zip(gt)
-        .map(|(e, g)| found.rotation * e.rotation * g.rotation.transpose())
-        .sum();
-    let along = axis.dot(&(b * axis));
-    let theta = (axis.cross_matrix() * b).trace().atan2(b.trace() - along);
-    let spin = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), theta);
-    let rotation = spin.into_inner() * found.rotation;
+    let found = align_poses(est, gt, with_scale)?;
     Some(Alignment {
-        T_world_from_estimate: Sim3 {
-            scale: found.scale,
-            rotation,
-            translation: mean_dst - found.scale * (rotation * mean_src),
-        },
-        collinear: true,
+        T_world_from_estimate: found.T_dst_from_src,
+        collinear: found.collinear,
     })
 }
 
@@ -285,7 +244,7 @@ fn rotation_angle_deg_precise(r: &Mat3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geom::rotation_from_quat_wxyz;
+    use crate::geom::{rotation_from_quat_wxyz, umeyama};
 
     fn circle(n: usize) -> Vec<Rigid3> {
         (0..n)

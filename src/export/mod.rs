@@ -21,7 +21,7 @@ use indicatif::ProgressBar;
 
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::geom::{Rigid3, Sim3, Vec3, umeyama};
+use crate::geom::{Rigid3, Sim3, Vec3, align_poses};
 use crate::run::ply::{PlyOptions, PointCloud, write_ply_with};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest, WINDOWS_DIR};
@@ -85,7 +85,7 @@ pub struct ExportOptions {
     /// Voxel size for COLMAP's `points3D.txt` and nerfstudio's cloud when `filter.voxel_m` is unset.
     pub model_voxel_m: f64,
     /// Map everything into the ground-truth world with the Sim(3) that aligns the reference
-    /// camera's centres to the scene's ground-truth poses (Umeyama with scale, as `talo eval`).
+    /// camera's poses to the scene's ground truth (the alignment of `talo eval`, with scale).
     pub metric_from_gt: bool,
 }
 
@@ -336,8 +336,10 @@ fn use_predicted_intrinsics(scene: &mut Scene, manifest: &RunManifest) {
     }
 }
 
-/// The Sim(3) `T_gt_world_from_world` aligning the reference camera's centres to the scene's
-/// ground-truth ones (`T_world_from_ego · T_ego_from_camera` of each frame), with scale.
+/// The Sim(3) `T_gt_world_from_world` aligning the reference camera's poses to the scene's
+/// ground-truth ones (`T_world_from_ego · T_ego_from_camera` of each frame), with scale, by the
+/// alignment `talo eval` takes ([`align_poses`]: Umeyama on the centres, the rotation about a
+/// straight drive from the orientations).
 pub fn similarity_to_ground_truth(data: &RunData) -> Result<Sim3> {
     let camera = &data.scene.cameras[data.alignment.reference_camera as usize];
     let T_ego_from_camera = Rigid3::from_rows(&camera.T_ego_from_camera);
@@ -345,17 +347,19 @@ pub fn similarity_to_ground_truth(data: &RunData) -> Result<Sim3> {
     let mut truth = Vec::new();
     for &(frame, T_world_from_camera) in &data.reference {
         if let Some(f) = data.scene.frames.iter().find(|f| f.index == frame) {
-            estimated.push(T_world_from_camera.translation);
-            truth.push((Rigid3::from_rows(&f.T_world_from_ego) * T_ego_from_camera).translation);
+            estimated.push(T_world_from_camera);
+            truth.push(Rigid3::from_rows(&f.T_world_from_ego) * T_ego_from_camera);
         }
     }
-    umeyama(&estimated, &truth, true).ok_or_else(|| {
-        Error::Input(format!(
-            "{}: --metric-from-gt needs at least 3 frames with ground-truth poses and a trajectory that moves (got {})",
-            data.scene.source.id,
-            estimated.len()
-        ))
-    })
+    align_poses(&estimated, &truth, true)
+        .map(|found| found.T_dst_from_src)
+        .ok_or_else(|| {
+            Error::Input(format!(
+                "{}: --metric-from-gt needs at least 3 frames with ground-truth poses and a trajectory that moves (got {})",
+                data.scene.source.id,
+                estimated.len()
+            ))
+        })
 }
 
 /// Applies `T_gt_from_world` to the points and records it for the trajectories.

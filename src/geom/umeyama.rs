@@ -1,7 +1,9 @@
 //! Umeyama's closed-form least-squares alignment (Umeyama 1991): the similarity (or, without
-//! scale, the rigid transform) minimising `Σ w_i ‖dst_i − (s R src_i + t)‖²`.
+//! scale, the rigid transform) minimising `Σ w_i ‖dst_i − (s R src_i + t)‖²`; and the alignment of
+//! one trajectory's camera poses to another's built on it, which also settles the rotation about a
+//! straight path that the centres leave free.
 
-use super::{Mat3, Sim3, Vec3};
+use super::{Mat3, Rigid3, Sim3, Vec3};
 
 /// Unweighted [`umeyama_weighted`].
 pub fn umeyama(src: &[Vec3], dst: &[Vec3], with_scale: bool) -> Option<Sim3> {
@@ -62,6 +64,75 @@ pub fn umeyama_weighted(
         scale,
         rotation,
         translation,
+    })
+}
+
+/// Ratio of the second to the first singular value of the centres' cross-covariance below which
+/// they count as collinear (a lateral spread of about 0.1% of the path's length).
+pub const COLLINEAR_RATIO: f64 = 1e-6;
+
+/// An alignment of one trajectory's camera poses to another's.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseAlignment {
+    /// Maps the source trajectory's world into the destination's.
+    pub T_dst_from_src: Sim3,
+    /// The centres lie on a line, which leaves Umeyama's rotation about it free; it was then
+    /// taken from the camera orientations instead (see [`align_poses`]).
+    pub collinear: bool,
+}
+
+/// The alignment of the paired camera poses `src` (`T_src_world_from_camera`) to `dst`
+/// (`T_dst_world_from_camera`) by Umeyama on the camera centres, with scale if `with_scale`;
+/// `None` when it is undetermined (fewer than 3 pairs, or centres that all coincide). Centres on a
+/// straight line (a straight drive) fix every degree of freedom but the rotation about that line;
+/// then the rotation about it is the one that best aligns the camera orientations (least squares
+/// in the chordal metric), so that a map carried by the alignment is not spun around the road.
+/// `talo eval` and `talo export --metric-from-gt` both align with this.
+pub fn align_poses(src: &[Rigid3], dst: &[Rigid3], with_scale: bool) -> Option<PoseAlignment> {
+    if src.len() != dst.len() {
+        return None;
+    }
+    let centres = |poses: &[Rigid3]| poses.iter().map(|p| p.translation).collect::<Vec<_>>();
+    let (src_centres, dst_centres) = (centres(src), centres(dst));
+    let found = umeyama(&src_centres, &dst_centres, with_scale)?;
+    let n = src_centres.len() as f64;
+    let mean_src = src_centres.iter().sum::<Vec3>() / n;
+    let mean_dst = dst_centres.iter().sum::<Vec3>() / n;
+    let covariance: Mat3 = src_centres
+        .iter()
+        .zip(&dst_centres)
+        .map(|(s, d)| (d - mean_dst) * (s - mean_src).transpose())
+        .sum();
+    let svd = covariance.svd(true, false);
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
+    let (first, second) = (svd.singular_values[order[0]], svd.singular_values[order[1]]);
+    let Some(u) = svd.u.filter(|_| second <= COLLINEAR_RATIO * first) else {
+        return Some(PoseAlignment {
+            T_dst_from_src: found,
+            collinear: false,
+        });
+    };
+    // Rotations Rot(a, θ)·R₀ about the destination's line direction a all fit the centres
+    // equally; θ maximises tr(Rot(a, θ)·B), B = Σ R₀·R_src_i·R_dst_iᵀ (Rodrigues' formula, closed
+    // form).
+    let axis: Vec3 = u.column(order[0]).into();
+    let b: Mat3 = src
+        .iter()
+        .zip(dst)
+        .map(|(s, d)| found.rotation * s.rotation * d.rotation.transpose())
+        .sum();
+    let along = axis.dot(&(b * axis));
+    let theta = (axis.cross_matrix() * b).trace().atan2(b.trace() - along);
+    let spin = nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), theta);
+    let rotation = spin.into_inner() * found.rotation;
+    Some(PoseAlignment {
+        T_dst_from_src: Sim3 {
+            scale: found.scale,
+            rotation,
+            translation: mean_dst - found.scale * (rotation * mean_src),
+        },
+        collinear: true,
     })
 }
 
