@@ -614,3 +614,104 @@ fn metric_from_gt_uses_the_same_alignment_as_eval_on_straight_and_curved_drives(
         "the curved drive is straight ({off_chord_m} m off its chord)"
     );
 }
+
+/// Regression (issue 15, defect 12): nerfstudio's `transforms.json` had talo's OpenCV principal
+/// point (pixel centres at integers) where nerfstudio, like COLMAP, puts the centre of pixel
+/// `(i, j)` at `(j + 0.5, i + 0.5)` (its rays start at `get_image_coords(pixel_offset = 0.5)`):
+/// half a pixel off the COLMAP model of the same run. Now every pixel of every image gets the same
+/// world ray from both files, and the one talo's own intrinsics give it.
+#[test]
+fn colmap_and_nerfstudio_exports_give_every_pixel_the_same_ray() {
+    let dir = scratch("export-same-camera");
+    export(&[
+        "--colmap",
+        s(&dir.join("colmap")),
+        "--nerfstudio",
+        s(&dir.join("ns")),
+        "--cameras",
+        "all",
+    ]);
+    let scene: serde_json::Value =
+        serde_json::from_slice(&read(&run_dir().parent().unwrap().join("scene/scene.json")))
+            .unwrap();
+    let cameras_txt = String::from_utf8(read(&dir.join("colmap/cameras.txt"))).unwrap();
+    let mut colmap_cameras = std::collections::HashMap::new();
+    for line in cameras_txt.lines().filter(|l| !l.starts_with('#')) {
+        let v: Vec<&str> = line.split(' ').collect();
+        let p: Vec<f64> = v[4..8].iter().map(|x| x.parse().unwrap()).collect();
+        colmap_cameras.insert(v[0].to_string(), p);
+    }
+    let images_txt = String::from_utf8(read(&dir.join("colmap/images.txt"))).unwrap();
+    let transforms: serde_json::Value =
+        serde_json::from_slice(&read(&dir.join("ns/transforms.json"))).unwrap();
+    let frames = transforms["frames"].as_array().unwrap();
+    let image_lines: Vec<&str> = images_txt
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .collect();
+    assert_eq!(image_lines.len(), frames.len());
+    let normalised = |d: [f64; 3]| {
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        [d[0] / n, d[1] / n, d[2] / n]
+    };
+    for (line, frame) in image_lines.iter().zip(frames) {
+        let v: Vec<&str> = line.split(' ').collect();
+        let q: Vec<f64> = v[1..5].iter().map(|x| x.parse().unwrap()).collect();
+        let R_camera_from_world = rotation_of(&[q[1], q[2], q[3], q[0]]);
+        let [fx, fy, cx, cy] = colmap_cameras[v[8]][..] else {
+            panic!("{line}")
+        };
+        let name = v[9];
+        assert!(
+            frame["file_path"].as_str().unwrap().ends_with(name),
+            "{name} vs {frame}"
+        );
+        let camera = scene["cameras"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| name.contains(&format!("/{}/", c["name"].as_str().unwrap())))
+            .unwrap();
+        let k = &camera["intrinsics"];
+        let (w, h) = (frame["w"].as_f64().unwrap(), frame["h"].as_f64().unwrap());
+        let M: Vec<Vec<f64>> = serde_json::from_value(frame["transform_matrix"].clone()).unwrap();
+        let f = |key: &str| frame[key].as_f64().unwrap();
+        let number = |v: &serde_json::Value, key: &str| v[key].as_f64().unwrap();
+        for (i, j) in [
+            (0.0, 0.0),
+            (h - 1.0, w - 1.0),
+            (h / 2.0, 3.0),
+            (5.0, w / 2.0),
+        ] {
+            // COLMAP: OpenCV axes, pixel (i, j) centred at (j + 0.5, i + 0.5).
+            let d = [(j + 0.5 - cx) / fx, (i + 0.5 - cy) / fy, 1.0];
+            let colmap: [f64; 3] = normalised(std::array::from_fn(|r| {
+                (0..3).map(|k| R_camera_from_world[k][r] * d[k]).sum()
+            }));
+            // nerfstudio: OpenGL axes (y up, z back), the same pixel centres.
+            let d = [
+                (j + 0.5 - f("cx")) / f("fl_x"),
+                -(i + 0.5 - f("cy")) / f("fl_y"),
+                -1.0,
+            ];
+            let nerfstudio: [f64; 3] = normalised(std::array::from_fn(|r| {
+                (0..3).map(|k| M[r][k] * d[k]).sum()
+            }));
+            // talo: OpenCV, pixel centres at integers.
+            let d = [
+                (j - number(k, "cx")) / number(k, "fx"),
+                (i - number(k, "cy")) / number(k, "fy"),
+                1.0,
+            ];
+            let talo: [f64; 3] = normalised(std::array::from_fn(|r| {
+                (0..3).map(|k| R_camera_from_world[k][r] * d[k]).sum()
+            }));
+            for r in 0..3 {
+                assert!(
+                    (colmap[r] - nerfstudio[r]).abs() < 1e-9 && (colmap[r] - talo[r]).abs() < 1e-9,
+                    "{name} pixel ({i}, {j}): COLMAP {colmap:?}, nerfstudio {nerfstudio:?}, talo {talo:?}"
+                );
+            }
+        }
+    }
+}

@@ -1,7 +1,10 @@
 //! nerfstudio `transforms.json`: per frame the camera-to-world matrix in nerfstudio's OpenGL axes
 //! (x right, y up, z back: talo's OpenCV camera with its y and z axes negated), that image's
-//! intrinsics (`fl_x fl_y cx cy w h`, OpenCV pixel convention as nerfstudio uses) and absolute image
-//! path; and the voxelised map as `sparse_pc.ply`, named by `ply_file_path`.
+//! intrinsics (`fl_x fl_y cx cy w h`) and absolute image path; and the voxelised map as
+//! `sparse_pc.ply`, named by `ply_file_path`. nerfstudio casts the ray of pixel `(row i, column j)`
+//! through `(j + 0.5, i + 0.5)` (`Cameras.get_image_coords`, `pixel_offset = 0.5`), COLMAP's
+//! convention, whose values its COLMAP importer copies unchanged: so `cx`, `cy` are talo's (OpenCV:
+//! pixel centres at integers) plus 0.5, as in the COLMAP export.
 
 use serde_json::{Value, json};
 
@@ -36,7 +39,7 @@ pub fn nerfstudio_files(
                 json!({
                     "file_path": scene_dir.join(&image).to_string_lossy(),
                     "transform_matrix": rows,
-                    "fl_x": k.fx, "fl_y": k.fy, "cx": k.cx, "cy": k.cy,
+                    "fl_x": k.fx, "fl_y": k.fy, "cx": k.cx + 0.5, "cy": k.cy + 0.5,
                     "w": camera.width, "h": camera.height,
                     "camera_model": "OPENCV",
                     "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0,
