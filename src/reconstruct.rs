@@ -100,7 +100,7 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
 
     let aligning = Instant::now();
     let load = |k: usize| predictions.load(&schedule.windows[k]);
-    let (outcome, alignment) = align(
+    let (mut outcome, alignment) = align(
         &options.align,
         schedule.windows.len(),
         load,
@@ -111,6 +111,7 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
     let align_s = aligning.elapsed().as_secs_f64();
 
     let writing = Instant::now();
+    outcome.alignment.record_window_files(&options.run_dir)?;
     outcome.alignment.write(&options.run_dir)?;
     let fused = fuse(&outcome.alignment, load, progress)?;
     write_outputs(

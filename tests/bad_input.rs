@@ -476,3 +476,86 @@ fn alignment_states_with_impossible_numbers_are_refused_by_export() {
         );
     }
 }
+
+/// Regression (issue 15, defect 7): `export` did not notice that `alignment.json` and the cached
+/// windows disagree — a window removed from `alignment.json` exported fewer poses, `w00002.npz`
+/// copied over `w00001.npz` moved a pose by metres. `alignment.json` records each window file's
+/// size and FNV-1a hash; a mismatch, a count that differs or a state without the record is
+/// refused, naming the window file and `alignment.json`.
+#[test]
+fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
+    let dir = scratch("bad-input-window-identity");
+    let scene = small_scene(&dir, "mono", 5);
+    let good_run = dir.join("good-run");
+    simulate(&scene, &good_run, &["--network-size", "16x12"]);
+    let edit_alignment = |run: &Path, edit: &dyn Fn(&mut serde_json::Value)| {
+        let file = run.join("alignment.json");
+        let mut alignment: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+        edit(&mut alignment);
+        std::fs::write(&file, serde_json::to_vec(&alignment).unwrap()).unwrap();
+    };
+    let window = |run: &Path, k: usize| run.join(format!("windows/w{k:05}.npz"));
+    let cases: [(&str, &dyn Fn(&Path), Vec<String>); 4] = [
+        (
+            "swapped",
+            &|run| {
+                std::fs::copy(window(run, 2), window(run, 1))
+                    .map(drop)
+                    .unwrap()
+            },
+            vec![path(&window(&dir.join("run-swapped"), 1)).to_string()],
+        ),
+        (
+            "removed-last",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    a["windows"].as_array_mut().unwrap().pop();
+                })
+            },
+            vec!["2 windows".into(), "w00002.npz".into()],
+        ),
+        (
+            "removed-middle",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    a["windows"].as_array_mut().unwrap().remove(1);
+                })
+            },
+            vec!["2 windows".into(), "w00002.npz".into()],
+        ),
+        (
+            "older",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    for w in a["windows"].as_array_mut().unwrap() {
+                        w.as_object_mut().unwrap().remove("file");
+                    }
+                })
+            },
+            vec!["windows[0].file".into(), "re-run".into()],
+        ),
+    ];
+    for (name, break_it, words) in cases {
+        let run = dir.join(format!("run-{name}"));
+        copy_dir(&good_run, &run);
+        break_it(&run);
+        let mut words: Vec<&str> = words.iter().map(String::as_str).collect();
+        words.push("alignment.json");
+        let tum = dir.join(format!("{name}.tum"));
+        refuses(
+            &["-q", "export", path(&run), "--tum", path(&tum)],
+            &words,
+            &[&tum, &run],
+        );
+    }
+    // The untouched run exports.
+    let out = talo(&[
+        "-q",
+        "export",
+        path(&good_run),
+        "--tum",
+        path(&dir.join("good.tum")),
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+}

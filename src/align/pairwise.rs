@@ -100,6 +100,7 @@ pub fn align_pairwise(
                 &window.prediction,
             ),
             tps: None,
+            file: None,
         });
         let mut scaled = image_poses(&window.prediction);
         for (_, _, T) in &mut scaled {

@@ -161,6 +161,7 @@ pub fn align_talo(
             confidence_threshold: window.threshold,
             owned_frames: owned_frames(recent.back().map(|p| &p.prediction), &window.prediction),
             tps: None,
+            file: None,
         });
         poses.push(image_poses(&window.prediction));
         fitted_at.push(None);

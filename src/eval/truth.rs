@@ -26,7 +26,7 @@ use crate::error::{Error, Result};
 use crate::geom::{Mat3, Rigid3, Sim3, Vec3};
 use crate::run::{ALIGNMENT, Alignment, RunManifest, WINDOWS_DIR, for_each_fused_image};
 use crate::scene::{Camera, Frame, Scene, read_depth_map};
-use crate::window::{read_prediction, window_file_name};
+use crate::window::window_file_name;
 
 /// `image position = image_from_network · (u, v, 1)` for the whole image resized to
 /// `network_width × network_height`: pixel centres map onto pixel centres,
@@ -234,7 +234,7 @@ pub fn run_truth_error(
     let mut fused_points = 0;
     for_each_fused_image(
         &alignment,
-        |k| read_prediction(&window_path(k)),
+        |k| alignment.read_window(run_dir, k),
         &ProgressBar::hidden(),
         |image| {
             let (prediction, s) = (image.prediction, image.image);

@@ -24,9 +24,8 @@ use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Sim3, Vec3, align_poses};
 use crate::run::ply::{PlyOptions, PointCloud, write_ply_with};
 use crate::run::tum::timestamp_s_from_ns;
-use crate::run::{Alignment, RunManifest, WINDOWS_DIR};
+use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
-use crate::window::{read_prediction, window_file_name};
 
 /// Grey for points of predictions made without their images (as in the run's own `map.ply`).
 const NO_COLOUR: [u8; 3] = [160, 160, 160];
@@ -240,8 +239,7 @@ pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) ->
     let mut points = ExportCloud::with_capacity(0);
     progress.set_length(alignment.windows.len() as u64);
     for (k, window) in alignment.windows.iter().enumerate() {
-        let path = run_dir.join(WINDOWS_DIR).join(window_file_name(k));
-        let prediction = read_prediction(&path)?;
+        let prediction = alignment.read_window(run_dir, k)?;
         let mut window = window.clone();
         if let Some(p) = filter.min_conf_percentile {
             window.confidence_threshold = percentile(&prediction.conf, p);

@@ -1,16 +1,18 @@
 //! The alignment state (`RUN_DIR/alignment.json`): everything needed to re-derive the trajectory
 //! and the fused map from the cached window predictions without re-running the alignment — per
 //! window its scale, its placement in the world, its confidence threshold, the frames it owns and
-//! its deformation; per camera its rig transform.
+//! its deformation and the identity of its cache file; per camera its rig transform.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
 use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, decompose_projection, is_rotation};
-use crate::window::WindowPrediction;
+use crate::window::{WindowPrediction, decode_prediction, window_file_name};
+
+use super::WINDOWS_DIR;
 
 /// The alignment state's file name inside a run folder.
 pub const ALIGNMENT: &str = "alignment.json";
@@ -44,6 +46,41 @@ pub struct WindowAlignment {
     pub owned_frames: Vec<u32>,
     /// The window's deformation in world coordinates; `None` = registration alone.
     pub tps: Option<ThinPlateSpline>,
+    /// What the window's cache file (`windows/wNNNNN.npz`) was when the alignment was written, so
+    /// that re-deriving the outputs from another file is refused. Filled by `reconstruct` before
+    /// it writes the state ([`Alignment::record_window_files`]); absent in files of older talos,
+    /// which are refused.
+    #[serde(default)]
+    pub file: Option<WindowFile>,
+}
+
+/// The identity of a window's cache file.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WindowFile {
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// FNV-1a 64 of its bytes, 16 lowercase hex digits.
+    pub fnv1a64: String,
+}
+
+impl WindowFile {
+    /// The identity of a file's `bytes`.
+    pub fn of(bytes: &[u8]) -> WindowFile {
+        WindowFile {
+            bytes: bytes.len() as u64,
+            fnv1a64: format!("{:016x}", fnv1a64(bytes)),
+        }
+    }
+}
+
+/// The 64-bit FNV-1a hash (Fowler, Noll, Vo): for each byte, xor it in, then multiply by the
+/// FNV prime. Not cryptographic: it tells a replaced or changed cache file, not a forged one.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    const OFFSET_BASIS: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    bytes.iter().fold(OFFSET_BASIS, |hash, &b| {
+        (hash ^ u64::from(b)).wrapping_mul(PRIME)
+    })
 }
 
 /// A camera's rig transform.
@@ -62,7 +99,62 @@ impl Alignment {
         let alignment: Alignment = serde_json::from_str(&text)
             .map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))?;
         alignment.check().map_err(|why| Error::input(&path, why))?;
+        if let Some(k) = alignment.windows.iter().position(|w| w.file.is_none()) {
+            return Err(Error::input(
+                &path,
+                format!(
+                    "windows[{k}].file: missing (an alignment state written before talo recorded its window files; re-run `talo reconstruct` into this run folder, which reuses the cached windows)"
+                ),
+            ));
+        }
+        let extra = window_path(run_dir, alignment.windows.len());
+        if extra.exists() {
+            return Err(Error::input(
+                &path,
+                format!(
+                    "{} windows, but the cache also has {} (expected the alignment state of these windows; re-run `talo reconstruct`)",
+                    alignment.windows.len(),
+                    extra.display()
+                ),
+            ));
+        }
         Ok(alignment)
+    }
+
+    /// Records every window's cache file (`RUN_DIR/windows/wNNNNN.npz`) in its `file`.
+    pub fn record_window_files(&mut self, run_dir: &Path) -> Result<()> {
+        for (k, window) in self.windows.iter_mut().enumerate() {
+            let path = window_path(run_dir, k);
+            let bytes = std::fs::read(&path)
+                .map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
+            window.file = Some(WindowFile::of(&bytes));
+        }
+        Ok(())
+    }
+
+    /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
+    /// the alignment state was made from (a different size or hash), naming both files.
+    pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
+        let path = window_path(run_dir, k);
+        let bytes =
+            std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
+        let found = WindowFile::of(&bytes);
+        if let Some(recorded) = self.windows.get(k).and_then(|w| w.file.as_ref())
+            && recorded != &found
+        {
+            return Err(Error::input(
+                &path,
+                format!(
+                    "{} bytes with FNV-1a {}, but {} recorded windows[{k}] as {} bytes with FNV-1a {} (the window file changed after the alignment; re-run `talo reconstruct`)",
+                    found.bytes,
+                    found.fnv1a64,
+                    run_dir.join(ALIGNMENT).display(),
+                    recorded.bytes,
+                    recorded.fnv1a64
+                ),
+            ));
+        }
+        decode_prediction(&path, bytes)
     }
 
     /// Whether every number is one talo can have written, the field and the reason if not: the
@@ -216,6 +308,11 @@ impl WindowAlignment {
     }
 }
 
+/// The cache file of window `k` in `run_dir`.
+fn window_path(run_dir: &Path, k: usize) -> PathBuf {
+    run_dir.join(WINDOWS_DIR).join(window_file_name(k))
+}
+
 /// The largest magnitude of a number in the alignment state: a world of a million kilometres in
 /// metres, far beyond any run, and small enough that points carried through it stay finite in f32.
 pub const MAX_MAGNITUDE: f64 = 1e9;
@@ -302,6 +399,7 @@ mod tests {
             confidence_threshold: 0.0,
             owned_frames: vec![0],
             tps: None,
+            file: None,
         };
         let prediction = prediction();
         let expected = similarity.transform_pose(&prediction.T_window_from_camera[0]);

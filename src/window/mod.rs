@@ -6,7 +6,10 @@ mod npz;
 mod schedule;
 mod truth;
 
-pub use npz::{ARRAYS, ROTATION_TOLERANCE, read_prediction, window_file_name, write_prediction};
+pub use npz::{
+    ARRAYS, ROTATION_TOLERANCE, decode_prediction, read_prediction, window_file_name,
+    write_prediction,
+};
 pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
     Window,

@@ -53,6 +53,11 @@ pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()
 /// Points of pixels with confidence 0 are not used by talo; non-finite ones are set to 0.
 pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
     let bytes = std::fs::read(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    decode_prediction(path, bytes)
+}
+
+/// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
+pub fn decode_prediction(path: &Path, bytes: Vec<u8>) -> Result<WindowPrediction> {
     let mut archive = ZipArchive::new(Cursor::new(bytes))
         .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
