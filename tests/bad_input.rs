@@ -559,3 +559,123 @@ fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
     ]);
     assert!(out.status.success(), "{}", describe(&out));
 }
+
+/// Regression (issue 15, defect 13): `export --ply X --las X` overwrote one output with the other,
+/// and `--frames 4..2` said "the cloud spans inf m"; both are refused with what is wrong.
+#[test]
+fn export_refuses_one_path_for_two_outputs_and_a_selection_without_points() {
+    let dir = scratch("bad-input-export-selection");
+    let scene = small_scene(&dir, "mono", 5);
+    let run = dir.join("run");
+    simulate(&scene, &run, &["--network-size", "16x12"]);
+    let same = dir.join("same.out");
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--ply",
+            path(&same),
+            "--las",
+            path(&same),
+        ],
+        &[path(&same), "two outputs"],
+        &[&same, &run],
+    );
+    let las = dir.join("map.las");
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--las",
+            path(&las),
+            "--frames",
+            "4..2",
+        ],
+        &["--frames", "4..2", "selects no frames"],
+        &[&las, &run],
+    );
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--las",
+            path(&las),
+            "--frames",
+            "100..200",
+        ],
+        &["no points selected", "--frames"],
+        &[&las, &run],
+    );
+}
+
+/// A binary little-endian PLY of float x y z vertices, its header declaring `declared` of them and
+/// then `extra` header lines.
+fn ply_bytes(points: &[[f32; 3]], declared: usize, extra: &str) -> Vec<u8> {
+    let mut bytes = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {declared}\nproperty float x\nproperty float y\nproperty float z\n{extra}end_header\n"
+    )
+    .into_bytes();
+    for p in points {
+        for c in p {
+            bytes.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    bytes
+}
+
+/// Regression (issue 15, defect 13): a PLY whose header understates its vertex count was read in
+/// part, and a declared `element face` that the file lacks was accepted; both are refused.
+#[test]
+fn ply_files_that_do_not_hold_what_their_header_declares_are_refused() {
+    let dir = scratch("bad-input-ply");
+    let points: Vec<[f32; 3]> = (0..8)
+        .map(|i| [i as f32, (i * i) as f32 * 0.1, 1.0 + (i % 3) as f32])
+        .collect();
+    let good = dir.join("good.ply");
+    std::fs::write(&good, ply_bytes(&points, 8, "")).unwrap();
+    let out = talo(&[
+        "-q",
+        "eval",
+        "--cloud",
+        path(&good),
+        "--gt-cloud",
+        path(&good),
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+    for (name, bytes, words) in [
+        (
+            "understated.ply",
+            ply_bytes(&points, 4, ""),
+            &["understates", "4 vertex"][..],
+        ),
+        (
+            "faceless.ply",
+            ply_bytes(
+                &points,
+                8,
+                "element face 2\nproperty list uchar int vertex_indices\n",
+            ),
+            &["face"][..],
+        ),
+    ] {
+        let file = dir.join(name);
+        std::fs::write(&file, bytes).unwrap();
+        let mut words = words.to_vec();
+        words.push(name);
+        refuses(
+            &[
+                "-q",
+                "eval",
+                "--cloud",
+                path(&file),
+                "--gt-cloud",
+                path(&good),
+            ],
+            &words,
+            &[&dir],
+        );
+    }
+}

@@ -968,3 +968,35 @@ fn lengths_beyond_the_file_are_refused_before_allocating() {
         }
     }
 }
+
+/// Regression (issue 15, defect 13): `--topics A,A` said "no messages on topic A" (the second
+/// camera found the topic taken); a topic named twice is refused as such, nothing written.
+#[test]
+fn a_topic_named_twice_is_refused() {
+    let dir = scratch("ingest-mcap-topics-twice");
+    let synthetic_dir = dir.join("synthetic");
+    let synthetic = synth_scene(&synthetic_dir, "mono", 2);
+    let recording = exported(
+        &synthetic,
+        &synthetic_dir,
+        Flavour::Foxglove,
+        "foxglove",
+        &Export::default(),
+    );
+    let topic = Flavour::Foxglove.image_topic(&synthetic.cameras[0].name);
+    let out = dir.join("scene");
+    common::refuses(
+        &[
+            "-q",
+            "ingest",
+            "mcap",
+            recording.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--topics",
+            &format!("{topic},{topic}"),
+        ],
+        &["--topics", &topic, "twice"],
+        &[&out],
+    );
+}

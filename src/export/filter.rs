@@ -42,10 +42,18 @@ impl FromStr for FrameRange {
                     .map_err(|_| format!("expected a frame index, got `{t}` in `{text}`"))
             }
         };
-        Ok(FrameRange {
+        let range = FrameRange {
             start: end(a)?,
             end: end(b)?,
-        })
+        };
+        if let (Some(a), Some(b)) = (range.start, range.end)
+            && b <= a
+        {
+            return Err(format!(
+                "`{text}` selects no frames (expected A..B with A < B; B is exclusive)"
+            ));
+        }
+        Ok(range)
     }
 }
 

@@ -434,6 +434,13 @@ pub fn export(
         ExportCloud::default()
     };
     if needs_points {
+        if points.is_empty() {
+            return Err(Error::Input(format!(
+                "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's {} points (expected a selection with points for --ply or --las)",
+                run_dir.display(),
+                data.points.len()
+            )));
+        }
         summary.points = points.len();
     }
     if let Some(target) = &options.ply {
@@ -476,6 +483,7 @@ pub fn export(
             }
         }
     }
+    refuse_shared_paths(&rendered)?;
     for output in rendered {
         match output.target {
             Target::Stdout => summary.stdout.extend_from_slice(&output.bytes),
@@ -486,6 +494,23 @@ pub fn export(
         }
     }
     Ok(summary)
+}
+
+/// Refuses two outputs bound for one file (`--ply X --las X`), which would overwrite each other.
+fn refuse_shared_paths(rendered: &[Rendered]) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    for output in rendered {
+        if let Target::File(path) = &output.target {
+            let absolute = std::path::absolute(path).unwrap_or_else(|_| path.clone());
+            if !seen.insert(absolute) {
+                return Err(Error::input(
+                    path,
+                    "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio)",
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 type TrajectoryRenderer = fn(&RunData, u32) -> Result<Vec<u8>>;

@@ -179,6 +179,18 @@ pub fn ingest(
             options.tolerance_ms
         )));
     }
+    if let Some((k, topic)) = options
+        .topics
+        .iter()
+        .enumerate()
+        .find(|(k, topic)| options.topics[..*k].contains(topic))
+    {
+        return Err(Error::Input(format!(
+            "talo ingest mcap: --topics names {topic} twice (items {} and {}; expected each image topic once, one camera each)",
+            options.topics.iter().position(|t| t == topic).unwrap_or(0) + 1,
+            k + 1
+        )));
+    }
     let output = SceneOutput::create(scene_dir)?;
     let gathered = gather(path, options, progress)?;
     let cameras = camera_topics(path, options, gathered.cameras, &gathered.topics)?;

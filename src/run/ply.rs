@@ -249,6 +249,8 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
         Some(ScalarType::Float | ScalarType::Double)
     );
 
+    // Every declared element is read, so that one the file lacks (a declared `element face`
+    // without its faces) is refused rather than ignored.
     let mut vertices = Vec::new();
     let skip = Parser::<DefaultElement>::new();
     for (name, element) in &header.elements {
@@ -256,10 +258,27 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
             vertices = parser
                 .read_payload_for_element(&mut reader, element, &header)
                 .map_err(not_ply)?;
-            break;
+        } else {
+            skip.read_payload_for_element(&mut reader, element, &header)
+                .map_err(not_ply)?;
         }
-        skip.read_payload_for_element(&mut reader, element, &header)
-            .map_err(not_ply)?;
+    }
+    let ascii = header.encoding == Encoding::Ascii;
+    if has_data_left(reader.get_mut(), ascii)
+        .map_err(|e| Error::input(path, format!("cannot read the PLY file: {e}")))?
+    {
+        let declared = header
+            .elements
+            .iter()
+            .map(|(name, e)| format!("{} {name}", e.count))
+            .collect::<Vec<_>>()
+            .join(", ");
+        return Err(Error::input(
+            path,
+            format!(
+                "data after the elements the header declares ({declared}): a header that understates its counts (expected exactly the declared elements)"
+            ),
+        ));
     }
     let positions = vertices
         .iter()
@@ -279,6 +298,22 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
         rgb: has_rgb.then(|| vertices.iter().map(|v| v.rgb).collect()),
         confidence: has_confidence.then(|| vertices.iter().map(|v| v.confidence).collect()),
     })
+}
+
+/// Whether `reader` holds more than the end of the file: any byte of a binary file, anything but
+/// white space after an ASCII one's last line.
+fn has_data_left(reader: &mut impl std::io::BufRead, ascii: bool) -> std::io::Result<bool> {
+    loop {
+        let buffer = reader.fill_buf()?;
+        if buffer.is_empty() {
+            return Ok(false);
+        }
+        if !ascii || buffer.iter().any(|b| !b.is_ascii_whitespace()) {
+            return Ok(true);
+        }
+        let n = buffer.len();
+        reader.consume(n);
+    }
 }
 
 #[cfg(test)]
