@@ -1,5 +1,8 @@
 //! Atomic file output: every file is written to a temporary sibling and renamed into place, so an
-//! interrupted or failed run never leaves a half-written output behind (DESIGN.md §2).
+//! interrupted or failed run never leaves a half-written output behind (DESIGN.md §2). The
+//! temporaries are named by the writing process (`.NAME.tmpPID` files, `.NAME.partialPID` scene
+//! folders); those of processes no longer running (killed, aborted) are removed by the next run
+//! that writes into their folder.
 
 use std::fs;
 use std::io::{BufWriter, Write};
@@ -19,6 +22,7 @@ pub fn write_file(
         .unwrap_or(Path::new("."));
     fs::create_dir_all(parent)
         .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
+    remove_stale_temporaries_once(parent);
     let temporary = temporary_sibling(path);
     let result = (|| {
         let mut file = BufWriter::new(fs::File::create(&temporary)?);
@@ -45,4 +49,114 @@ fn temporary_sibling(path: &Path) -> PathBuf {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
+}
+
+/// The kinds of temporary name, `.NAME.tmpPID` (a file) and `.NAME.partialPID` (a folder).
+const TEMPORARY_KINDS: [&str; 2] = [".tmp", ".partial"];
+
+/// The process id in a temporary's name, `.NAME.tmpPID` or `.NAME.partialPID`; `None` for any
+/// other name.
+fn temporary_owner(name: &str) -> Option<u32> {
+    let rest = name.strip_prefix('.')?;
+    TEMPORARY_KINDS.iter().find_map(|kind| {
+        let (stem, pid) = rest.rsplit_once(kind)?;
+        if stem.is_empty() || pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) {
+            return None;
+        }
+        pid.parse().ok()
+    })
+}
+
+/// Whether process `pid` is running. Without `/proc` (not Linux) every process counts as
+/// running, so nothing is ever removed there.
+fn is_running(pid: u32) -> bool {
+    !Path::new("/proc/self").exists() || Path::new("/proc").join(pid.to_string()).exists()
+}
+
+/// Removes the temporaries in `dir` (not below it) that processes no longer running left behind,
+/// and returns their paths; this process's own and those of running processes are kept. Best
+/// effort: what cannot be read or removed is left as it is.
+pub fn remove_stale_temporaries(dir: &Path) -> Vec<PathBuf> {
+    let own = std::process::id();
+    let Ok(entries) = fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut removed = Vec::new();
+    for entry in entries.filter_map(|e| e.ok()) {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(pid) = temporary_owner(&name) else {
+            continue;
+        };
+        if pid == own || is_running(pid) {
+            continue;
+        }
+        let path = entry.path();
+        let gone = match entry.file_type() {
+            Ok(kind) if kind.is_dir() => fs::remove_dir_all(&path).is_ok(),
+            Ok(_) => fs::remove_file(&path).is_ok(),
+            Err(_) => false,
+        };
+        if gone {
+            removed.push(path);
+        }
+    }
+    removed
+}
+
+/// [`remove_stale_temporaries`] of `dir` the first time this process writes into it.
+fn remove_stale_temporaries_once(dir: &Path) {
+    static CLEANED: std::sync::Mutex<Option<std::collections::HashSet<PathBuf>>> =
+        std::sync::Mutex::new(None);
+    let key = std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf());
+    let first = match CLEANED.lock() {
+        Ok(mut cleaned) => cleaned.get_or_insert_with(Default::default).insert(key),
+        Err(_) => false,
+    };
+    if first {
+        remove_stale_temporaries(dir);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn temporary_names_give_their_process() {
+        assert_eq!(temporary_owner(".map.ply.tmp123"), Some(123));
+        assert_eq!(temporary_owner(".scene.partial7"), Some(7));
+        assert_eq!(temporary_owner(".a.tmp.tmp42"), Some(42));
+        for other in [
+            "map.ply.tmp1",
+            ".tmp1",
+            ".map.ply.tmp",
+            ".map.ply.tmpx1",
+            "w00000.npz",
+        ] {
+            assert_eq!(temporary_owner(other), None, "{other}");
+        }
+    }
+
+    #[test]
+    fn stale_temporaries_go_and_live_ones_stay() {
+        let dir = std::env::temp_dir().join(format!("talo-atomic-stale-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let stale_file = dir.join(format!(".map.ply.tmp{dead}"));
+        let stale_folder = dir.join(format!(".scene.partial{dead}"));
+        let own = dir.join(format!(".map.ply.tmp{}", std::process::id()));
+        let output = dir.join("map.ply");
+        fs::write(&stale_file, b"half").unwrap();
+        fs::create_dir_all(stale_folder.join("images")).unwrap();
+        fs::write(&own, b"mine").unwrap();
+        fs::write(&output, b"kept").unwrap();
+        let mut removed = remove_stale_temporaries(&dir);
+        removed.sort();
+        assert_eq!(removed, vec![stale_file.clone(), stale_folder.clone()]);
+        assert!(own.exists() && output.exists());
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

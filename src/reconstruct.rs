@@ -87,7 +87,56 @@ impl Predictions {
 }
 
 /// Runs the pipeline; `progress` counts windows. Returns the manifest written to `run.json`.
+/// First the temporaries of runs no longer running are removed from the run folder. A run that
+/// fails in a folder it created leaves no folder that looks started: the folder is
+/// removed unless it holds cached windows, which are kept for the next try (it reuses them); what
+/// else it holds is removed.
 pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunManifest> {
+    let fresh = std::fs::read_dir(&options.run_dir).map_or(true, |mut e| e.next().is_none());
+    // What killed runs left: their folders may get no write from this run (a reused cache).
+    for dir in [
+        options.run_dir.clone(),
+        options.run_dir.join(WINDOWS_DIR),
+        options.run_dir.join("cameras"),
+    ] {
+        crate::atomic::remove_stale_temporaries(&dir);
+    }
+    let result = run_stages(options, progress);
+    if result.is_err() && fresh {
+        remove_unfinished(&options.run_dir);
+    }
+    result
+}
+
+/// What a failed run leaves of a folder it created: the window cache if a window was cached
+/// (its record is written last), else nothing.
+fn remove_unfinished(run_dir: &Path) {
+    let cache = run_dir.join(WINDOWS_DIR);
+    let cached = std::fs::read_dir(&cache).is_ok_and(|entries| {
+        entries.filter_map(|e| e.ok()).any(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.starts_with('w') && name.ends_with(".json")
+        })
+    });
+    if !cached {
+        let _ = std::fs::remove_dir_all(run_dir);
+        return;
+    }
+    if let Ok(entries) = std::fs::read_dir(run_dir) {
+        for entry in entries.filter_map(|e| e.ok()) {
+            let path = entry.path();
+            if path != cache {
+                let _ = if path.is_dir() {
+                    std::fs::remove_dir_all(&path)
+                } else {
+                    std::fs::remove_file(&path)
+                };
+            }
+        }
+    }
+}
+
+fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunManifest> {
     let started = Instant::now();
     let scene_dir = absolute(&options.scene_dir)?;
     let scene = validate_scene(&scene_dir)?;
@@ -112,7 +161,6 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
 
     let writing = Instant::now();
     outcome.alignment.record_window_files(&options.run_dir)?;
-    outcome.alignment.write(&options.run_dir)?;
     let fused = fuse(&outcome.alignment, load, progress)?;
     write_outputs(
         &options.run_dir,
@@ -121,6 +169,8 @@ pub fn run(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunMa
         &outcome.alignment,
         &fused,
     )?;
+    // The alignment state and run.json last: a folder without them is not a finished run.
+    outcome.alignment.write(&options.run_dir)?;
     let outputs_s = writing.elapsed().as_secs_f64();
 
     let manifest = RunManifest {

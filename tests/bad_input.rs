@@ -496,7 +496,8 @@ fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
         std::fs::write(&file, serde_json::to_vec(&alignment).unwrap()).unwrap();
     };
     let window = |run: &Path, k: usize| run.join(format!("windows/w{k:05}.npz"));
-    let cases: [(&str, &dyn Fn(&Path), Vec<String>); 4] = [
+    type Case<'a> = (&'a str, &'a dyn Fn(&Path), Vec<String>);
+    let cases: [Case; 4] = [
         (
             "swapped",
             &|run| {
@@ -678,4 +679,96 @@ fn ply_files_that_do_not_hold_what_their_header_declares_are_refused() {
             &[&dir],
         );
     }
+}
+
+/// A process id that no process has any more: a child that has exited.
+fn dead_pid() -> u32 {
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let pid = child.id();
+    child.wait().unwrap();
+    pid
+}
+
+/// Regression (issue 15, defect 14): the `.NAME.tmpPID` files and `.NAME.partialPID` folders of
+/// killed runs piled up. A rerun removes those of processes no longer running from the folders it
+/// writes (a live process's stay); a reconstruct that fails in a folder it created leaves none.
+#[test]
+fn reruns_remove_what_dead_runs_left_and_a_failed_reconstruct_leaves_no_run_folder() {
+    let dir = scratch("bad-input-left-overs");
+    let scene = small_scene(&dir, "mono", 5);
+    let run = dir.join("run");
+    simulate(&scene, &run, &["--network-size", "16x12"]);
+    let dead = dead_pid();
+    let live = std::process::id();
+    let stale = [
+        run.join(format!(".map.ply.tmp{dead}")),
+        run.join(format!("windows/.w00001.npz.tmp{dead}")),
+        run.join(format!("cameras/.FRONT.tum.tmp{dead}")),
+        dir.join(format!(".export.tum.tmp{dead}")),
+    ];
+    let partial = dir.join(format!(".ingested.partial{dead}"));
+    let kept = [
+        run.join(format!(".trajectory.tum.tmp{live}")),
+        dir.join(format!(".export.tum.tmp{live}")),
+    ];
+    for file in stale.iter().chain(&kept) {
+        std::fs::write(file, b"half-written").unwrap();
+    }
+    std::fs::create_dir_all(partial.join("images")).unwrap();
+    simulate(&scene, &run, &["--network-size", "16x12"]);
+    let out = talo(&[
+        "-q",
+        "export",
+        path(&run),
+        "--tum",
+        path(&dir.join("export.tum")),
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+    // An ingest starts its scene folder beside the others (this one then fails: no recording).
+    let _ = talo(&[
+        "-q",
+        "ingest",
+        "mcap",
+        path(&dir.join("missing.mcap")),
+        "-o",
+        path(&dir.join("ingested")),
+    ]);
+    for file in &stale[..3] {
+        assert!(!file.exists(), "{} was left", file.display());
+    }
+    assert!(!stale[3].exists(), "{} was left", stale[3].display());
+    for file in &kept {
+        assert!(
+            file.exists(),
+            "{} of a running process was removed",
+            file.display()
+        );
+    }
+    assert!(!partial.exists(), "{} was left", partial.display());
+    for file in &kept {
+        std::fs::remove_file(file).unwrap();
+    }
+
+    // A reconstruct that fails at its first window leaves no run folder behind.
+    let predictions = dir.join("predictions");
+    std::fs::create_dir_all(&predictions).unwrap();
+    for k in 0..3 {
+        let file = format!("w{k:05}.npz");
+        std::fs::copy(run.join("windows").join(&file), predictions.join(&file)).unwrap();
+    }
+    std::fs::write(predictions.join("w00000.npz"), b"not a zip").unwrap();
+    let failed = dir.join("failed-run");
+    refuses(
+        &[
+            "-q",
+            "reconstruct",
+            path(&scene),
+            "-o",
+            path(&failed),
+            "--predictions",
+            path(&predictions),
+        ],
+        &["w00000.npz"],
+        &[&failed],
+    );
 }

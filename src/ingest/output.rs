@@ -36,6 +36,7 @@ impl SceneOutput {
         let parent = parent_of(scene_dir);
         fs::create_dir_all(parent)
             .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
+        crate::atomic::remove_stale_temporaries(parent);
         let staging_dir = parent.join(format!(".{name}.partial{}", std::process::id()));
         if staging_dir.exists() {
             fs::remove_dir_all(&staging_dir).map_err(|e| {
