@@ -476,3 +476,299 @@ fn alignment_states_with_impossible_numbers_are_refused_by_export() {
         );
     }
 }
+
+/// Regression (issue 15, defect 7): `export` did not notice that `alignment.json` and the cached
+/// windows disagree — a window removed from `alignment.json` exported fewer poses, `w00002.npz`
+/// copied over `w00001.npz` moved a pose by metres. `alignment.json` records each window file's
+/// size and FNV-1a hash; a mismatch, a count that differs or a state without the record is
+/// refused, naming the window file and `alignment.json`.
+#[test]
+fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
+    let dir = scratch("bad-input-window-identity");
+    let scene = small_scene(&dir, "mono", 5);
+    let good_run = dir.join("good-run");
+    simulate(&scene, &good_run, &["--network-size", "16x12"]);
+    let edit_alignment = |run: &Path, edit: &dyn Fn(&mut serde_json::Value)| {
+        let file = run.join("alignment.json");
+        let mut alignment: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+        edit(&mut alignment);
+        std::fs::write(&file, serde_json::to_vec(&alignment).unwrap()).unwrap();
+    };
+    let window = |run: &Path, k: usize| run.join(format!("windows/w{k:05}.npz"));
+    type Case<'a> = (&'a str, &'a dyn Fn(&Path), Vec<String>);
+    let cases: [Case; 4] = [
+        (
+            "swapped",
+            &|run| {
+                std::fs::copy(window(run, 2), window(run, 1))
+                    .map(drop)
+                    .unwrap()
+            },
+            vec![path(&window(&dir.join("run-swapped"), 1)).to_string()],
+        ),
+        (
+            "removed-last",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    a["windows"].as_array_mut().unwrap().pop();
+                })
+            },
+            vec!["2 windows".into(), "w00002.npz".into()],
+        ),
+        (
+            "removed-middle",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    a["windows"].as_array_mut().unwrap().remove(1);
+                })
+            },
+            vec!["2 windows".into(), "w00002.npz".into()],
+        ),
+        (
+            "older",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    for w in a["windows"].as_array_mut().unwrap() {
+                        w.as_object_mut().unwrap().remove("file");
+                    }
+                })
+            },
+            vec!["windows[0].file".into(), "re-run".into()],
+        ),
+    ];
+    for (name, break_it, words) in cases {
+        let run = dir.join(format!("run-{name}"));
+        copy_dir(&good_run, &run);
+        break_it(&run);
+        let mut words: Vec<&str> = words.iter().map(String::as_str).collect();
+        words.push("alignment.json");
+        let tum = dir.join(format!("{name}.tum"));
+        refuses(
+            &["-q", "export", path(&run), "--tum", path(&tum)],
+            &words,
+            &[&tum, &run],
+        );
+    }
+    // The untouched run exports.
+    let out = talo(&[
+        "-q",
+        "export",
+        path(&good_run),
+        "--tum",
+        path(&dir.join("good.tum")),
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+}
+
+/// Regression (issue 15, defect 13): `export --ply X --las X` overwrote one output with the other,
+/// and `--frames 4..2` said "the cloud spans inf m"; both are refused with what is wrong.
+#[test]
+fn export_refuses_one_path_for_two_outputs_and_a_selection_without_points() {
+    let dir = scratch("bad-input-export-selection");
+    let scene = small_scene(&dir, "mono", 5);
+    let run = dir.join("run");
+    simulate(&scene, &run, &["--network-size", "16x12"]);
+    let same = dir.join("same.out");
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--ply",
+            path(&same),
+            "--las",
+            path(&same),
+        ],
+        &[path(&same), "two outputs"],
+        &[&same, &run],
+    );
+    let las = dir.join("map.las");
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--las",
+            path(&las),
+            "--frames",
+            "4..2",
+        ],
+        &["--frames", "4..2", "selects no frames"],
+        &[&las, &run],
+    );
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--las",
+            path(&las),
+            "--frames",
+            "100..200",
+        ],
+        &["no points selected", "--frames"],
+        &[&las, &run],
+    );
+}
+
+/// A binary little-endian PLY of float x y z vertices, its header declaring `declared` of them and
+/// then `extra` header lines.
+fn ply_bytes(points: &[[f32; 3]], declared: usize, extra: &str) -> Vec<u8> {
+    let mut bytes = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {declared}\nproperty float x\nproperty float y\nproperty float z\n{extra}end_header\n"
+    )
+    .into_bytes();
+    for p in points {
+        for c in p {
+            bytes.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    bytes
+}
+
+/// Regression (issue 15, defect 13): a PLY whose header understates its vertex count was read in
+/// part, and a declared `element face` that the file lacks was accepted; both are refused.
+#[test]
+fn ply_files_that_do_not_hold_what_their_header_declares_are_refused() {
+    let dir = scratch("bad-input-ply");
+    let points: Vec<[f32; 3]> = (0..8)
+        .map(|i| [i as f32, (i * i) as f32 * 0.1, 1.0 + (i % 3) as f32])
+        .collect();
+    let good = dir.join("good.ply");
+    std::fs::write(&good, ply_bytes(&points, 8, "")).unwrap();
+    let out = talo(&[
+        "-q",
+        "eval",
+        "--cloud",
+        path(&good),
+        "--gt-cloud",
+        path(&good),
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+    for (name, bytes, words) in [
+        (
+            "understated.ply",
+            ply_bytes(&points, 4, ""),
+            &["understates", "4 vertex"][..],
+        ),
+        (
+            "faceless.ply",
+            ply_bytes(
+                &points,
+                8,
+                "element face 2\nproperty list uchar int vertex_indices\n",
+            ),
+            &["face"][..],
+        ),
+    ] {
+        let file = dir.join(name);
+        std::fs::write(&file, bytes).unwrap();
+        let mut words = words.to_vec();
+        words.push(name);
+        refuses(
+            &[
+                "-q",
+                "eval",
+                "--cloud",
+                path(&file),
+                "--gt-cloud",
+                path(&good),
+            ],
+            &words,
+            &[&dir],
+        );
+    }
+}
+
+/// A process id that no process has any more: a child that has exited.
+fn dead_pid() -> u32 {
+    let mut child = std::process::Command::new("true").spawn().unwrap();
+    let pid = child.id();
+    child.wait().unwrap();
+    pid
+}
+
+/// Regression (issue 15, defect 14): the `.NAME.tmpPID` files and `.NAME.partialPID` folders of
+/// killed runs piled up. A rerun removes those of processes no longer running from the folders it
+/// writes (a live process's stay); a reconstruct that fails in a folder it created leaves none.
+#[test]
+fn reruns_remove_what_dead_runs_left_and_a_failed_reconstruct_leaves_no_run_folder() {
+    let dir = scratch("bad-input-left-overs");
+    let scene = small_scene(&dir, "mono", 5);
+    let run = dir.join("run");
+    simulate(&scene, &run, &["--network-size", "16x12"]);
+    let dead = dead_pid();
+    let live = std::process::id();
+    let stale = [
+        run.join(format!(".map.ply.tmp{dead}")),
+        run.join(format!("windows/.w00001.npz.tmp{dead}")),
+        run.join(format!("cameras/.FRONT.tum.tmp{dead}")),
+        dir.join(format!(".export.tum.tmp{dead}")),
+    ];
+    let partial = dir.join(format!(".ingested.partial{dead}"));
+    let kept = [
+        run.join(format!(".trajectory.tum.tmp{live}")),
+        dir.join(format!(".export.tum.tmp{live}")),
+    ];
+    for file in stale.iter().chain(&kept) {
+        std::fs::write(file, b"half-written").unwrap();
+    }
+    std::fs::create_dir_all(partial.join("images")).unwrap();
+    simulate(&scene, &run, &["--network-size", "16x12"]);
+    let out = talo(&[
+        "-q",
+        "export",
+        path(&run),
+        "--tum",
+        path(&dir.join("export.tum")),
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+    // An ingest starts its scene folder beside the others (this one then fails: no recording).
+    let _ = talo(&[
+        "-q",
+        "ingest",
+        "mcap",
+        path(&dir.join("missing.mcap")),
+        "-o",
+        path(&dir.join("ingested")),
+    ]);
+    for file in &stale[..3] {
+        assert!(!file.exists(), "{} was left", file.display());
+    }
+    assert!(!stale[3].exists(), "{} was left", stale[3].display());
+    for file in &kept {
+        assert!(
+            file.exists(),
+            "{} of a running process was removed",
+            file.display()
+        );
+    }
+    assert!(!partial.exists(), "{} was left", partial.display());
+    for file in &kept {
+        std::fs::remove_file(file).unwrap();
+    }
+
+    // A reconstruct that fails at its first window leaves no run folder behind.
+    let predictions = dir.join("predictions");
+    std::fs::create_dir_all(&predictions).unwrap();
+    for k in 0..3 {
+        let file = format!("w{k:05}.npz");
+        std::fs::copy(run.join("windows").join(&file), predictions.join(&file)).unwrap();
+    }
+    std::fs::write(predictions.join("w00000.npz"), b"not a zip").unwrap();
+    let failed = dir.join("failed-run");
+    refuses(
+        &[
+            "-q",
+            "reconstruct",
+            path(&scene),
+            "-o",
+            path(&failed),
+            "--predictions",
+            path(&predictions),
+        ],
+        &["w00000.npz"],
+        &[&failed],
+    );
+}

@@ -480,3 +480,238 @@ fn a_missing_or_corrupted_window_fails_naming_the_file_with_exit_2_and_writes_no
         );
     }
 }
+
+/// TUM lines (after the header) as `[t, x, y, z, qx, qy, qz, qw]`.
+fn tum_rows(path: &Path) -> Vec<Vec<f64>> {
+    String::from_utf8(read(path))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| l.split(' ').map(|x| x.parse().unwrap()).collect())
+        .collect()
+}
+
+/// Rotation matrix of a TUM quaternion `qx qy qz qw`.
+fn rotation_of(q: &[f64]) -> [[f64; 3]; 3] {
+    let (x, y, z, w) = (q[0], q[1], q[2], q[3]);
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - z * w),
+            2.0 * (x * z + y * w),
+        ],
+        [
+            2.0 * (x * y + z * w),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - x * w),
+        ],
+        [
+            2.0 * (x * z - y * w),
+            2.0 * (y * z + x * w),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
+
+/// Asserts that `talo export RUN --metric-from-gt` places the reference camera exactly where
+/// `talo eval RUN`'s Sim(3) (metrics.json) puts the run's trajectory: the same alignment.
+fn assert_export_and_eval_align_alike(run: &Path, dir: &Path) {
+    let tum = dir.join("gt.tum");
+    let out = talo(&["-q", "export", s(run), "--tum", s(&tum), "--metric-from-gt"]);
+    assert!(out.status.success(), "{}", describe(&out));
+    let out = talo(&["-q", "eval", s(run), "--json"]);
+    assert!(out.status.success(), "{}", describe(&out));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let T: [[f64; 4]; 4] =
+        serde_json::from_value(report["trajectory"]["T_world_from_estimate"].clone()).unwrap();
+    let estimate = tum_rows(&run.join("trajectory.tum"));
+    let exported = tum_rows(&tum);
+    assert_eq!(estimate.len(), exported.len());
+    for (e, x) in estimate.iter().zip(&exported) {
+        // Centre: T · c; orientation: (T's rotation part, s·R, normalised) · R_estimate.
+        let scale = (0..3).map(|r| T[r][0] * T[r][0]).sum::<f64>().sqrt();
+        for r in 0..3 {
+            let c = (0..3).map(|k| T[r][k] * e[1 + k]).sum::<f64>() + T[r][3];
+            assert!(
+                (c - x[1 + r]).abs() < 1e-4,
+                "centre {e:?} → {x:?} under {T:?}"
+            );
+        }
+        let (re, rx) = (rotation_of(&e[4..8]), rotation_of(&x[4..8]));
+        for r in 0..3 {
+            for c in 0..3 {
+                let aligned = (0..3).map(|k| T[r][k] / scale * re[k][c]).sum::<f64>();
+                assert!(
+                    (aligned - rx[r][c]).abs() < 1e-4,
+                    "orientation {e:?} → {x:?} under {T:?}"
+                );
+            }
+        }
+    }
+}
+
+/// Regression (issue 15, defect 11): on a straight drive `--metric-from-gt` took a plain Umeyama
+/// on the centres, which left the roll about the road free and turned the map and the cameras
+/// 180° about it; export and eval now share one alignment, on a straight and a curved drive.
+#[test]
+fn metric_from_gt_uses_the_same_alignment_as_eval_on_straight_and_curved_drives() {
+    // The shared fixture drives 28 m straight.
+    let dir = scratch("export-metric-straight");
+    assert_export_and_eval_align_alike(run_dir(), &dir);
+    // 30 frames at 2 Hz and 8 m/s of seed 1 turn right at the first corner.
+    let dir = scratch("export-metric-curved");
+    let scene = dir.join("scene");
+    let run = dir.join("run");
+    common::synth(
+        &scene,
+        &[
+            "--seed",
+            "1",
+            "--rig",
+            "mono",
+            "--frames",
+            "30",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--no-lidar",
+        ],
+    );
+    let out = talo(&[
+        "-q",
+        "reconstruct",
+        s(&scene),
+        "-o",
+        s(&run),
+        "--simulate",
+        "case3",
+        "--network-size",
+        "32x24",
+    ]);
+    assert!(out.status.success(), "{}", describe(&out));
+    assert_export_and_eval_align_alike(&run, &dir);
+    // It did turn: the centres leave the chord from the first to the last by metres.
+    let centres: Vec<[f64; 3]> = tum_rows(&dir.join("gt.tum"))
+        .iter()
+        .map(|r| [r[1], r[2], r[3]])
+        .collect();
+    let (a, b) = (centres[0], centres[centres.len() - 1]);
+    let chord = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let length = chord.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let off_chord_m = centres
+        .iter()
+        .map(|c| {
+            let d = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+            let along = (0..3).map(|k| d[k] * chord[k]).sum::<f64>() / length;
+            (d.iter().map(|x| x * x).sum::<f64>() - along * along)
+                .max(0.0)
+                .sqrt()
+        })
+        .fold(0.0, f64::max);
+    assert!(
+        off_chord_m > 2.0,
+        "the curved drive is straight ({off_chord_m} m off its chord)"
+    );
+}
+
+/// Regression (issue 15, defect 12): nerfstudio's `transforms.json` had talo's OpenCV principal
+/// point (pixel centres at integers) where nerfstudio, like COLMAP, puts the centre of pixel
+/// `(i, j)` at `(j + 0.5, i + 0.5)` (its rays start at `get_image_coords(pixel_offset = 0.5)`):
+/// half a pixel off the COLMAP model of the same run. Now every pixel of every image gets the same
+/// world ray from both files, and the one talo's own intrinsics give it.
+#[test]
+fn colmap_and_nerfstudio_exports_give_every_pixel_the_same_ray() {
+    let dir = scratch("export-same-camera");
+    export(&[
+        "--colmap",
+        s(&dir.join("colmap")),
+        "--nerfstudio",
+        s(&dir.join("ns")),
+        "--cameras",
+        "all",
+    ]);
+    let scene: serde_json::Value =
+        serde_json::from_slice(&read(&run_dir().parent().unwrap().join("scene/scene.json")))
+            .unwrap();
+    let cameras_txt = String::from_utf8(read(&dir.join("colmap/cameras.txt"))).unwrap();
+    let mut colmap_cameras = std::collections::HashMap::new();
+    for line in cameras_txt.lines().filter(|l| !l.starts_with('#')) {
+        let v: Vec<&str> = line.split(' ').collect();
+        let p: Vec<f64> = v[4..8].iter().map(|x| x.parse().unwrap()).collect();
+        colmap_cameras.insert(v[0].to_string(), p);
+    }
+    let images_txt = String::from_utf8(read(&dir.join("colmap/images.txt"))).unwrap();
+    let transforms: serde_json::Value =
+        serde_json::from_slice(&read(&dir.join("ns/transforms.json"))).unwrap();
+    let frames = transforms["frames"].as_array().unwrap();
+    let image_lines: Vec<&str> = images_txt
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .collect();
+    assert_eq!(image_lines.len(), frames.len());
+    let normalised = |d: [f64; 3]| {
+        let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        [d[0] / n, d[1] / n, d[2] / n]
+    };
+    for (line, frame) in image_lines.iter().zip(frames) {
+        let v: Vec<&str> = line.split(' ').collect();
+        let q: Vec<f64> = v[1..5].iter().map(|x| x.parse().unwrap()).collect();
+        let R_camera_from_world = rotation_of(&[q[1], q[2], q[3], q[0]]);
+        let [fx, fy, cx, cy] = colmap_cameras[v[8]][..] else {
+            panic!("{line}")
+        };
+        let name = v[9];
+        assert!(
+            frame["file_path"].as_str().unwrap().ends_with(name),
+            "{name} vs {frame}"
+        );
+        let camera = scene["cameras"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| name.contains(&format!("/{}/", c["name"].as_str().unwrap())))
+            .unwrap();
+        let k = &camera["intrinsics"];
+        let (w, h) = (frame["w"].as_f64().unwrap(), frame["h"].as_f64().unwrap());
+        let M: Vec<Vec<f64>> = serde_json::from_value(frame["transform_matrix"].clone()).unwrap();
+        let f = |key: &str| frame[key].as_f64().unwrap();
+        let number = |v: &serde_json::Value, key: &str| v[key].as_f64().unwrap();
+        for (i, j) in [
+            (0.0, 0.0),
+            (h - 1.0, w - 1.0),
+            (h / 2.0, 3.0),
+            (5.0, w / 2.0),
+        ] {
+            // COLMAP: OpenCV axes, pixel (i, j) centred at (j + 0.5, i + 0.5).
+            let d = [(j + 0.5 - cx) / fx, (i + 0.5 - cy) / fy, 1.0];
+            let colmap: [f64; 3] = normalised(std::array::from_fn(|r| {
+                (0..3).map(|k| R_camera_from_world[k][r] * d[k]).sum()
+            }));
+            // nerfstudio: OpenGL axes (y up, z back), the same pixel centres.
+            let d = [
+                (j + 0.5 - f("cx")) / f("fl_x"),
+                -(i + 0.5 - f("cy")) / f("fl_y"),
+                -1.0,
+            ];
+            let nerfstudio: [f64; 3] = normalised(std::array::from_fn(|r| {
+                (0..3).map(|k| M[r][k] * d[k]).sum()
+            }));
+            // talo: OpenCV, pixel centres at integers.
+            let d = [
+                (j - number(k, "cx")) / number(k, "fx"),
+                (i - number(k, "cy")) / number(k, "fy"),
+                1.0,
+            ];
+            let talo: [f64; 3] = normalised(std::array::from_fn(|r| {
+                (0..3).map(|k| R_camera_from_world[k][r] * d[k]).sum()
+            }));
+            for r in 0..3 {
+                assert!(
+                    (colmap[r] - nerfstudio[r]).abs() < 1e-9 && (colmap[r] - talo[r]).abs() < 1e-9,
+                    "{name} pixel ({i}, {j}): COLMAP {colmap:?}, nerfstudio {nerfstudio:?}, talo {talo:?}"
+                );
+            }
+        }
+    }
+}

@@ -21,12 +21,11 @@ use indicatif::ProgressBar;
 
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::geom::{Rigid3, Sim3, Vec3, umeyama};
+use crate::geom::{Rigid3, Sim3, Vec3, align_poses};
 use crate::run::ply::{PlyOptions, PointCloud, write_ply_with};
 use crate::run::tum::timestamp_s_from_ns;
-use crate::run::{Alignment, RunManifest, WINDOWS_DIR};
+use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
-use crate::window::{read_prediction, window_file_name};
 
 /// Grey for points of predictions made without their images (as in the run's own `map.ply`).
 const NO_COLOUR: [u8; 3] = [160, 160, 160];
@@ -85,7 +84,7 @@ pub struct ExportOptions {
     /// Voxel size for COLMAP's `points3D.txt` and nerfstudio's cloud when `filter.voxel_m` is unset.
     pub model_voxel_m: f64,
     /// Map everything into the ground-truth world with the Sim(3) that aligns the reference
-    /// camera's centres to the scene's ground-truth poses (Umeyama with scale, as `talo eval`).
+    /// camera's poses to the scene's ground truth (the alignment of `talo eval`, with scale).
     pub metric_from_gt: bool,
 }
 
@@ -240,8 +239,7 @@ pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) ->
     let mut points = ExportCloud::with_capacity(0);
     progress.set_length(alignment.windows.len() as u64);
     for (k, window) in alignment.windows.iter().enumerate() {
-        let path = run_dir.join(WINDOWS_DIR).join(window_file_name(k));
-        let prediction = read_prediction(&path)?;
+        let prediction = alignment.read_window(run_dir, k)?;
         let mut window = window.clone();
         if let Some(p) = filter.min_conf_percentile {
             window.confidence_threshold = percentile(&prediction.conf, p);
@@ -339,8 +337,10 @@ fn use_predicted_intrinsics(scene: &mut Scene, manifest: &RunManifest) {
     }
 }
 
-/// The Sim(3) `T_gt_world_from_world` aligning the reference camera's centres to the scene's
-/// ground-truth ones (`T_world_from_ego · T_ego_from_camera` of each frame), with scale.
+/// The Sim(3) `T_gt_world_from_world` aligning the reference camera's poses to the scene's
+/// ground-truth ones (`T_world_from_ego · T_ego_from_camera` of each frame), with scale, by the
+/// alignment `talo eval` takes ([`align_poses`]: Umeyama on the centres, the rotation about a
+/// straight drive from the orientations).
 pub fn similarity_to_ground_truth(data: &RunData) -> Result<Sim3> {
     let camera = &data.scene.cameras[data.alignment.reference_camera as usize];
     let T_ego_from_camera = Rigid3::from_rows(&camera.T_ego_from_camera);
@@ -348,17 +348,19 @@ pub fn similarity_to_ground_truth(data: &RunData) -> Result<Sim3> {
     let mut truth = Vec::new();
     for &(frame, T_world_from_camera) in &data.reference {
         if let Some(f) = data.scene.frames.iter().find(|f| f.index == frame) {
-            estimated.push(T_world_from_camera.translation);
-            truth.push((Rigid3::from_rows(&f.T_world_from_ego) * T_ego_from_camera).translation);
+            estimated.push(T_world_from_camera);
+            truth.push(Rigid3::from_rows(&f.T_world_from_ego) * T_ego_from_camera);
         }
     }
-    umeyama(&estimated, &truth, true).ok_or_else(|| {
-        Error::Input(format!(
-            "{}: --metric-from-gt needs at least 3 frames with ground-truth poses and a trajectory that moves (got {})",
-            data.scene.source.id,
-            estimated.len()
-        ))
-    })
+    align_poses(&estimated, &truth, true)
+        .map(|found| found.T_dst_from_src)
+        .ok_or_else(|| {
+            Error::Input(format!(
+                "{}: --metric-from-gt needs at least 3 frames with ground-truth poses and a trajectory that moves (got {})",
+                data.scene.source.id,
+                estimated.len()
+            ))
+        })
 }
 
 /// Applies `T_gt_from_world` to the points and records it for the trajectories.
@@ -435,6 +437,13 @@ pub fn export(
         ExportCloud::default()
     };
     if needs_points {
+        if points.is_empty() {
+            return Err(Error::Input(format!(
+                "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's {} points (expected a selection with points for --ply or --las)",
+                run_dir.display(),
+                data.points.len()
+            )));
+        }
         summary.points = points.len();
     }
     if let Some(target) = &options.ply {
@@ -477,6 +486,7 @@ pub fn export(
             }
         }
     }
+    refuse_shared_paths(&rendered)?;
     for output in rendered {
         match output.target {
             Target::Stdout => summary.stdout.extend_from_slice(&output.bytes),
@@ -487,6 +497,23 @@ pub fn export(
         }
     }
     Ok(summary)
+}
+
+/// Refuses two outputs bound for one file (`--ply X --las X`), which would overwrite each other.
+fn refuse_shared_paths(rendered: &[Rendered]) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    for output in rendered {
+        if let Target::File(path) = &output.target {
+            let absolute = std::path::absolute(path).unwrap_or_else(|_| path.clone());
+            if !seen.insert(absolute) {
+                return Err(Error::input(
+                    path,
+                    "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio)",
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 type TrajectoryRenderer = fn(&RunData, u32) -> Result<Vec<u8>>;
