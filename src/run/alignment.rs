@@ -421,6 +421,69 @@ mod tests {
     }
 
     #[test]
+    fn a_frames_reference_pose_pools_every_image_through_the_rig() {
+        let rig_of = |c: u32| {
+            Rigid3::new(
+                nalgebra::Rotation3::from_euler_angles(0.0, 0.8 * c as f64, 0.0).into_inner(),
+                Vec3::new(0.5 * c as f64, 0.0, -0.2 * c as f64),
+            )
+        };
+        let T_window_from_reference = Rigid3::new(
+            nalgebra::Rotation3::from_euler_angles(0.1, -0.3, 0.2).into_inner(),
+            Vec3::new(1.0, 2.0, -0.5),
+        );
+        // Three cameras of frame 0; camera 2's pose is off by 0.3 m.
+        let mut prediction = prediction();
+        prediction.frame = vec![0, 0, 0];
+        prediction.camera = vec![0, 1, 2];
+        prediction.K = vec![prediction.K[0]; 3];
+        prediction.T_window_from_camera = (0..3)
+            .map(|c| T_window_from_reference * rig_of(c))
+            .collect();
+        prediction.T_window_from_camera[2].translation += Vec3::new(0.3, 0.0, 0.0);
+        prediction.points = vec![0.0, 0.0, 5.0].repeat(3);
+        prediction.conf = vec![1.0; 3];
+        let window = WindowAlignment {
+            scale: 1.0,
+            T_world_from_window: Rigid3::identity().to_rows(),
+            confidence_threshold: 0.0,
+            owned_frames: vec![0],
+            tps: None,
+            file: None,
+        };
+        let mut alignment = Alignment {
+            method: "talo".into(),
+            reference_camera: 0,
+            windows: vec![window.clone()],
+            rig: (0..3)
+                .map(|c| RigCamera {
+                    camera: c,
+                    T_reference_from_camera: rig_of(c).to_rows(),
+                })
+                .collect(),
+            lattice_spacing: 0.0,
+        };
+        let pooled = alignment.T_world_from_reference(&window, &prediction, 0);
+        assert!(
+            (pooled.rotation - T_window_from_reference.rotation)
+                .abs()
+                .max()
+                < 1e-12
+        );
+        let offset = pooled.translation - T_window_from_reference.translation;
+        assert!(
+            (offset - Vec3::new(0.1, 0.0, 0.0)).norm() < 1e-12,
+            "one image's 0.3 m error is a third of the pooled pose's: {offset}"
+        );
+        alignment.rig.clear();
+        let own = alignment.T_world_from_reference(&window, &prediction, 0);
+        assert_eq!(
+            own, T_window_from_reference,
+            "without a rig, the image's own pose"
+        );
+    }
+
+    #[test]
     fn pose_decomposition_returns_the_rigid_pose_of_a_camera_moved_by_a_known_similarity() {
         let similarity = Sim3 {
             scale: 2.5,
