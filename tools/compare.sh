@@ -8,11 +8,13 @@
 #
 #   tools/compare.sh [OUT_DIR]          # defaults below; override with the environment:
 #   RIGS="waymo5 nuscenes6 mono" CASES="case1 case2 case3" SEEDS="0 1" FRAMES=16 SIZE=320x192 \
-#   NETWORK=auto TALO=target/release/talo SIM_OPTS="--sim-outliers 0" tools/compare.sh /tmp/talo-compare
+#   NETWORK=auto TALO=target/release/talo SIM_OPTS="--sim-outliers 0" METHODS="never sim3 sl4" \
+#   tools/compare.sh /tmp/talo-compare
 #
 # NETWORK is the simulated network size, `auto` (518 wide, as `talo reconstruct` by default) or WxH
 # (224x126 for a quick look); SIM_OPTS holds extra `talo reconstruct` options for the simulated
-# model, word-split, added to every TALO run (the others import its predictions).
+# model, word-split, added to every TALO run (the others import its predictions); METHODS the
+# methods compared with TALO (`never` is TALO with `--tps-at never`, registration alone).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/talo-compare}
@@ -23,6 +25,7 @@ FRAMES=${FRAMES:-16}
 SIZE=${SIZE:-320x192}
 NETWORK=${NETWORK:-auto}
 SIM_OPTS=${SIM_OPTS:-}
+METHODS=${METHODS:-"never sim3 sl4"}
 TALO=${TALO:-target/release/talo}
 [ -x "$TALO" ] || cargo build --release --bin talo
 mkdir -p "$OUT"
@@ -38,12 +41,14 @@ for rig in $RIGS; do
       # shellcheck disable=SC2086 # SIM_OPTS is a list of options
       "$TALO" -q reconstruct "$scene" -o "$base-talo" --simulate "$case" --sim-seed "$seed" \
         --network-size "$NETWORK" $SIM_OPTS
-      "$TALO" -q reconstruct "$scene" -o "$base-never" --predictions "$base-talo/windows" \
-        --align talo --tps-at never
-      for method in sim3 sl4; do
-        "$TALO" -q reconstruct "$scene" -o "$base-$method" --predictions "$base-talo/windows" --align "$method"
+      for method in $METHODS; do
+        case $method in
+          never) options=(--align talo --tps-at never) ;;
+          *) options=(--align "$method") ;;
+        esac
+        "$TALO" -q reconstruct "$scene" -o "$base-$method" --predictions "$base-talo/windows" "${options[@]}"
       done
-      for method in talo never sim3 sl4; do
+      for method in talo $METHODS; do
         "$TALO" -q eval "$base-$method" --json | python3 -c "
 import json, sys
 m = json.load(sys.stdin); t = m['trajectory']; g = m['geometry']
@@ -80,4 +85,18 @@ for case in sorted({r['case'] for r in rows}):
         if group:
             failures = sum(r['failure'] for r in group)
             print(f"| {case} | {method} | " + " | ".join(mean(group, k) for k in keys) + f" | {failures}/{len(group)} |")
+print()
+# Scene by scene: on how many scenes TALO is better than each other method (higher F-score, lower
+# truth error, ATE and RRE).
+better = {'f02': lambda t, o: t > o, 'truth': lambda t, o: t < o, 'ate': lambda t, o: t < o, 'rre': lambda t, o: t < o}
+print("| case | TALO better than | F@0.2 | Truth | ATE | RRE |")
+print("|---|---|---|---|---|---|")
+by = {(r['scene'], r['case'], r['method']): r for r in rows}
+for case in sorted({r['case'] for r in rows}):
+    scenes = sorted({r['scene'] for r in rows if r['case'] == case})
+    for method in ['never', 'sim3', 'sl4']:
+        pairs = [(by[(s, case, 'talo')], by[(s, case, method)]) for s in scenes if (s, case, method) in by]
+        if pairs:
+            counts = [sum(1 for t, o in pairs if t[k] is not None and o[k] is not None and better[k](t[k], o[k])) for k in better]
+            print(f"| {case} | {method} | " + " | ".join(f"{c}/{len(pairs)}" for c in counts) + " |")
 PY
