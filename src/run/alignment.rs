@@ -255,7 +255,8 @@ impl Alignment {
     /// the poses that each of the frame's images implies through its camera's rig transform: as
     /// rig averaging (supplementary) pools each camera's pose relative to the reference over time,
     /// this pools the frame's images, so that one image's pose noise is averaged with the others'.
-    /// Without a rig, the image's own pose.
+    /// Without a rig, and for a window's first image (whose pose defines the window frame, exact
+    /// by construction, and for the first window the world origin), the image's own pose.
     pub fn T_world_from_reference(
         &self,
         window: &WindowAlignment,
@@ -263,7 +264,7 @@ impl Alignment {
         s: usize,
     ) -> Rigid3 {
         let own = window.T_world_from_camera(prediction, s);
-        if self.rig.is_empty() {
+        if self.rig.is_empty() || s == 0 {
             return own;
         }
         let implied: Vec<Rigid3> = (0..prediction.len())
@@ -432,22 +433,25 @@ mod tests {
             nalgebra::Rotation3::from_euler_angles(0.1, -0.3, 0.2).into_inner(),
             Vec3::new(1.0, 2.0, -0.5),
         );
-        // Three cameras of frame 0; camera 2's pose is off by 0.3 m.
+        // The window's anchor (frame 0, camera 0, the identity) with camera 1 of frame 0 off by a
+        // metre, then three cameras of frame 1, camera 2's pose off by 0.3 m.
         let mut prediction = prediction();
-        prediction.frame = vec![0, 0, 0];
-        prediction.camera = vec![0, 1, 2];
-        prediction.K = vec![prediction.K[0]; 3];
-        prediction.T_window_from_camera = (0..3)
-            .map(|c| T_window_from_reference * rig_of(c))
-            .collect();
-        prediction.T_window_from_camera[2].translation += Vec3::new(0.3, 0.0, 0.0);
-        prediction.points = vec![0.0, 0.0, 5.0].repeat(3);
-        prediction.conf = vec![1.0; 3];
+        prediction.frame = vec![0, 0, 1, 1, 1];
+        prediction.camera = vec![0, 1, 0, 1, 2];
+        prediction.K = vec![prediction.K[0]; 5];
+        prediction.T_window_from_camera = vec![Rigid3::identity(), rig_of(1)];
+        prediction.T_window_from_camera[1].translation += Vec3::new(1.0, 0.0, 0.0);
+        prediction
+            .T_window_from_camera
+            .extend((0..3).map(|c| T_window_from_reference * rig_of(c)));
+        prediction.T_window_from_camera[4].translation += Vec3::new(0.3, 0.0, 0.0);
+        prediction.points = vec![0.0, 0.0, 5.0].repeat(5);
+        prediction.conf = vec![1.0; 5];
         let window = WindowAlignment {
             scale: 1.0,
             T_world_from_window: Rigid3::identity().to_rows(),
             confidence_threshold: 0.0,
-            owned_frames: vec![0],
+            owned_frames: vec![0, 1],
             tps: None,
             file: None,
         };
@@ -463,7 +467,13 @@ mod tests {
                 .collect(),
             lattice_spacing: 0.0,
         };
-        let pooled = alignment.T_world_from_reference(&window, &prediction, 0);
+        let anchor = alignment.T_world_from_reference(&window, &prediction, 0);
+        assert_eq!(
+            anchor,
+            Rigid3::identity(),
+            "the anchor keeps its exact pose"
+        );
+        let pooled = alignment.T_world_from_reference(&window, &prediction, 2);
         assert!(
             (pooled.rotation - T_window_from_reference.rotation)
                 .abs()
@@ -476,7 +486,7 @@ mod tests {
             "one image's 0.3 m error is a third of the pooled pose's: {offset}"
         );
         alignment.rig.clear();
-        let own = alignment.T_world_from_reference(&window, &prediction, 0);
+        let own = alignment.T_world_from_reference(&window, &prediction, 2);
         assert_eq!(
             own, T_window_from_reference,
             "without a rig, the image's own pose"
