@@ -1,7 +1,8 @@
 //! `talo ingest mcap`: a Foxglove or ROS 2 recording into a scene folder, and `--list` of what a
-//! recording holds. Channels are read by schema name ([`messages`]): compressed images (one
-//! camera per image topic), camera calibrations and TF transforms, in Foxglove protobuf
-//! ([`foxglove`]) or ROS 2 CDR ([`cdr`]); every other channel is skipped.
+//! recording holds. Channels are read by schema name (chosen here, decoded into the types of
+//! [`messages`]): compressed images (one camera per image topic), camera calibrations and TF
+//! transforms, in Foxglove protobuf ([`foxglove`]) or ROS 2 CDR ([`cdr`]); every other channel is
+//! skipped.
 //!
 //! Two passes over the file, streamed (memory follows the largest chunk, not the file): the first
 //! reads every image's time, the calibrations and the TF tree ([`tf`]); frames are then chosen —
@@ -27,7 +28,7 @@ use std::path::Path;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 
-use self::messages::{CalibrationMessage, Codec, Kind};
+use self::messages::{CalibrationMessage, ImageMessage, TransformMessage};
 use self::tf::TfTree;
 use super::output::source;
 use super::{Rate, SceneOutput};
@@ -100,6 +101,161 @@ pub struct Ingested {
     pub notes: Vec<String>,
 }
 
+// Which channels talo reads, chosen by schema name and message encoding, and their decoders.
+// Every other channel is skipped.
+
+/// What a channel carries, for talo.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Image,
+    Calibration,
+    Transforms,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Image => "image",
+            Kind::Calibration => "calibration",
+            Kind::Transforms => "transforms",
+        }
+    }
+}
+
+/// The schema family a channel's messages are decoded with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Codec {
+    /// Foxglove schemas in protobuf (`foxglove.*`).
+    FoxgloveProtobuf,
+    /// ROS 2 messages in CDR.
+    Ros2Cdr,
+}
+
+/// Every (schema name, message encoding) talo reads.
+const KNOWN: [(&str, &str, Kind, Codec); 7] = [
+    (
+        "foxglove.CompressedImage",
+        "protobuf",
+        Kind::Image,
+        Codec::FoxgloveProtobuf,
+    ),
+    (
+        "sensor_msgs/msg/CompressedImage",
+        "cdr",
+        Kind::Image,
+        Codec::Ros2Cdr,
+    ),
+    (
+        "foxglove.CameraCalibration",
+        "protobuf",
+        Kind::Calibration,
+        Codec::FoxgloveProtobuf,
+    ),
+    (
+        "sensor_msgs/msg/CameraInfo",
+        "cdr",
+        Kind::Calibration,
+        Codec::Ros2Cdr,
+    ),
+    (
+        "foxglove.FrameTransform",
+        "protobuf",
+        Kind::Transforms,
+        Codec::FoxgloveProtobuf,
+    ),
+    (
+        "foxglove.FrameTransforms",
+        "protobuf",
+        Kind::Transforms,
+        Codec::FoxgloveProtobuf,
+    ),
+    (
+        "tf2_msgs/msg/TFMessage",
+        "cdr",
+        Kind::Transforms,
+        Codec::Ros2Cdr,
+    ),
+];
+
+/// What talo reads from a channel with this schema and message encoding, if anything.
+fn classify(schema_name: Option<&str>, message_encoding: &str) -> Option<(Kind, Codec)> {
+    let schema_name = schema_name?;
+    KNOWN
+        .iter()
+        .find(|(name, encoding, _, _)| *name == schema_name && *encoding == message_encoding)
+        .map(|&(_, _, kind, codec)| (kind, codec))
+}
+
+/// The image schemas talo reads, for error messages.
+fn image_schemas() -> String {
+    KNOWN
+        .iter()
+        .filter(|(_, _, kind, _)| *kind == Kind::Image)
+        .map(|(name, encoding, _, _)| format!("{name} ({encoding})"))
+        .collect::<Vec<_>>()
+        .join(" or ")
+}
+
+fn decode_image(codec: Codec, payload: &[u8]) -> std::result::Result<ImageMessage<'_>, String> {
+    match codec {
+        Codec::FoxgloveProtobuf => foxglove::compressed_image(payload),
+        Codec::Ros2Cdr => cdr::compressed_image(payload),
+    }
+}
+
+/// An image message without its pixels (cheaper: the data is skipped where the encoding allows).
+fn decode_image_header(
+    codec: Codec,
+    payload: &[u8],
+) -> std::result::Result<ImageMessage<'_>, String> {
+    match codec {
+        Codec::FoxgloveProtobuf => foxglove::compressed_image_header(payload),
+        Codec::Ros2Cdr => cdr::compressed_image(payload),
+    }
+}
+
+fn decode_calibration(
+    codec: Codec,
+    payload: &[u8],
+) -> std::result::Result<CalibrationMessage, String> {
+    match codec {
+        Codec::FoxgloveProtobuf => foxglove::camera_calibration(payload),
+        Codec::Ros2Cdr => cdr::camera_info(payload),
+    }
+}
+
+fn decode_transforms(
+    codec: Codec,
+    schema_name: &str,
+    payload: &[u8],
+) -> std::result::Result<Vec<TransformMessage>, String> {
+    match codec {
+        Codec::FoxgloveProtobuf if schema_name == "foxglove.FrameTransform" => {
+            foxglove::frame_transform(payload).map(|t| vec![t])
+        }
+        Codec::FoxgloveProtobuf => foxglove::frame_transforms(payload),
+        Codec::Ros2Cdr => cdr::tf_message(payload),
+    }
+}
+
+/// Decodes one message payload as `talo ingest mcap` does for a channel with this schema name and
+/// message encoding: `None` when talo skips such channels, else whether the payload decoded (the
+/// error says why not). For the fuzz targets (`fuzz/`); the decoders themselves stay private.
+pub fn decode_message(
+    schema_name: &str,
+    message_encoding: &str,
+    payload: &[u8],
+) -> Option<std::result::Result<(), String>> {
+    let (kind, codec) = classify(Some(schema_name), message_encoding)?;
+    Some(match kind {
+        Kind::Image => decode_image_header(codec, payload)
+            .and_then(|_| decode_image(codec, payload))
+            .map(|_| ()),
+        Kind::Calibration => decode_calibration(codec, payload).map(|_| ()),
+        Kind::Transforms => decode_transforms(codec, schema_name, payload).map(|_| ()),
+    })
+}
+
 /// The topics of the recording at `path`, in name order. `progress` counts bytes read.
 pub fn list(path: &Path, progress: &ProgressBar) -> Result<Vec<TopicListing>> {
     let mut topics: BTreeMap<String, TopicListing> = BTreeMap::new();
@@ -116,11 +272,8 @@ pub fn list(path: &Path, progress: &ProgressBar) -> Result<Vec<TopicListing>> {
                 first_log_time_ns: message.log_time,
                 last_log_time_ns: message.log_time,
                 rate_hz: None,
-                read_as: messages::classify(
-                    schema.map(|s| s.name.as_str()),
-                    &channel.message_encoding,
-                )
-                .map(|(kind, _)| kind.name()),
+                read_as: classify(schema.map(|s| s.name.as_str()), &channel.message_encoding)
+                    .map(|(kind, _)| kind.name()),
             }
         });
         entry.messages += 1;
@@ -446,7 +599,7 @@ fn gather(path: &Path, options: &McapOptions, progress: &ProgressBar) -> Result<
     for_each_message(path, progress, |ordinal, message| {
         let channel = &message.channel;
         let schema_name = channel.schema.as_ref().map(|s| s.name.as_str());
-        let class = messages::classify(schema_name, &channel.message_encoding);
+        let class = classify(schema_name, &channel.message_encoding);
         gathered
             .topics
             .entry(channel.topic.clone())
@@ -455,7 +608,7 @@ fn gather(path: &Path, options: &McapOptions, progress: &ProgressBar) -> Result<
         let schema_name = schema_name.unwrap_or("(no schema)");
         match class {
             Some((Kind::Image, codec)) if requested || options.topics.is_empty() => {
-                let header = messages::image_header(codec, &message.data)
+                let header = decode_image_header(codec, &message.data)
                     .map_err(|why| bad_message(path, message, schema_name, why))?;
                 let timestamp_ns = message_time_ns(path, header.stamp_ns, message)?;
                 let camera = gathered
@@ -479,13 +632,13 @@ fn gather(path: &Path, options: &McapOptions, progress: &ProgressBar) -> Result<
                         "topic {} has schema {schema_name} with {} messages, which talo does not read as images (expected {})",
                         channel.topic,
                         channel.message_encoding,
-                        messages::image_schemas()
+                        image_schemas()
                     ),
                 ));
             }
             Some((Kind::Calibration, codec)) => {
                 if !gathered.calibrations.contains_key(&channel.topic) {
-                    let calibration = messages::calibration(codec, &message.data)
+                    let calibration = decode_calibration(codec, &message.data)
                         .map_err(|why| bad_message(path, message, schema_name, why))?;
                     gathered
                         .calibrations
@@ -494,7 +647,7 @@ fn gather(path: &Path, options: &McapOptions, progress: &ProgressBar) -> Result<
             }
             Some((Kind::Transforms, codec)) => {
                 let fixed = channel.topic.ends_with("tf_static");
-                let transforms = messages::transforms(codec, schema_name, &message.data)
+                let transforms = decode_transforms(codec, schema_name, &message.data)
                     .map_err(|why| bad_message(path, message, schema_name, why))?;
                 for t in transforms {
                     let time_ns = message_time_ns(path, t.stamp_ns, message)?;
@@ -572,7 +725,7 @@ fn camera_topics(
                 path,
                 format!(
                     "no image topics (expected a topic of {}; {})",
-                    messages::image_schemas(),
+                    image_schemas(),
                     image_topics()
                 ),
             ));
@@ -802,7 +955,7 @@ fn store_image(
         .schema
         .as_ref()
         .map_or("(no schema)", |s| s.name.as_str());
-    let image = messages::image(camera.codec, &message.data)
+    let image = decode_image(camera.codec, &message.data)
         .map_err(|why| bad_message(path, message, schema_name, why))?;
     let unreadable = |why: String| {
         Error::input(
@@ -879,7 +1032,7 @@ fn camera_model(
         cy: k[5],
     };
     let finite = k.iter().chain(&calibration.d).all(|v| v.is_finite());
-    if !finite || intrinsics.fx <= 0.0 || intrinsics.fy <= 0.0 {
+    if !finite || !intrinsics.is_valid() {
         return Err(bad(format!(
             "K = {k:?} (expected finite values and positive focal lengths)"
         )));
@@ -981,5 +1134,21 @@ mod tests {
             "/b/camera_info"
         );
         assert!(find_calibration(&camera("/c/image", &[]), &calibrations).is_none());
+    }
+
+    #[test]
+    fn channels_are_chosen_by_schema_and_encoding() {
+        assert_eq!(
+            classify(Some("foxglove.CompressedImage"), "protobuf"),
+            Some((Kind::Image, Codec::FoxgloveProtobuf))
+        );
+        assert_eq!(
+            classify(Some("tf2_msgs/msg/TFMessage"), "cdr"),
+            Some((Kind::Transforms, Codec::Ros2Cdr))
+        );
+        // The same schema in another encoding (ROS 1, JSON) is not read.
+        assert_eq!(classify(Some("tf2_msgs/TFMessage"), "ros1"), None);
+        assert_eq!(classify(Some("foxglove.CompressedImage"), "json"), None);
+        assert_eq!(classify(None, "json"), None);
     }
 }
