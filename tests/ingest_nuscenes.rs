@@ -857,3 +857,85 @@ fn a_filename_outside_the_data_root_is_refused() {
         assert_only(&dir, &["nuscenes", "outside.jpg"]);
     }
 }
+
+#[test]
+fn two_key_frames_of_a_channel_or_two_scenes_of_a_name_are_refused() {
+    let dir = scratch("ingest_nuscenes_duplicates");
+    let fixture = write_dataroot(&dir.join("nuscenes"));
+    // A second CAM_BACK key frame in sample 1: which image is the frame's would be a guess.
+    let path = fixture.root.join("v1.0-mini/sample_data.json");
+    let original = std::fs::read(&path).unwrap();
+    let mut table: Value = serde_json::from_slice(&original).unwrap();
+    let records = table.as_array_mut().unwrap();
+    let first = records
+        .iter()
+        .find(|r| {
+            r["sample_token"] == token(0x60, 1)
+                && r["is_key_frame"] == json!(true)
+                && r["filename"].as_str().unwrap().contains("CAM_BACK__")
+        })
+        .unwrap()
+        .clone();
+    let mut second = first.clone();
+    second["token"] = json!(token(0x77, 1));
+    records.push(second);
+    std::fs::write(&path, serde_json::to_vec(&table).unwrap()).unwrap();
+    ingest_fails(
+        &fixture.root,
+        &dir.join("scene"),
+        &[
+            "sample.json",
+            &token(0x60, 1),
+            "two CAM_BACK key frames",
+            first["token"].as_str().unwrap(),
+            &token(0x77, 1),
+        ],
+    );
+    assert_only(&dir, &["nuscenes"]);
+
+    // Two scenes named scene-0061: `--scene scene-0061` would pick one silently.
+    std::fs::write(&path, &original).unwrap();
+    let scenes_path = fixture.root.join("v1.0-mini/scene.json");
+    let mut scenes: Value = serde_json::from_slice(&std::fs::read(&scenes_path).unwrap()).unwrap();
+    scenes[1]["name"] = json!("scene-0061");
+    std::fs::write(&scenes_path, serde_json::to_vec(&scenes).unwrap()).unwrap();
+    ingest_fails(
+        &fixture.root,
+        &dir.join("scene"),
+        &["scene.json", "two scenes named \"scene-0061\""],
+    );
+    assert_only(&dir, &["nuscenes"]);
+}
+
+#[test]
+fn a_non_positive_focal_length_fails_naming_the_calibrated_sensor_record() {
+    let dir = scratch("ingest_nuscenes_focal");
+    let fixture = write_dataroot(&dir.join("nuscenes"));
+    let path = fixture.root.join("v1.0-mini/calibrated_sensor.json");
+    let mut table: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let record = table
+        .as_array_mut()
+        .unwrap()
+        .iter_mut()
+        .find(|r| {
+            r["camera_intrinsic"]
+                .as_array()
+                .is_some_and(|k| !k.is_empty())
+        })
+        .unwrap();
+    record["camera_intrinsic"][1][1] = json!(-5.0);
+    let record_token = record["token"].as_str().unwrap().to_string();
+    std::fs::write(&path, serde_json::to_vec(&table).unwrap()).unwrap();
+    let stderr = ingest_fails(
+        &fixture.root,
+        &dir.join("scene"),
+        &[
+            "calibrated_sensor.json",
+            &record_token,
+            "camera_intrinsic",
+            "positive focal lengths",
+        ],
+    );
+    assert!(!stderr.contains("cameras["), "{stderr}");
+    assert_only(&dir, &["nuscenes"]);
+}

@@ -748,3 +748,91 @@ fn generate_benchmark_inputs() {
         },
     );
 }
+
+#[test]
+fn a_repeated_tfrecord_frame_is_refused_even_between_the_frames_kept() {
+    let dir = scratch("ingest_waymo_repeated_frame");
+    let segment = segment(6);
+    let input = dir.join("segment.tfrecord");
+    // Frame 1 twice: at 2 Hz (every fifth record kept) the copy is not kept itself, but it shifts
+    // which frames are.
+    let mut out = std::io::BufWriter::new(std::fs::File::create(&input).unwrap());
+    for k in [0, 1, 1, 2, 3, 4, 5] {
+        tfrecord::write_record(&mut out, &v1_frame(&segment, k).encode_to_vec()).unwrap();
+    }
+    std::io::Write::flush(&mut out).unwrap();
+    drop(out);
+    let scene_dir = dir.join("scene");
+    ingest_fails(
+        &[
+            "ingest",
+            "waymo",
+            input.to_str().unwrap(),
+            "-o",
+            scene_dir.to_str().unwrap(),
+            "-q",
+        ],
+        &[
+            "segment.tfrecord",
+            "record 2",
+            "timestamp_micros",
+            "repeated or out-of-order frame",
+        ],
+        &dir,
+        &["segment.tfrecord"],
+    );
+}
+
+#[test]
+fn a_non_positive_focal_length_fails_naming_the_input_field_not_the_scene_field() {
+    let dir = scratch("ingest_waymo_focal");
+    let mut segment = segment(3);
+    segment.cameras[0].intrinsic[0] = 0.0;
+    let camera = segment.cameras[0].name;
+    let v1 = dir.join("segment.tfrecord");
+    write_v1(&segment, &v1);
+    let v2_dir = dir.join("v2");
+    write_v2(
+        &segment,
+        &v2_dir,
+        &V2Style {
+            row_group_rows: 8,
+            ..V2Style::default()
+        },
+    );
+    let scene_dir = dir.join("scene");
+    for (input, needles) in [
+        (
+            &v1,
+            vec![
+                "segment.tfrecord".to_string(),
+                format!("context.camera_calibrations ({camera}).intrinsic"),
+                "positive focal lengths".to_string(),
+            ],
+        ),
+        (
+            &v2_dir,
+            vec![
+                format!("camera_calibration/{SEGMENT_NAME}.parquet"),
+                "[CameraCalibrationComponent].intrinsic.f_u".to_string(),
+                "positive focal lengths".to_string(),
+            ],
+        ),
+    ] {
+        let needles: Vec<&str> = needles.iter().map(String::as_str).collect();
+        let stderr = ingest_fails(
+            &[
+                "ingest",
+                "waymo",
+                input.to_str().unwrap(),
+                "-o",
+                scene_dir.to_str().unwrap(),
+                "-q",
+            ],
+            &needles,
+            &dir,
+            &["segment.tfrecord", "v2"],
+        );
+        assert!(!stderr.contains("cameras[0]"), "{stderr}");
+    }
+}

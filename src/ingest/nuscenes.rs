@@ -458,7 +458,17 @@ impl Database {
             let Some(sd) = self.sample_data.get(token) else {
                 continue;
             };
-            channels.insert(self.channel(sd)?, sd);
+            let channel = self.channel(sd)?;
+            if let Some(other) = channels.insert(channel, sd) {
+                return Err(self.record_error(
+                    "sample",
+                    sample.token,
+                    format!(
+                        "two {channel} key frames, sample_data {} and {} (expected one per channel)",
+                        other.token, sd.token
+                    ),
+                ));
+            }
         }
         Ok(channels)
     }
@@ -473,7 +483,18 @@ impl Database {
         progress: &ProgressBar,
     ) -> Result<Scene> {
         check_options(options)?;
-        let scene = self.scenes.iter().find(|s| s.name == name).ok_or_else(|| {
+        let mut named = self.scenes.iter().filter(|s| s.name == name);
+        let scene = named.next();
+        if let (Some(first), Some(second)) = (scene, named.next()) {
+            return Err(Error::input(
+                &self.table("scene"),
+                format!(
+                    "two scenes named {name:?}, records {} and {} (expected unique names)",
+                    first.token, second.token
+                ),
+            ));
+        }
+        let scene = scene.ok_or_else(|| {
             let names = self.scene_names();
             let shown: Vec<&str> = names.iter().take(12).map(String::as_str).collect();
             Error::input(
@@ -591,6 +612,16 @@ impl Database {
                 format!("camera_intrinsic {K:?} (expected the 3×3 matrix of camera {channel})"),
             ));
         };
+        let intrinsics = Intrinsics { fx, fy, cx, cy };
+        if !intrinsics.is_valid() {
+            return Err(self.record_error(
+                "calibrated_sensor",
+                calibrated.token,
+                format!(
+                    "camera_intrinsic {K:?} (expected finite values and positive focal lengths, camera {channel})"
+                ),
+            ));
+        }
         let (mut width, mut height) = (sd.width, sd.height);
         if width == 0 || height == 0 {
             let path = self.data_file(sd)?;
@@ -608,7 +639,7 @@ impl Database {
             name: channel.to_string(),
             width,
             height,
-            intrinsics: Intrinsics { fx, fy, cx, cy },
+            intrinsics,
             distortion: Distortion::none(),
             T_ego_from_camera: self.T_ego_from_sensor(sd)?.to_rows(),
         })

@@ -267,8 +267,7 @@ fn check_options(options: &VideoOptions) -> Result<()> {
         return bad(format!("--fov-deg {fov} (expected degrees in (0, 180))"));
     }
     if let Some(k) = &options.intrinsics {
-        let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite());
-        if !(finite && k.fx > 0.0 && k.fy > 0.0) {
+        if !k.is_valid() {
             return bad(format!(
                 "--intrinsics {},{},{},{} (expected positive focal lengths and finite values)",
                 k.fx, k.fy, k.cx, k.cy

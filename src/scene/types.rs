@@ -109,6 +109,16 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// Whether these can be a pinhole camera's: finite, with positive focal lengths. Readers
+    /// check it where they read the values, to name the input's file and field.
+    pub fn is_valid(&self) -> bool {
+        [self.fx, self.fy, self.cx, self.cy]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.fx > 0.0
+            && self.fy > 0.0
+    }
+
     /// The prior of a camera whose intrinsics are unknown (see [`Unknown::intrinsics`]): the focal
     /// length COLMAP assumes, `fx = fy = 1.2·max(width, height)`, principal point at the image centre.
     pub fn prior(width: u32, height: u32) -> Self {

@@ -277,6 +277,25 @@ pub fn scene_camera(calibration: &CameraCalibration) -> Camera {
     }
 }
 
+/// Checks a camera's `[f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3]`: finite, with positive focal
+/// lengths.
+pub(crate) fn check_intrinsic(intrinsic: &[f64; 9]) -> std::result::Result<(), String> {
+    let [f_u, f_v, c_u, c_v, ..] = *intrinsic;
+    let pinhole = Intrinsics {
+        fx: f_u,
+        fy: f_v,
+        cx: c_u,
+        cy: c_v,
+    };
+    if pinhole.is_valid() && intrinsic.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{intrinsic:?} (expected finite values and positive focal lengths f_u, f_v)"
+        ))
+    }
+}
+
 /// Rotations read from files are accepted this far from orthonormal (f32 storage), then projected
 /// onto SO(3) so that the manifest's transforms are rigid to f64 precision.
 const ROTATION_TOLERANCE: f64 = 1e-3;

@@ -23,6 +23,14 @@ pub struct Frame {
     pub lasers: Vec<Laser>,
 }
 
+/// A `Frame` read for its time only (every other field is skipped, not copied): to check the
+/// order of the records between the ones kept.
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct FrameTime {
+    #[prost(int64, optional, tag = "2")]
+    pub timestamp_micros: Option<i64>,
+}
+
 /// `Context`: the segment and its sensors.
 #[derive(Clone, PartialEq, prost::Message)]
 pub struct Context {

@@ -16,8 +16,8 @@ use super::range_image::{self, Motion, TOP_LASER, laser_name};
 use super::tfrecord::TfRecordReader;
 use super::{
     CameraCalibration, Ingested, LaserCalibration, RangeImage, WaymoCamera, WaymoOptions,
-    check_jpeg, frame_step, ns_from_micros, ns_from_seconds, rigid_from_row_major, scene_camera,
-    write_lidar_sample, write_sample,
+    check_intrinsic, check_jpeg, frame_step, ns_from_micros, ns_from_seconds, rigid_from_row_major,
+    scene_camera, write_lidar_sample, write_sample,
 };
 use crate::error::{Error, Result};
 use crate::geom::Rigid3;
@@ -39,17 +39,31 @@ pub(crate) fn read(
     let mut context: Option<Context> = None;
     let mut frames: Vec<Frame> = Vec::new();
     let mut record_index = 0usize;
+    let mut previous_micros: Option<i64> = None;
     while let Some(record) = records.next_record().map_err(|e| Error::input(path, e))? {
+        let at = |what: String| {
+            Error::input(
+                path,
+                format!(
+                    "record {record_index} (byte offset {}): {what}",
+                    record.offset
+                ),
+            )
+        };
+        // Every record, kept or not: a repeated or reordered frame would shift which are kept.
+        let micros = proto::FrameTime::decode(record.data.as_slice())
+            .map_err(|e| at(format!("not a Waymo Frame proto: {e}")))?
+            .timestamp_micros
+            .ok_or_else(|| at("no timestamp_micros (expected the frame's time)".into()))?;
+        if let Some(previous) = previous_micros
+            && micros <= previous
+        {
+            return Err(at(format!(
+                "timestamp_micros {micros} is not after the previous record's {previous} (a repeated or out-of-order frame; expected frames in time order)"
+            )));
+        }
+        previous_micros = Some(micros);
         if record_index.is_multiple_of(step) {
-            let at = |what: String| {
-                Error::input(
-                    path,
-                    format!(
-                        "record {record_index} (byte offset {}): {what}",
-                        record.offset
-                    ),
-                )
-            };
             let frame = proto::Frame::decode(record.data.as_slice())
                 .map_err(|e| at(format!("not a Waymo Frame proto: {e}")))?;
             let context: &Context = match &mut context {
@@ -62,14 +76,6 @@ pub(crate) fn read(
                     FrameError::Message(what) => at(what),
                     FrameError::Output(error) => error,
                 })?;
-            if let Some(previous) = frames.last()
-                && converted.timestamp_ns <= previous.timestamp_ns
-            {
-                return Err(at(format!(
-                    "timestamp {} ns is not after the previous kept frame's {} ns (expected frames in time order)",
-                    converted.timestamp_ns, previous.timestamp_ns
-                )));
-            }
             frames.push(converted);
         }
         record_index += 1;
@@ -174,6 +180,7 @@ fn camera_calibration(
             calibration.intrinsic.len()
         )
     })?;
+    check_intrinsic(&intrinsic).map_err(|e| format!("{at}.intrinsic: {e}"))?;
     let extrinsic = calibration
         .extrinsic
         .as_ref()

@@ -25,8 +25,8 @@ use super::columns::Column;
 use super::range_image::{self, Motion, TOP_LASER};
 use super::{
     CameraCalibration, Ingested, LaserCalibration, RangeImage, WaymoCamera, WaymoOptions,
-    check_jpeg, frame_step, ns_from_micros, ns_from_seconds, rigid_from_row_major, scene_camera,
-    write_lidar_sample, write_sample,
+    check_intrinsic, check_jpeg, frame_step, ns_from_micros, ns_from_seconds, rigid_from_row_major,
+    scene_camera, write_lidar_sample, write_sample,
 };
 use crate::error::{Error, Result};
 use crate::geom::Rigid3;
@@ -395,6 +395,12 @@ pub fn read_camera_calibrations(
                     }
                 }
             }
+            check_intrinsic(&intrinsic).map_err(|e| {
+                format!(
+                    "columns `{}` … `{}` row {row}: {e}",
+                    INTRINSIC[0], INTRINSIC[8]
+                )
+            })?;
             let T_vehicle_from_camera =
                 rigid_from_row_major(&Column::get(batch, CAMERA_EXTRINSIC)?.floats(row)?)
                     .map_err(|e| format!("column `{CAMERA_EXTRINSIC}` row {row}: {e}"))?;
