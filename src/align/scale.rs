@@ -16,11 +16,14 @@ use crate::geom::Rigid3;
 /// What the scale step found.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct ScaleEstimate {
-    /// The least-squares scale of the overlap pointmaps.
-    pub from_points: f64,
-    /// The ratio of the overlap cameras' baselines, if they moved.
+    /// The least-squares scale of the overlap pointmaps; `None` when the overlap holds no
+    /// confident point of both windows.
+    pub from_points: Option<f64>,
+    /// The ratio of the overlap cameras' baselines; `None` when they did not move apart (a
+    /// stationary vehicle, a turn on the spot).
     pub from_poses: Option<f64>,
-    /// The scale applied: `from_points` clipped to the band around `from_poses` (or 1).
+    /// The scale applied: `from_points` clipped to the band around `from_poses` (or 1); without
+    /// points, the band's centre.
     pub applied: f64,
 }
 
@@ -50,14 +53,12 @@ pub fn estimate_scale(
             (ab, bb)
         })
         .reduce(|| (0.0, 0.0), |x, y| (x.0 + y.0, x.1 + y.1));
-    let from_points = if denominator > 0.0 && numerator > 0.0 {
-        numerator / denominator
-    } else {
-        1.0
-    };
+    let from_points = (denominator > 0.0 && numerator > 0.0).then(|| numerator / denominator);
     let from_poses = baseline_ratio(previous, window, overlap, reference_camera);
     let centre = from_poses.unwrap_or(1.0);
-    let applied = from_points.clamp(clip[0] * centre, clip[1] * centre);
+    let applied = from_points
+        .unwrap_or(centre)
+        .clamp(clip[0] * centre, clip[1] * centre);
     ScaleEstimate {
         from_points,
         from_poses,
@@ -113,7 +114,7 @@ mod tests {
             .unwrap();
             let estimate = estimate_scale(&previous, &window, &overlap, &H, [0.7, 1.3], 0);
             assert!(
-                (estimate.from_points - true_scale).abs() < 1e-6,
+                (estimate.from_points.unwrap() - true_scale).abs() < 1e-6,
                 "{estimate:?}"
             );
             assert!(
@@ -152,7 +153,7 @@ mod tests {
         let estimate = estimate_scale(&previous, &window, &overlap, &H, [0.7, 1.3], 0);
         let from_poses = estimate.from_poses.unwrap();
         assert!((from_poses - 1.0).abs() < 1e-9, "the poses were left alone");
-        assert!(estimate.from_points > 2.0, "{estimate:?}");
+        assert!(estimate.from_points.unwrap() > 2.0, "{estimate:?}");
         assert!((estimate.applied - 1.3 * from_poses).abs() < 1e-9);
     }
 }

@@ -112,6 +112,9 @@ pub fn align_talo(
                     config.scale_clip,
                     reference_camera,
                 );
+                stats
+                    .warnings
+                    .extend(scale_warnings(k, &scale, config.scale_clip));
                 window.rescale(scale.applied);
                 H = register(
                     previous,
@@ -208,8 +211,9 @@ pub fn align_talo(
                 );
             }
         }
-        stats.warnings = fallbacks(&pool, &windows, config);
-        stats.tps_fallbacks = stats.warnings.len();
+        let fallbacks = fallbacks(&pool, &windows, config);
+        stats.tps_fallbacks = fallbacks.len();
+        stats.warnings.extend(fallbacks);
     }
     stats.control_cell = cell.unwrap_or(0.0);
     stats.control_points = pool.tracks.len();
@@ -261,6 +265,25 @@ fn fallbacks(pool: &ControlPool, windows: &[WindowAlignment], config: &TaloConfi
         .collect()
 }
 
+/// What the scale step of window `k` had to do without, one line each.
+fn scale_warnings(k: usize, scale: &ScaleEstimate, clip: [f64; 2]) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if scale.from_points.is_none() {
+        warnings.push(format!(
+            "window {k}: no confident point shared with window {}; scale {:.4} from the camera baselines alone",
+            k - 1,
+            scale.applied
+        ));
+    }
+    if scale.from_poses.is_none() {
+        warnings.push(format!(
+            "window {k}: the shared cameras did not move apart (a stationary vehicle or a turn on the spot); scale {:.4} from the points, clipped to [{}, {}]",
+            scale.applied, clip[0], clip[1]
+        ));
+    }
+    warnings
+}
+
 /// The frames a window owns in the outputs: those not in the previous window (all, for the first).
 pub(super) fn owned_frames(
     previous: Option<&WindowPrediction>,
@@ -293,7 +316,7 @@ pub(super) fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testing::{T_world_from_camera, window};
+    use super::super::testing::{Drive, T_world_from_camera, window};
     use super::*;
     use crate::geom::Rigid3;
 
@@ -373,5 +396,151 @@ mod tests {
         let online = run(TpsSchedule::Online);
         assert!(online.stats.refits.len() > 3);
         let _ = Rigid3::identity();
+    }
+
+    /// Aligns four windows of `drive` (frames 0–3, 2–5, …), with `edit` applied to each window's
+    /// prediction first, and checks that every number handed on is finite: each image's world
+    /// pose, the rig, and each window's deformed world points.
+    fn align_degenerate(drive: Drive, edit: impl Fn(usize, &mut WindowPrediction)) -> AlignStats {
+        let windows: Vec<WindowPrediction> = (0..4)
+            .map(|k| {
+                let mut prediction = drive.window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0);
+                edit(k, &mut prediction);
+                prediction
+            })
+            .collect();
+        let outcome = align_talo(
+            windows.len(),
+            |k| Ok(windows[k].clone()),
+            0,
+            &TaloConfig::default(),
+            &ProgressBar::hidden(),
+        )
+        .unwrap();
+        let alignment = &outcome.alignment;
+        for (k, w) in alignment.windows.iter().enumerate() {
+            for s in 0..windows[k].len() {
+                let T = alignment
+                    .T_world_from_reference(w, &windows[k], s)
+                    .to_matrix();
+                assert!(T.iter().all(|v| v.is_finite()), "window {k} image {s}: {T}");
+                let (points, _) = w.world_points(&windows[k], s, alignment.lattice_spacing);
+                assert!(points.iter().all(|v| v.is_finite()), "window {k} image {s}");
+            }
+        }
+        for rig in &alignment.rig {
+            assert!(
+                rig.T_reference_from_camera
+                    .iter()
+                    .flatten()
+                    .all(|v| v.is_finite())
+            );
+        }
+        outcome.stats
+    }
+
+    fn has_warning(stats: &AlignStats, words: &str) -> bool {
+        stats.warnings.iter().any(|w| w.contains(words))
+    }
+
+    #[test]
+    fn a_stationary_vehicle_warns_and_keeps_every_output_finite() {
+        let stats = align_degenerate(
+            Drive {
+                speed: 0.0,
+                yaw_rate: 0.0,
+                ..Drive::CORRIDOR
+            },
+            |_, _| {},
+        );
+        assert!(
+            has_warning(&stats, "did not move apart"),
+            "{:?}",
+            stats.warnings
+        );
+        for window in &stats.windows[1..] {
+            let scale = window.scale.unwrap();
+            assert!(
+                scale.from_poses.is_none() && scale.applied.is_finite(),
+                "{scale:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_turn_on_the_spot_warns_and_keeps_every_output_finite() {
+        let stats = align_degenerate(
+            Drive {
+                speed: 0.0,
+                yaw_rate: 0.2,
+                ..Drive::CORRIDOR
+            },
+            |_, _| {},
+        );
+        assert!(
+            has_warning(&stats, "did not move apart"),
+            "{:?}",
+            stats.warnings
+        );
+    }
+
+    #[test]
+    fn control_points_on_one_plane_keep_every_output_finite() {
+        let stats = align_degenerate(
+            Drive {
+                ground_only: true,
+                ..Drive::CORRIDOR
+            },
+            |_, _| {},
+        );
+        // The warp of a planar control set is either fitted (the TPS's regularisation copes) or
+        // refused with its reason; either way it is recorded, never NaN.
+        assert_eq!(
+            stats.tps_fallbacks,
+            stats
+                .warnings
+                .iter()
+                .filter(|w| w.contains("registration alone"))
+                .count()
+        );
+        assert!(stats.control_points > 0);
+    }
+
+    #[test]
+    fn a_one_camera_rig_aligns_without_warnings() {
+        let stats = align_degenerate(
+            Drive {
+                cameras: 1,
+                ..Drive::CORRIDOR
+            },
+            |_, _| {},
+        );
+        assert!(stats.warnings.is_empty(), "{:?}", stats.warnings);
+    }
+
+    #[test]
+    fn a_window_without_confident_overlap_warns_and_falls_back_to_the_poses() {
+        // Window 2 (frames 4–7) trusts none of its pixels in the frames it shares with window 1 (4–5).
+        let stats = align_degenerate(Drive::CORRIDOR, |k, prediction| {
+            if k == 2 {
+                let pixels = prediction.height * prediction.width;
+                for s in 0..prediction.len() {
+                    if prediction.frame[s] < 6 {
+                        prediction.conf[s * pixels..(s + 1) * pixels].fill(0.0);
+                    }
+                }
+            }
+        });
+        assert!(
+            has_warning(&stats, "window 2: no confident point shared with window 1"),
+            "{:?}",
+            stats.warnings
+        );
+        let scale = stats.windows[2].scale.unwrap();
+        assert!(scale.from_points.is_none());
+        assert!(
+            (scale.applied - scale.from_poses.unwrap()).abs() < 1e-9,
+            "{scale:?}"
+        );
     }
 }

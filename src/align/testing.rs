@@ -1,6 +1,6 @@
 //! Window predictions with exact geometry for the stage tests: a corridor (ground, two walls, an
 //! end wall) seen by a forward and a right-looking camera driving along it, cut into windows of
-//! four frames overlapping by two.
+//! four frames overlapping by two; and the degenerate drives the alignment must survive ([`Drive`]).
 
 use super::placed::{Overlap, Placed};
 use crate::geom::{Mat3, Rigid3, Vec3};
@@ -13,92 +13,135 @@ fn intrinsics() -> Mat3 {
     Mat3::new(30.0, 0.0, 19.5, 0.0, 30.0, 14.5, 0.0, 0.0, 1.0)
 }
 
-/// Camera `c` (0 forward, 1 right) at frame `f`, in the corridor's frame (OpenCV-like: y down).
-pub fn T_world_from_camera(f: u32, c: u32) -> Rigid3 {
-    let yaw = 0.05 * f as f64;
-    let turn = nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), yaw).into_inner();
-    let look = if c == 0 {
-        Mat3::identity()
-    } else {
-        nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), std::f64::consts::FRAC_PI_2)
-            .into_inner()
-    };
-    let offset = if c == 0 {
-        Vec3::zeros()
-    } else {
-        Vec3::new(0.3, 0.0, -0.2)
-    };
-    Rigid3::new(
-        turn * look,
-        Vec3::new(0.3 * f as f64, 0.0, 2.0 * f as f64) + turn * offset,
-    )
+/// How the rig of the stage tests moves and what it sees; [`Drive::CORRIDOR`] for most tests, the
+/// others for the degenerate inputs the alignment must survive.
+#[derive(Clone, Copy, Debug)]
+pub struct Drive {
+    /// Distance per frame, as a multiple of the corridor drive's (0: standing still).
+    pub speed: f64,
+    /// Yaw per frame, radians.
+    pub yaw_rate: f64,
+    /// Cameras of the rig: 1 (forward) or 2 (forward and right).
+    pub cameras: u32,
+    /// Only the ground is there: every point lies on one plane.
+    pub ground_only: bool,
 }
 
-/// Distance along `direction` from `origin` to the corridor.
-fn cast(origin: &Vec3, direction: &Vec3) -> Option<f64> {
-    let planes = [(1, 1.5), (0, 6.0), (0, -6.0), (2, 60.0)];
-    planes
-        .iter()
-        .filter_map(|&(axis, value)| {
-            let t = (value - origin[axis]) / direction[axis];
-            (t.is_finite() && t > 1e-6).then_some(t)
-        })
-        .fold(None, |best: Option<f64>, t| {
-            Some(best.map_or(t, |b| b.min(t)))
-        })
-}
-
-/// The exact prediction of the window of `frames`, in the frame of its first forward image,
-/// with lengths divided by `scale`; `pose_noise` perturbs the non-first pose translations.
-pub fn window(frames: std::ops::Range<u32>, scale: f64, pose_noise: f64) -> WindowPrediction {
-    let first = T_world_from_camera(frames.start, 0);
-    let K = intrinsics();
-    let K_inverse = K.try_inverse().unwrap();
-    let mut prediction = WindowPrediction {
-        frame: vec![],
-        camera: vec![],
-        K: vec![],
-        T_window_from_camera: vec![],
-        height: HEIGHT,
-        width: WIDTH,
-        points: vec![],
-        conf: vec![],
-        rgb: None,
+impl Drive {
+    pub const CORRIDOR: Drive = Drive {
+        speed: 1.0,
+        yaw_rate: 0.05,
+        cameras: 2,
+        ground_only: false,
     };
-    for f in frames.clone() {
-        for c in 0..2 {
-            let T_world_from_cam = T_world_from_camera(f, c);
-            let mut T = first.inverse() * T_world_from_cam;
-            T.translation /= scale;
-            if (f, c) != (frames.start, 0) {
-                let wobble = (f * 7 + c * 3) as f64;
-                T.translation +=
-                    pose_noise * Vec3::new(wobble.sin(), wobble.cos(), (2.0 * wobble).sin());
-            }
-            prediction.frame.push(f);
-            prediction.camera.push(c);
-            prediction.K.push(K);
-            prediction.T_window_from_camera.push(T);
-            for v in 0..HEIGHT {
-                for u in 0..WIDTH {
-                    let ray = T_world_from_cam.rotation
-                        * (K_inverse * Vec3::new(u as f64, v as f64, 1.0));
-                    let hit = cast(&T_world_from_cam.translation, &ray).map(|t| {
-                        first
-                            .inverse()
-                            .transform_point(&(T_world_from_cam.translation + t * ray))
-                            / scale
-                    });
-                    let p = hit.unwrap_or_else(Vec3::zeros);
-                    prediction
-                        .points
-                        .extend([p.x as f32, p.y as f32, p.z as f32]);
-                    prediction.conf.push(if hit.is_some() { 1.0 } else { 0.0 });
+
+    /// Camera `c` (0 forward, 1 right) at frame `f`, in the corridor's frame (OpenCV-like: y
+    /// down).
+    pub fn T_world_from_camera(&self, f: u32, c: u32) -> Rigid3 {
+        let yaw = self.yaw_rate * f as f64;
+        let turn = nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), yaw).into_inner();
+        let look = if c == 0 {
+            Mat3::identity()
+        } else {
+            nalgebra::Rotation3::from_axis_angle(&Vec3::y_axis(), std::f64::consts::FRAC_PI_2)
+                .into_inner()
+        };
+        let offset = if c == 0 {
+            Vec3::zeros()
+        } else {
+            Vec3::new(0.3, 0.0, -0.2)
+        };
+        Rigid3::new(
+            turn * look,
+            self.speed * Vec3::new(0.3 * f as f64, 0.0, 2.0 * f as f64) + turn * offset,
+        )
+    }
+
+    /// Distance along `direction` from `origin` to the corridor (or the ground alone).
+    fn cast(&self, origin: &Vec3, direction: &Vec3) -> Option<f64> {
+        let planes: &[(usize, f64)] = if self.ground_only {
+            &[(1, 1.5)]
+        } else {
+            &[(1, 1.5), (0, 6.0), (0, -6.0), (2, 60.0)]
+        };
+        planes
+            .iter()
+            .filter_map(|&(axis, value)| {
+                let t = (value - origin[axis]) / direction[axis];
+                (t.is_finite() && t > 1e-6).then_some(t)
+            })
+            .fold(None, |best: Option<f64>, t| {
+                Some(best.map_or(t, |b| b.min(t)))
+            })
+    }
+
+    /// The exact prediction of the window of `frames`, in the frame of its first forward image,
+    /// with lengths divided by `scale`; `pose_noise` perturbs the non-first pose translations.
+    pub fn window(
+        &self,
+        frames: std::ops::Range<u32>,
+        scale: f64,
+        pose_noise: f64,
+    ) -> WindowPrediction {
+        let first = self.T_world_from_camera(frames.start, 0);
+        let K = intrinsics();
+        let K_inverse = K.try_inverse().unwrap();
+        let mut prediction = WindowPrediction {
+            frame: vec![],
+            camera: vec![],
+            K: vec![],
+            T_window_from_camera: vec![],
+            height: HEIGHT,
+            width: WIDTH,
+            points: vec![],
+            conf: vec![],
+            rgb: None,
+        };
+        for f in frames.clone() {
+            for c in 0..self.cameras {
+                let T_world_from_cam = self.T_world_from_camera(f, c);
+                let mut T = first.inverse() * T_world_from_cam;
+                T.translation /= scale;
+                if (f, c) != (frames.start, 0) {
+                    let wobble = (f * 7 + c * 3) as f64;
+                    T.translation +=
+                        pose_noise * Vec3::new(wobble.sin(), wobble.cos(), (2.0 * wobble).sin());
+                }
+                prediction.frame.push(f);
+                prediction.camera.push(c);
+                prediction.K.push(K);
+                prediction.T_window_from_camera.push(T);
+                for v in 0..HEIGHT {
+                    for u in 0..WIDTH {
+                        let ray = T_world_from_cam.rotation
+                            * (K_inverse * Vec3::new(u as f64, v as f64, 1.0));
+                        let hit = self.cast(&T_world_from_cam.translation, &ray).map(|t| {
+                            first
+                                .inverse()
+                                .transform_point(&(T_world_from_cam.translation + t * ray))
+                                / scale
+                        });
+                        let p = hit.unwrap_or_else(Vec3::zeros);
+                        prediction
+                            .points
+                            .extend([p.x as f32, p.y as f32, p.z as f32]);
+                        prediction.conf.push(if hit.is_some() { 1.0 } else { 0.0 });
+                    }
                 }
             }
         }
+        prediction
     }
-    prediction
+}
+
+/// Camera `c` (0 forward, 1 right) at frame `f` of the corridor drive.
+pub fn T_world_from_camera(f: u32, c: u32) -> Rigid3 {
+    Drive::CORRIDOR.T_world_from_camera(f, c)
+}
+
+/// The corridor drive's window of `frames` ([`Drive::window`]).
+pub fn window(frames: std::ops::Range<u32>, scale: f64, pose_noise: f64) -> WindowPrediction {
+    Drive::CORRIDOR.window(frames, scale, pose_noise)
 }
 
 /// Windows of frames 0–3 and 2–5 (the second scaled by `1/scale`) and the true

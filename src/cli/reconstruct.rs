@@ -403,6 +403,14 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
     let progress = progress_bar(quiet, "windows");
     let manifest = talo::reconstruct::run(&options, &progress)?;
     progress.finish_and_clear();
+    // The alignment's fallbacks (recorded in run.json) are worth seeing even with --quiet.
+    let warnings = manifest
+        .alignment
+        .as_ref()
+        .and_then(|a| a.stats["warnings"].as_array());
+    for warning in warnings.into_iter().flatten().filter_map(|w| w.as_str()) {
+        eprintln!("warning: {warning}");
+    }
     let reused = manifest.windows.iter().filter(|w| w.cached).count();
     let (height, width) = manifest
         .windows
