@@ -1,6 +1,7 @@
 //! `talo validate`: the manifest against `schemas/scene.schema.json`, then what a schema cannot
-//! say: files exist with the declared sizes, transforms are rigid, camera names are unique, every
-//! frame has one sample per camera, indices and timestamps increase. Every problem is one line,
+//! say: files exist with the declared sizes and stay inside the folder (links followed),
+//! transforms are rigid, camera names are unique, every frame has one sample per camera, indices
+//! and timestamps increase. Every problem is one line,
 //! `path.to.field: what is wrong (expected …)`, and all of them are reported at once.
 
 use std::collections::HashSet;
@@ -31,7 +32,12 @@ pub fn validate_scene(scene_dir: &Path) -> Result<Scene> {
     }
     let scene: Scene = serde_json::from_value(json)
         .map_err(|e| Error::input(&path, format!("not a talo scene manifest: {e}")))?;
-    let problems = content_problems(&scene, scene_dir);
+    // Links are followed from the folder's own real path, so that a scene reached through a link
+    // is still itself.
+    let root = scene_dir
+        .canonicalize()
+        .map_err(|e| Error::input(scene_dir, format!("cannot resolve the scene folder: {e}")))?;
+    let problems = content_problems(&scene, &root);
     if problems.is_empty() {
         Ok(scene)
     } else {
@@ -143,8 +149,8 @@ fn content_problems(scene: &Scene, scene_dir: &Path) -> Vec<String> {
                     lidar.fields
                 ));
             }
-            if let Some(why) = super::escapes_folder(&lidar.path) {
-                problems.push(outside(&format!("{at}.path"), &lidar.path, why));
+            if let Some(why) = leaves_folder(scene_dir, &lidar.path) {
+                problems.push(outside(&format!("{at}.path"), &lidar.path, &why));
                 continue;
             }
             let expected = lidar.num_points.checked_mul(4 * lidar.fields.len() as u64);
@@ -194,16 +200,14 @@ fn check_samples(problems: &mut Vec<String>, scene: &Scene, scene_dir: &Path, f:
         if let Some(T) = &sample.T_world_from_ego {
             check_rigid(problems, &format!("{at}.T_world_from_ego"), T);
         }
-        if let Some(why) = super::escapes_folder(&sample.image) {
-            problems.push(outside(&format!("{at}.image"), &sample.image, why));
+        if let Some(why) = leaves_folder(scene_dir, &sample.image) {
+            problems.push(outside(&format!("{at}.image"), &sample.image, &why));
             continue;
         }
-        if let Some(why) = sample.depth.as_deref().and_then(super::escapes_folder) {
-            problems.push(outside(
-                &format!("{at}.depth"),
-                sample.depth.as_deref().unwrap_or_default(),
-                why,
-            ));
+        if let Some(depth) = &sample.depth
+            && let Some(why) = leaves_folder(scene_dir, depth)
+        {
+            problems.push(outside(&format!("{at}.depth"), depth, &why));
             continue;
         }
         match image::ImageReader::open(scene_dir.join(&sample.image))
@@ -242,6 +246,19 @@ fn check_samples(problems: &mut Vec<String>, scene: &Scene, scene_dir: &Path, f:
 }
 
 /// The problem of a path that leaves the scene folder; the file is not looked at.
+/// Why the scene file `relative` is not inside the scene folder `root` (a real path, links
+/// resolved): absolute or with `..` ([`super::escapes_folder`]), or reached through a symbolic
+/// link (the file's or a folder's on the way) that leads out of it. A missing file is not this
+/// check's to report.
+fn leaves_folder(root: &Path, relative: &str) -> Option<String> {
+    if let Some(why) = super::escapes_folder(relative) {
+        return Some(why.to_string());
+    }
+    let resolved = root.join(relative).canonicalize().ok()?;
+    (!resolved.starts_with(root))
+        .then(|| format!("leads to {} through a symbolic link", resolved.display()))
+}
+
 fn outside(at: &str, path: &str, why: &str) -> String {
     format!(
         "{at}: {path:?} {why} (expected a path relative to the scene folder and inside it; talo reads nothing outside the folders it is given)"
