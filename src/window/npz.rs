@@ -8,7 +8,7 @@ use std::path::Path;
 
 use npyz::WriterBuilder as _;
 use npyz::zip::write::FileOptions;
-use npyz::zip::{CompressionMethod, ZipArchive, ZipWriter};
+use npyz::zip::{CompressionMethod, DateTime, ZipArchive, ZipWriter};
 use npyz::{DType, Endianness, NpyFile, Order, TypeChar};
 
 use super::WindowPrediction;
@@ -218,8 +218,12 @@ fn add_array<T: Element>(
     for &value in data {
         value.put_le(&mut npy);
     }
+    // A fixed entry time (zip's epoch, 1980-01-01), not the clock: the same prediction is the same
+    // bytes, so `alignment.json`'s hashes of the cache files do not change when a rerun rewrites
+    // a window.
     let options = FileOptions::default()
         .compression_method(CompressionMethod::Stored)
+        .last_modified_time(DateTime::default())
         .large_file(npy.len() as u64 >= u32::MAX as u64);
     zip.start_file(npyz::npz::file_name_from_array_name(name), options)?;
     zip.write_all(&npy)
