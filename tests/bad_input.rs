@@ -250,22 +250,52 @@ fn scene_paths_outside_the_scene_folder_are_refused_by_every_command() {
 
     let escaped = dir.parent().unwrap().join("escaped_cam.tum");
     let _ = std::fs::remove_file(&escaped);
-    type Edit = fn(&mut serde_json::Value);
-    let rename: Edit = |m| {
-        m["cameras"][0]["name"] = "../../../escaped_cam".into();
-        for frame in m["frames"].as_array_mut().unwrap() {
-            frame["samples"][0]["camera"] = "../../../escaped_cam".into();
-        }
+    type Edit = fn(&Path);
+    let rename: Edit = |scene| {
+        edit_manifest(scene, |m| {
+            m["cameras"][0]["name"] = "../../../escaped_cam".into();
+            for frame in m["frames"].as_array_mut().unwrap() {
+                frame["samples"][0]["camera"] = "../../../escaped_cam".into();
+            }
+        })
     };
-    let dot_dot: Edit = |m| {
-        m["cameras"][0]["name"] = "..".into();
-        for frame in m["frames"].as_array_mut().unwrap() {
-            frame["samples"][0]["camera"] = "..".into();
-        }
+    let dot_dot: Edit = |scene| {
+        edit_manifest(scene, |m| {
+            m["cameras"][0]["name"] = "..".into();
+            for frame in m["frames"].as_array_mut().unwrap() {
+                frame["samples"][0]["camera"] = "..".into();
+            }
+        })
     };
-    let absolute: Edit = |m| m["frames"][1]["samples"][0]["image"] = "/etc/passwd".into();
-    let parent: Edit = |m| m["frames"][1]["samples"][0]["image"] = "../scene/x.png".into();
-    let depth: Edit = |m| m["frames"][0]["samples"][0]["depth"] = "../../depth.npy".into();
+    let absolute: Edit = |scene| {
+        edit_manifest(scene, |m| {
+            m["frames"][1]["samples"][0]["image"] = "/etc/passwd".into()
+        })
+    };
+    let parent: Edit = |scene| {
+        edit_manifest(scene, |m| {
+            m["frames"][1]["samples"][0]["image"] = "../scene/x.png".into()
+        })
+    };
+    let depth: Edit = |scene| {
+        edit_manifest(scene, |m| {
+            m["frames"][0]["samples"][0]["depth"] = "../../depth.npy".into()
+        })
+    };
+    // The manifest is right, but the image file is a symbolic link to a file outside the folder.
+    let link: Edit = |scene| {
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(scene.join("scene.json")).unwrap()).unwrap();
+        let image = scene.join(
+            manifest["frames"][1]["samples"][0]["image"]
+                .as_str()
+                .unwrap(),
+        );
+        let outside = scene.parent().unwrap().join("outside.png");
+        std::fs::copy(&image, &outside).unwrap();
+        std::fs::remove_file(&image).unwrap();
+        std::os::unix::fs::symlink(&outside, &image).unwrap();
+    };
     for (name, edit, words) in [
         ("rename", rename, &["cameras[0].name", "escaped_cam"][..]),
         ("dot-dot", dot_dot, &["cameras[0].name", "\"..\""][..]),
@@ -284,10 +314,15 @@ fn scene_paths_outside_the_scene_folder_are_refused_by_every_command() {
             depth,
             &["frames[0].samples[0].depth", "`..`", "inside"][..],
         ),
+        (
+            "link",
+            link,
+            &["frames[1].samples[0].image", "symbolic link", "outside.png"][..],
+        ),
     ] {
         let bad = dir.join(format!("scene-{name}"));
         copy_dir(&scene, &bad);
-        edit_manifest(&bad, edit);
+        edit(&bad);
         let run = dir.join(format!("run-{name}"));
         refuses(
             &["validate", path(&bad)],
@@ -771,4 +806,66 @@ fn reruns_remove_what_dead_runs_left_and_a_failed_reconstruct_leaves_no_run_fold
         &["w00000.npz"],
         &[&failed],
     );
+}
+
+/// The files a finished run is judged by: its map, its trajectories and its alignment.
+fn judged_outputs(run: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut names = vec![
+        "map.ply".to_string(),
+        "trajectory.tum".to_string(),
+        "alignment.json".to_string(),
+    ];
+    let mut cameras: Vec<String> = std::fs::read_dir(run.join("cameras"))
+        .unwrap()
+        .map(|e| format!("cameras/{}", e.unwrap().file_name().to_string_lossy()))
+        .collect();
+    cameras.sort();
+    names.extend(cameras);
+    names
+        .into_iter()
+        .map(|name| {
+            let bytes = std::fs::read(run.join(&name)).unwrap();
+            (name, bytes)
+        })
+        .collect()
+}
+
+/// Issue 15: `kill -9` at any moment of a reconstruct, then a rerun into the same folder, leaves
+/// no temporary file behind and gives the same bytes of `map.ply`, the TUM files and
+/// `alignment.json` as a run never interrupted (the windows cached before the kill are reused).
+#[test]
+fn a_reconstruct_killed_at_any_moment_reruns_to_identical_outputs() {
+    let dir = scratch("bad-input-killed");
+    let scene = small_scene(&dir, "waymo5", 10);
+    let options = ["--network-size", "32x24"];
+    let clean = dir.join("clean");
+    let started = std::time::Instant::now();
+    simulate(&scene, &clean, &options);
+    let duration = started.elapsed();
+    let expected = judged_outputs(&clean);
+    for (i, fraction) in [0.05, 0.2, 0.4, 0.6, 0.8, 0.95].into_iter().enumerate() {
+        let run = dir.join(format!("killed-{i}"));
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_talo"))
+            .args(["-q", "reconstruct", path(&scene), "-o", path(&run)])
+            .args(["--simulate", "case1"])
+            .args(options)
+            .spawn()
+            .unwrap();
+        std::thread::sleep(duration.mul_f64(fraction));
+        let _ = child.kill(); // SIGKILL on Unix; a run already finished is fine too
+        child.wait().unwrap();
+        simulate(&scene, &run, &options);
+        let left = common::temporaries(&run, true);
+        assert!(
+            left.is_empty(),
+            "killed at {fraction} of the run: left {left:?}"
+        );
+        for ((name, bytes), (_, clean_bytes)) in judged_outputs(&run).iter().zip(&expected) {
+            assert!(
+                bytes == clean_bytes,
+                "killed at {fraction} of the run: {name} differs from the uninterrupted run's"
+            );
+        }
+        assert_eq!(judged_outputs(&run).len(), expected.len());
+    }
 }
