@@ -60,7 +60,8 @@ enum Command {
         #[arg(long)]
         no_lidar: bool,
     },
-    /// Convert a dataset's recording into a scene folder (DESIGN.md §3.1).
+    /// Convert a dataset's recording into a scene folder (README "Scene folders";
+    /// schemas/scene.schema.json).
     #[command(subcommand)]
     Ingest(Ingest),
     /// Check a scene folder against the schema and its files; one line per problem.
@@ -69,8 +70,9 @@ enum Command {
         /// Scene folder.
         scene_dir: PathBuf,
     },
-    /// Reconstruct a scene: plan the windows (paper eq. 1), predict each one (simulated or
-    /// imported), cache them and describe the run in RUN_DIR/run.json.
+    /// Reconstruct a scene: plan the windows (paper eq. 1), predict each one (an ONNX model with
+    /// --model, the simulator with --simulate, or imported with --predictions), cache them, align
+    /// them and write the run folder RUN_DIR (run.json, trajectories, map.ply).
     #[command(after_help = reconstruct::EXAMPLES)]
     Reconstruct(reconstruct::ReconstructArgs),
     /// Evaluate runs or TUM/PLY/LAS files against ground truth: ATE, RTE, RRE, accuracy,
