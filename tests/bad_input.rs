@@ -645,6 +645,21 @@ fn export_refuses_one_path_for_two_outputs_and_a_selection_without_points() {
         &["no points selected", "--frames"],
         &[&las, &run],
     );
+    // `--cameras ,` named no camera and was taken for "several cameras".
+    let tum = dir.join("trajectory.tum");
+    refuses(
+        &[
+            "-q",
+            "export",
+            path(&run),
+            "--tum",
+            path(&tum),
+            "--cameras",
+            ",",
+        ],
+        &["--cameras", "no camera names"],
+        &[&tum, &run],
+    );
 }
 
 /// A binary little-endian PLY of float x y z vertices, its header declaring `declared` of them and

@@ -127,12 +127,19 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
     let cameras = match args.cameras.as_deref() {
         None => CameraSelection::Reference,
         Some("all") => CameraSelection::All,
-        Some(list) => CameraSelection::Named(
-            list.split(',')
+        Some(list) => {
+            let names: Vec<String> = list
+                .split(',')
                 .map(|s| s.trim().to_string())
                 .filter(|s| !s.is_empty())
-                .collect(),
-        ),
+                .collect();
+            if names.is_empty() {
+                return Err(usage(format!(
+                    "--cameras {list:?}: no camera names (expected `all` or names separated by commas)"
+                )));
+            }
+            CameraSelection::Named(names)
+        }
     };
     let options = ExportOptions {
         tum: args.tum.as_deref().map(Target::parse),
