@@ -884,3 +884,54 @@ fn a_reconstruct_killed_at_any_moment_reruns_to_identical_outputs() {
         assert_eq!(judged_outputs(&run).len(), expected.len());
     }
 }
+
+/// A regression input of the fuzz targets (`fuzz/`), kept in `tests/inputs/`.
+fn fuzz_finding(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/inputs")
+        .join(name)
+}
+
+/// Fuzz finding (`mcap` target): an uncompressed chunk holding a record longer than the chunk made
+/// the `mcap` crate subtract past zero (a panic with overflow checks, garbage without). talo walks
+/// an uncompressed chunk's records before the crate reads it.
+#[test]
+fn an_mcap_chunk_whose_record_overruns_it_is_refused() {
+    let dir = scratch("bad-input-fuzz-mcap");
+    let input = dir.join("recording.mcap");
+    std::fs::copy(fuzz_finding("mcap-chunk-record-overrun.mcap"), &input).unwrap();
+    let words = [
+        "recording.mcap",
+        "opcode 0x06",
+        "of its records",
+        "bytes of them follow",
+    ];
+    refuses(
+        &["-q", "ingest", "mcap", path(&input), "--list"],
+        &words,
+        &[&dir],
+    );
+    let scene = dir.join("scene");
+    refuses(
+        &["-q", "ingest", "mcap", path(&input), "-o", path(&scene)],
+        &words,
+        &[&dir],
+    );
+}
+
+/// Fuzz finding (`waymo_parquet` target): a parquet footer declaring a column chunk at a negative
+/// offset made the parquet crate panic. talo checks every chunk lies inside the file first.
+#[test]
+fn a_parquet_footer_with_a_chunk_outside_the_file_is_refused() {
+    let input = fuzz_finding("waymo-vehicle-pose-negative-chunk.parquet");
+    let error = talo::ingest::waymo::v2::read_vehicle_poses(&input, None).unwrap_err();
+    assert_eq!(error.exit_code(), 2, "{error}");
+    let message = error.to_string();
+    for word in [
+        "waymo-vehicle-pose-negative-chunk.parquet",
+        "row group",
+        "the footer is corrupt",
+    ] {
+        assert!(message.contains(word), "{message}");
+    }
+}

@@ -1,8 +1,8 @@
 //! The lengths an MCAP file declares, checked against the file's real size before the `mcap` crate
 //! reads it: the crate allocates what a record or a chunk says it holds, so one flipped bit in a
 //! length would make it ask for exabytes. This walks the top-level records (opcode, length, and for
-//! a chunk its header) by seeking over their bodies, and returns the largest record the crate may
-//! then be allowed to buffer.
+//! a chunk its header, and the records inside an uncompressed chunk) by seeking over their bodies,
+//! and returns the largest record the crate may then be allowed to buffer.
 
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
@@ -130,7 +130,49 @@ fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64
             }
         )));
     }
+    if compression.is_empty() {
+        check_inner_records(file, compressed).map_err(|e| match e {
+            Inner::Read(e) => Error::input(path, format!("cannot read: {e}")),
+            Inner::Overrun(why) => bad(why),
+        })?;
+    }
     Ok(uncompressed)
+}
+
+enum Inner {
+    Read(std::io::Error),
+    Overrun(String),
+}
+
+/// Walks the records of an uncompressed chunk (`records_len` bytes from the file's position),
+/// seeking over their bodies: each must end inside the chunk (the crate subtracts their lengths
+/// from what the chunk has left without checking).
+fn check_inner_records(file: &mut File, records_len: u64) -> std::result::Result<(), Inner> {
+    let mut offset = 0u64;
+    while offset < records_len {
+        let left = records_len - offset;
+        if left < RECORD_PREFIX {
+            return Err(Inner::Overrun(format!(
+                "ends {left} bytes into a record's {RECORD_PREFIX}-byte opcode and length (its records are {records_len} bytes)"
+            )));
+        }
+        let mut prefix = [0u8; RECORD_PREFIX as usize];
+        file.read_exact(&mut prefix).map_err(Inner::Read)?;
+        let mut length = [0u8; 8];
+        length.copy_from_slice(&prefix[1..]);
+        let length = u64::from_le_bytes(length);
+        if length > left - RECORD_PREFIX {
+            return Err(Inner::Overrun(format!(
+                "holds a record (opcode {:#04x}) of {length} bytes at byte {offset} of its records, but only {} bytes of them follow",
+                prefix[0],
+                left - RECORD_PREFIX
+            )));
+        }
+        file.seek(SeekFrom::Current(length as i64))
+            .map_err(Inner::Read)?;
+        offset += RECORD_PREFIX + length;
+    }
+    Ok(())
 }
 
 fn corrupt(path: &Path, at: u64, opcode: u8, why: String) -> Error {

@@ -20,6 +20,7 @@ use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::{
     ArrowPredicateFn, ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder, RowFilter,
 };
+use parquet::file::metadata::ParquetMetaData;
 
 use super::columns::Column;
 use super::range_image::{self, Motion, TOP_LASER};
@@ -518,8 +519,10 @@ fn open(
     filter: Option<(&[&str], KeyFilter)>,
 ) -> Result<ParquetRecordBatchReader> {
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
+    let size = file.metadata().map(|m| m.len()).unwrap_or(0);
     let builder = ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(|e| Error::input(path, format!("not a readable parquet file: {e}")))?;
+    check_column_chunks(builder.metadata(), size).map_err(|e| Error::input(path, e))?;
     let schema = builder.schema().clone();
     let mut roots = Vec::new();
     for name in required {
@@ -557,6 +560,34 @@ fn open(
     builder
         .build()
         .map_err(|e| Error::input(path, format!("cannot read: {e}")))
+}
+
+/// Checks that every column chunk the footer declares lies inside the file: the parquet crate
+/// trusts these offsets and sizes (it panics on a negative one and allocates what a size says).
+fn check_column_chunks(
+    metadata: &ParquetMetaData,
+    file_size: u64,
+) -> std::result::Result<(), String> {
+    for (g, group) in metadata.row_groups().iter().enumerate() {
+        for column in group.columns() {
+            let start = column
+                .dictionary_page_offset()
+                .unwrap_or(column.data_page_offset());
+            let length = column.compressed_size();
+            let inside = u64::try_from(start)
+                .ok()
+                .zip(u64::try_from(length).ok())
+                .and_then(|(start, length)| start.checked_add(length))
+                .is_some_and(|end| end <= file_size);
+            if !inside {
+                return Err(format!(
+                    "row group {g}, column `{}`: a chunk of {length} bytes at offset {start} (expected one inside the file's {file_size} bytes; the footer is corrupt)",
+                    column.column_path()
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Calls `visit(batch, row)` for every row of a whole (small) component file.
