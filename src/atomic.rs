@@ -38,6 +38,23 @@ pub fn write_file(
     })
 }
 
+/// Makes `path` a hard link to the file `source`, atomically (a link under a temporary name,
+/// renamed into place): the same bytes without copying them. Fails where the file system cannot
+/// link the two (another device, no hard links), leaving `path` as it was.
+pub fn link_file(source: &Path, path: &Path) -> std::io::Result<()> {
+    let parent = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(parent)?;
+    remove_stale_temporaries_once(parent);
+    let temporary = temporary_sibling(path);
+    fs::hard_link(source, &temporary)?;
+    fs::rename(&temporary, path).inspect_err(|_| {
+        let _ = fs::remove_file(&temporary);
+    })
+}
+
 /// Writes `bytes` to `path` atomically.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     write_file(path, |w| w.write_all(bytes))

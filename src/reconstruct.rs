@@ -322,7 +322,10 @@ pub fn predict(
                 };
                 check_resolution(first, &made.record, &source)?;
                 let writing = Instant::now();
-                cache.write_prediction(window.index, &made.prediction)?;
+                match &record.predictions_dir {
+                    Some(_) => cache.import_prediction(window.index, &source, &made.prediction)?,
+                    None => cache.write_prediction(window.index, &made.prediction)?,
+                }
                 let record = WindowRecord {
                     write_s: writing.elapsed().as_secs_f64(),
                     ..made.record

@@ -149,6 +149,14 @@ fn outputs_are_read_by_evo_and_plyfile_and_the_baselines_write_the_same_folder()
         let manifest: serde_json::Value =
             serde_json::from_slice(&std::fs::read(run_dir.join("run.json")).unwrap()).unwrap();
         assert_eq!(manifest["alignment"]["method"], method);
+        // The import links the files into the run's cache rather than copying them.
+        use std::os::unix::fs::MetadataExt;
+        let inode = |p: std::path::PathBuf| std::fs::metadata(p).unwrap().ino();
+        assert_eq!(
+            inode(run_dir.join("windows/w00000.npz")),
+            inode(windows.join("w00000.npz")),
+            "{method}: the imported window is a hard link"
+        );
         let m = metrics(&run_dir);
         assert!(
             number(&m, "trajectory", "ate_m").is_finite()

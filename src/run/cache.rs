@@ -129,6 +129,21 @@ impl WindowCache {
         window::write_prediction(&self.prediction_path(k), prediction)
     }
 
+    /// Places the imported file `source`, already read and validated as `prediction`, as window
+    /// `k`'s prediction: a hard link to it where the file system allows (the import copies no
+    /// bytes), else `prediction` written anew.
+    pub fn import_prediction(
+        &self,
+        k: usize,
+        source: &Path,
+        prediction: &WindowPrediction,
+    ) -> Result<()> {
+        match atomic::link_file(source, &self.prediction_path(k)) {
+            Ok(()) => Ok(()),
+            Err(_) => self.write_prediction(k, prediction),
+        }
+    }
+
     /// Writes window `k`'s record atomically, after its prediction.
     pub fn write_record(&self, k: usize, record: &WindowRecord) -> Result<()> {
         let json = serde_json::to_vec_pretty(record)
