@@ -935,3 +935,18 @@ fn a_parquet_footer_with_a_chunk_outside_the_file_is_refused() {
         assert!(message.contains(word), "{message}");
     }
 }
+
+/// Fuzz finding (`las` target): a header marking its points compressed (LAZ) with a 1.4 point
+/// count near 2⁶⁴ made the `las` crate overflow multiplying it by the record length before it
+/// refused LAZ. talo refuses compressed points itself, before the crate reads the header.
+#[test]
+fn a_laz_header_with_a_huge_count_is_refused_as_laz() {
+    let input = fuzz_finding("las-compressed-huge-count.las");
+    let error = talo::eval::ground_truth::read_cloud_positions(&input).unwrap_err();
+    assert_eq!(error.exit_code(), 2, "{error}");
+    let message = error.to_string();
+    assert!(
+        message.contains("las-compressed-huge-count.las") && message.contains("LAZ"),
+        "{message}"
+    );
+}

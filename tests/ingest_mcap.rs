@@ -999,4 +999,19 @@ fn a_topic_named_twice_is_refused() {
         &["--topics", &topic, "twice"],
         &[&out],
     );
+    // `--topics ''` said "no messages on topic  (…)".
+    common::refuses(
+        &[
+            "-q",
+            "ingest",
+            "mcap",
+            recording.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--topics",
+            "",
+        ],
+        &["--topics item 1 is empty"],
+        &[&out],
+    );
 }

@@ -164,10 +164,7 @@ pub fn read_cloud_positions(path: &Path) -> Result<Vec<Vec3>> {
 fn read_las_positions(path: &Path) -> Result<Vec<Vec3>> {
     check_las_header(path)?;
     let mut reader = las::Reader::from_path(path).map_err(|e| match e {
-        las::Error::LaszipNotEnabled => Error::input(
-            path,
-            "LAZ (compressed LAS) is not supported; decompress it to .las first (e.g. `pdal translate`)",
-        ),
+        las::Error::LaszipNotEnabled => laz_refused(path),
         e => Error::input(path, format!("not a readable LAS file: {e}")),
     })?;
     let data = reader
@@ -191,11 +188,18 @@ fn read_las_positions(path: &Path) -> Result<Vec<Vec3>> {
     Ok(positions)
 }
 
+fn laz_refused(path: &Path) -> Error {
+    Error::input(
+        path,
+        "LAZ (compressed LAS) is not supported; decompress it to .las first (e.g. `pdal translate`)",
+    )
+}
+
 /// Checks what the `las` crate trusts in a LAS public header block before it reads the file: the
 /// point count times the point record length must fit in the bytes after the header (a lying
 /// count would make it allocate for points the file does not hold), and the scale factors must be
 /// finite and non-zero (a zero scale maps every point to the offset). Compressed (LAZ) points are
-/// left to the crate, which refuses them.
+/// refused.
 fn check_las_header(path: &Path) -> Result<()> {
     use std::io::Read;
     let mut file =
@@ -237,9 +241,11 @@ fn check_las_header(path: &Path) -> Result<()> {
             ));
         }
     }
+    // The crate (without its laszip feature) refuses compressed points, but only after multiplying
+    // their unchecked count by the record length: refuse them here.
     let compressed = header[104] & 0x80 != 0;
     if compressed {
-        return Ok(());
+        return Err(laz_refused(path));
     }
     let point_data_offset = u64::from(u32_at(96));
     let record_length = u64::from(u16_at(105));

@@ -332,6 +332,12 @@ pub fn ingest(
             options.tolerance_ms
         )));
     }
+    if let Some(k) = options.topics.iter().position(|t| t.trim().is_empty()) {
+        return Err(Error::Input(format!(
+            "talo ingest mcap: --topics item {} is empty (expected image topic names separated by commas)",
+            k + 1
+        )));
+    }
     if let Some((k, topic)) = options
         .topics
         .iter()
