@@ -15,7 +15,7 @@ use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
     AlignmentRecord, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR,
-    WindowCache, WindowRecord, fuse, write_outputs,
+    WindowCache, WindowFile, WindowRecord, fuse, write_outputs,
 };
 use crate::scene::{Scene, validate_scene};
 use crate::window::{self, ScaleKind, Schedule, ScheduleOptions, Window, WindowPrediction};
@@ -322,8 +322,13 @@ pub fn predict(
                 };
                 check_resolution(first, &made.record, &source)?;
                 let writing = Instant::now();
-                match &record.predictions_dir {
-                    Some(_) => cache.import_prediction(window.index, &source, &made.prediction)?,
+                match &made.imported {
+                    Some(identity) => cache.import_prediction(
+                        window.index,
+                        &source,
+                        identity,
+                        &made.prediction,
+                    )?,
                     None => cache.write_prediction(window.index, &made.prediction)?,
                 }
                 let record = WindowRecord {
@@ -408,6 +413,8 @@ fn onnx_model(settings: &OnnxSettings, _run_dir: &Path) -> Result<Box<dyn Window
 struct Made {
     prediction: WindowPrediction,
     record: WindowRecord,
+    /// The identity of the file an imported prediction was read from.
+    imported: Option<WindowFile>,
 }
 
 fn run_model(
@@ -434,6 +441,7 @@ fn run_model(
             intrinsics: output.intrinsics,
             ..record(window, &output.prediction, read_s, model_s, output.truth)
         },
+        imported: None,
         prediction: output.prediction,
     })
 }
@@ -450,7 +458,10 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
         ));
     }
     let reading = Instant::now();
-    let prediction = window::read_prediction(&path)?;
+    let bytes =
+        std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
+    let identity = WindowFile::of(&bytes);
+    let prediction = window::decode_prediction(&path, bytes)?;
     prediction.check_images(window).map_err(|why| {
         Error::input(
             &path,
@@ -461,6 +472,7 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
     Ok(Made {
         record: record(window, &prediction, read_s, 0.0, None),
         prediction,
+        imported: Some(identity),
     })
 }
 

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::{ModelRecord, WindowRecord};
+use super::{ModelRecord, WindowFile, WindowRecord};
 use crate::atomic;
 use crate::error::{Error, Result};
 use crate::window::{self, Window, WindowPrediction};
@@ -129,19 +129,23 @@ impl WindowCache {
         window::write_prediction(&self.prediction_path(k), prediction)
     }
 
-    /// Places the imported file `source`, already read and validated as `prediction`, as window
-    /// `k`'s prediction: a hard link to it where the file system allows (the import copies no
-    /// bytes), else `prediction` written anew.
+    /// Places the imported file `source` (whose bytes were `identity`), already read and validated
+    /// as `prediction`, as window `k`'s prediction. The cache holds talo's own encoding of every
+    /// window; when the file already is exactly that (an import from another run's `windows/`), it
+    /// is hard-linked where the file system allows, so that no bytes are copied.
     pub fn import_prediction(
         &self,
         k: usize,
         source: &Path,
+        identity: &WindowFile,
         prediction: &WindowPrediction,
     ) -> Result<()> {
-        match atomic::link_file(source, &self.prediction_path(k)) {
-            Ok(()) => Ok(()),
-            Err(_) => self.write_prediction(k, prediction),
+        let path = self.prediction_path(k);
+        let bytes = window::encode_prediction(&path, prediction)?;
+        if WindowFile::of(&bytes) == *identity && atomic::link_file(source, &path).is_ok() {
+            return Ok(());
         }
+        atomic::write_bytes(&path, &bytes)
     }
 
     /// Writes window `k`'s record atomically, after its prediction.

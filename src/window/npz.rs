@@ -39,12 +39,15 @@ pub fn window_file_name(k: usize) -> String {
 /// Writes `prediction` to `path` atomically. A prediction whose arrays disagree in size is a bug
 /// of the model that made it (exit 1).
 pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()> {
+    atomic::write_bytes(path, &encode_prediction(path, prediction)?)
+}
+
+/// The bytes [`write_prediction`] writes to `path` (named in the errors).
+pub fn encode_prediction(path: &Path, prediction: &WindowPrediction) -> Result<Vec<u8>> {
     prediction
         .check_sizes()
         .map_err(|why| Error::Failed(format!("{}: not written: {why}", path.display())))?;
-    let bytes = encode(prediction)
-        .map_err(|e| Error::Failed(format!("{}: cannot encode: {e}", path.display())))?;
-    atomic::write_bytes(path, &bytes)
+    encode(prediction).map_err(|e| Error::Failed(format!("{}: cannot encode: {e}", path.display())))
 }
 
 /// Reads and validates a window prediction. Every problem is an input error (exit 2) naming the
