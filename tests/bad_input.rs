@@ -950,3 +950,40 @@ fn a_laz_header_with_a_huge_count_is_refused_as_laz() {
         "{message}"
     );
 }
+
+/// Fuzz finding (`las` target): a LAS 1.4 extended VLR declaring 10¹⁶ bytes made the `las` crate
+/// allocate them. The finding (761 kB) is rebuilt here as the smallest such file: a 1.4 header
+/// without points and one extended VLR header declaring 2⁶⁰ bytes.
+#[test]
+fn a_las_extended_vlr_longer_than_the_file_is_refused() {
+    let dir = scratch("bad-input-fuzz-las-evlr");
+    let mut las = vec![0u8; 375];
+    las[..4].copy_from_slice(b"LASF");
+    (las[24], las[25]) = (1, 4);
+    las[94..96].copy_from_slice(&375u16.to_le_bytes());
+    las[96..100].copy_from_slice(&375u32.to_le_bytes());
+    las[105..107].copy_from_slice(&20u16.to_le_bytes());
+    for axis in 0..3 {
+        let at = 131 + 8 * axis;
+        las[at..at + 8].copy_from_slice(&0.001f64.to_le_bytes());
+    }
+    las[235..243].copy_from_slice(&375u64.to_le_bytes());
+    las[243..247].copy_from_slice(&1u32.to_le_bytes());
+    let mut evlr = vec![0u8; 60];
+    evlr[20..28].copy_from_slice(&(1u64 << 60).to_le_bytes());
+    las.extend(evlr);
+    let input = dir.join("evlr.las");
+    std::fs::write(&input, &las).unwrap();
+    let error = talo::eval::ground_truth::read_cloud_positions(&input).unwrap_err();
+    assert_eq!(error.exit_code(), 2, "{error}");
+    let message = error.to_string();
+    assert!(
+        message.contains("evlr.las") && message.contains("extended VLR"),
+        "{message}"
+    );
+    // The same file with an extended VLR that fits is read (no points).
+    las[375 + 20..375 + 28].copy_from_slice(&0u64.to_le_bytes());
+    std::fs::write(&input, &las).unwrap();
+    let read = talo::eval::ground_truth::read_cloud_positions(&input);
+    assert!(read.as_ref().is_ok_and(|p| p.is_empty()), "{read:?}");
+}

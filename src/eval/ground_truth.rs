@@ -267,6 +267,48 @@ fn check_las_header(path: &Path) -> Result<()> {
             ));
         }
     }
+    // LAS 1.4: the crate reads the first extended VLR and allocates the length it declares.
+    if header.len() >= 247 && (header[24], header[25]) >= (1, 4) {
+        let (start, count) = (u64_at(235), u32_at(243));
+        if start > 0 && count > 0 {
+            check_evlr(path, &mut file, start, file_len)?;
+        }
+    }
+    Ok(())
+}
+
+/// Checks that the extended VLR at byte `start` (a 60-byte header whose length field is at byte
+/// 20 of it, then that many bytes) lies inside the file.
+fn check_evlr(path: &Path, file: &mut std::fs::File, start: u64, file_len: u64) -> Result<()> {
+    use std::io::{Read, Seek, SeekFrom};
+    const EVLR_HEADER: u64 = 60;
+    let outside = |what: String| {
+        Error::input(
+            path,
+            format!(
+                "header field start of first extended VLR is {start}, but {what} (expected an extended VLR inside the file)"
+            ),
+        )
+    };
+    if start
+        .checked_add(EVLR_HEADER)
+        .is_none_or(|end| end > file_len)
+    {
+        return Err(outside(format!(
+            "its {EVLR_HEADER}-byte header does not fit in the file's {file_len} bytes"
+        )));
+    }
+    let mut length = [0u8; 8];
+    file.seek(SeekFrom::Start(start + 20))
+        .and_then(|_| file.read_exact(&mut length))
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    let length = u64::from_le_bytes(length);
+    if length > file_len - start - EVLR_HEADER {
+        return Err(outside(format!(
+            "it declares {length} bytes of data where {} follow",
+            file_len - start - EVLR_HEADER
+        )));
+    }
     Ok(())
 }
 
