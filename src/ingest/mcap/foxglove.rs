@@ -16,10 +16,27 @@ struct Timestamp {
     nanos: i32,
 }
 
-fn timestamp_ns(timestamp: &Option<Timestamp>) -> i64 {
-    timestamp
-        .as_ref()
-        .map_or(0, |t| t.seconds * 1_000_000_000 + t.nanos as i64)
+/// Nanoseconds of a `google.protobuf.Timestamp` (0 when absent); refused when the seconds do not
+/// fit in i64 nanoseconds (about ±292 years) or the nanoseconds are outside 0…999 999 999.
+fn timestamp_ns(timestamp: &Option<Timestamp>) -> Result<i64, String> {
+    let Some(t) = timestamp else {
+        return Ok(0);
+    };
+    if !(0..1_000_000_000).contains(&t.nanos) {
+        return Err(format!(
+            "timestamp.nanos {} (expected 0 to 999999999)",
+            t.nanos
+        ));
+    }
+    t.seconds
+        .checked_mul(1_000_000_000)
+        .and_then(|ns| ns.checked_add(i64::from(t.nanos)))
+        .ok_or_else(|| {
+            format!(
+                "timestamp.seconds {} (expected a time within ±292 years of 1970)",
+                t.seconds
+            )
+        })
 }
 
 /// `foxglove.CompressedImage`.
@@ -118,7 +135,7 @@ fn decode<M: Message + Default>(payload: &[u8]) -> Result<M, String> {
 pub(super) fn compressed_image(payload: &[u8]) -> Result<ImageMessage<'static>, String> {
     let m: CompressedImage = decode(payload)?;
     Ok(ImageMessage {
-        stamp_ns: timestamp_ns(&m.timestamp),
+        stamp_ns: timestamp_ns(&m.timestamp)?,
         frame_id: m.frame_id,
         format: m.format,
         data: m.data.into(),
@@ -128,7 +145,7 @@ pub(super) fn compressed_image(payload: &[u8]) -> Result<ImageMessage<'static>, 
 pub(super) fn compressed_image_header(payload: &[u8]) -> Result<ImageMessage<'static>, String> {
     let m: CompressedImageHeader = decode(payload)?;
     Ok(ImageMessage {
-        stamp_ns: timestamp_ns(&m.timestamp),
+        stamp_ns: timestamp_ns(&m.timestamp)?,
         frame_id: m.frame_id,
         format: m.format,
         data: Vec::new().into(),
@@ -147,7 +164,7 @@ pub(super) fn camera_calibration(payload: &[u8]) -> Result<CalibrationMessage, S
     })
 }
 
-fn transform(m: FrameTransform) -> TransformMessage {
+fn transform(m: FrameTransform) -> Result<TransformMessage, String> {
     let t = m.translation.unwrap_or_default();
     // An absent rotation is the identity (an all-zero quaternion is left for the caller to refuse).
     let q = m.rotation.unwrap_or(Quaternion {
@@ -156,22 +173,22 @@ fn transform(m: FrameTransform) -> TransformMessage {
         z: 0.0,
         w: 1.0,
     });
-    TransformMessage {
-        stamp_ns: timestamp_ns(&m.timestamp),
+    Ok(TransformMessage {
+        stamp_ns: timestamp_ns(&m.timestamp)?,
         parent: m.parent_frame_id,
         child: m.child_frame_id,
         translation: [t.x, t.y, t.z],
         rotation_xyzw: [q.x, q.y, q.z, q.w],
-    }
+    })
 }
 
 pub(super) fn frame_transform(payload: &[u8]) -> Result<TransformMessage, String> {
-    decode::<FrameTransform>(payload).map(transform)
+    decode::<FrameTransform>(payload).and_then(transform)
 }
 
 pub(super) fn frame_transforms(payload: &[u8]) -> Result<Vec<TransformMessage>, String> {
     let m: FrameTransforms = decode(payload)?;
-    Ok(m.transforms.into_iter().map(transform).collect())
+    m.transforms.into_iter().map(transform).collect()
 }
 
 #[cfg(test)]
@@ -200,5 +217,25 @@ mod tests {
         );
         assert!(header.data.is_empty());
         assert!(compressed_image(&[0xff, 0xff]).is_err());
+    }
+
+    /// Fuzz finding (`mcap_messages`): seconds near i64::MAX overflowed the nanoseconds.
+    #[test]
+    fn timestamps_beyond_i64_nanoseconds_or_with_bad_nanos_are_refused() {
+        let transform = |seconds, nanos| FrameTransform {
+            timestamp: Some(Timestamp { seconds, nanos }),
+            ..FrameTransform::default()
+        };
+        let refused = |m: FrameTransform| frame_transform(&m.encode_to_vec()).err();
+        assert!(
+            refused(transform(i64::MAX / 2, 0)).is_some_and(|e| e.contains("timestamp.seconds"))
+        );
+        assert!(
+            refused(transform(-9_300_000_000, 0)).is_some_and(|e| e.contains("timestamp.seconds"))
+        );
+        assert!(refused(transform(1, -1)).is_some_and(|e| e.contains("timestamp.nanos -1")));
+        assert!(refused(transform(1, 1_000_000_000)).is_some());
+        let ok = frame_transform(&transform(-1, 999_999_999).encode_to_vec()).unwrap();
+        assert_eq!(ok.stamp_ns, -1);
     }
 }
