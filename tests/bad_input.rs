@@ -987,3 +987,19 @@ fn a_las_extended_vlr_longer_than_the_file_is_refused() {
     let read = talo::eval::ground_truth::read_cloud_positions(&input);
     assert!(read.as_ref().is_ok_and(|p| p.is_empty()), "{read:?}");
 }
+
+/// Fuzz finding (`waymo_parquet` target): corrupt run-length data in a page made the parquet crate
+/// panic (`attempt to shift left with overflow` in its VLQ decoder; an assertion without overflow
+/// checks). talo turns a panic of the parquet reader into an error naming the file.
+#[test]
+fn a_parquet_page_the_parquet_crate_panics_on_is_refused() {
+    let input = fuzz_finding("waymo-vehicle-pose-bad-rle.parquet");
+    let error = talo::ingest::waymo::v2::read_vehicle_poses(&input, None).unwrap_err();
+    assert_eq!(error.exit_code(), 2, "{error}");
+    let message = error.to_string();
+    assert!(
+        message.contains("waymo-vehicle-pose-bad-rle.parquet")
+            && message.contains("corrupt page data"),
+        "{message}"
+    );
+}

@@ -517,7 +517,7 @@ fn open(
     optional: &[&str],
     batch_rows: usize,
     filter: Option<(&[&str], KeyFilter)>,
-) -> Result<ParquetRecordBatchReader> {
+) -> Result<Batches> {
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
     let size = file.metadata().map(|m| m.len()).unwrap_or(0);
     let builder = ParquetRecordBatchReaderBuilder::try_new(file)
@@ -557,9 +557,46 @@ fn open(
         });
         builder = builder.with_row_filter(RowFilter::new(vec![Box::new(predicate)]));
     }
-    builder
+    let reader = builder
         .build()
-        .map_err(|e| Error::input(path, format!("cannot read: {e}")))
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    Ok(Batches {
+        reader,
+        failed: false,
+    })
+}
+
+/// The record batches of a component file. The parquet crate panics on some corrupt page data
+/// (an over-long run-length integer, for one) rather than returning an error; such a panic ends
+/// the iteration with an error instead of the process.
+struct Batches {
+    reader: ParquetRecordBatchReader,
+    failed: bool,
+}
+
+impl Iterator for Batches {
+    type Item = std::result::Result<RecordBatch, String>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let reader = &mut self.reader;
+        match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.next())) {
+            Ok(batch) => batch.map(|b| b.map_err(|e| e.to_string())),
+            Err(panic) => {
+                self.failed = true;
+                let why = panic
+                    .downcast_ref::<String>()
+                    .map(String::as_str)
+                    .or_else(|| panic.downcast_ref::<&str>().copied())
+                    .unwrap_or("no message");
+                Some(Err(format!(
+                    "corrupt page data the parquet reader cannot decode ({why})"
+                )))
+            }
+        }
+    }
 }
 
 /// Checks that every column chunk the footer declares lies inside the file: the parquet crate
@@ -850,7 +887,7 @@ impl Sweeps<'_> {
 /// frame are held, so that files in the same row order as `lidar` hold only one at a time.
 struct PixelPoses {
     path: PathBuf,
-    reader: ParquetRecordBatchReader,
+    reader: Batches,
     held: HashMap<i64, RangeImage>,
     done: bool,
     segment: Option<String>,
