@@ -1003,3 +1003,18 @@ fn a_parquet_page_the_parquet_crate_panics_on_is_refused() {
         "{message}"
     );
 }
+
+/// Fuzz finding (`mcap` target): an attachment record shorter than its header and CRC made the
+/// `mcap` crate slice past its body (`slice index starts at 40 but ends at 36`). talo checks an
+/// attachment's declared lengths before the crate reads the file.
+#[test]
+fn an_mcap_attachment_shorter_than_it_declares_is_refused() {
+    let dir = scratch("bad-input-fuzz-mcap-attachment");
+    let input = dir.join("recording.mcap");
+    std::fs::copy(fuzz_finding("mcap-attachment-too-short.mcap"), &input).unwrap();
+    refuses(
+        &["-q", "ingest", "mcap", path(&input), "--list"],
+        &["recording.mcap", "opcode 0x09", "attachment"],
+        &[&dir],
+    );
+}

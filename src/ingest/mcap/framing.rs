@@ -1,8 +1,9 @@
 //! The lengths an MCAP file declares, checked against the file's real size before the `mcap` crate
 //! reads it: the crate allocates what a record or a chunk says it holds, so one flipped bit in a
 //! length would make it ask for exabytes. This walks the top-level records (opcode, length, and for
-//! a chunk its header, and the records inside an uncompressed chunk) by seeking over their bodies,
-//! and returns the largest record the crate may then be allowed to buffer.
+//! a chunk its header and the records inside an uncompressed chunk, for an attachment its
+//! declared lengths) by seeking over their bodies, and returns the largest record the crate may
+//! then be allowed to buffer.
 
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
@@ -13,6 +14,7 @@ use crate::error::{Error, Result};
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 const OPCODE_FOOTER: u8 = 0x02;
 const OPCODE_CHUNK: u8 = 0x06;
+const OPCODE_ATTACHMENT: u8 = 0x09;
 /// Opcode and record length.
 const RECORD_PREFIX: u64 = 9;
 /// Start time, end time, uncompressed size, uncompressed CRC, the compression string's length.
@@ -63,6 +65,9 @@ pub fn record_length_limit(path: &Path) -> Result<usize> {
         if opcode == OPCODE_CHUNK {
             let uncompressed = check_chunk(path, &mut file, at, length)?;
             limit = limit.max(uncompressed);
+        }
+        if opcode == OPCODE_ATTACHMENT {
+            check_attachment(path, &mut file, at, length)?;
         }
         if opcode == OPCODE_FOOTER {
             break;
@@ -137,6 +142,55 @@ fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64
         })?;
     }
     Ok(uncompressed)
+}
+
+/// Checks that the attachment record at `at` (its body of `length` bytes follows the prefix; the
+/// file is positioned there) holds what its header declares: log and create times, name and
+/// media type strings, the data length, that many bytes and a CRC (the crate slices the body by
+/// them unchecked).
+fn check_attachment(path: &Path, file: &mut File, at: u64, length: u64) -> Result<()> {
+    let bad = |why: String| corrupt(path, at, OPCODE_ATTACHMENT, why);
+    let read = |file: &mut File, bytes: &mut [u8]| {
+        file.read_exact(bytes)
+            .map_err(|e| Error::input(path, format!("cannot read: {e}")))
+    };
+    let mut used = 16u64; // log time, create time
+    if used > length {
+        return Err(bad(format!(
+            "is {length} bytes, too short for an attachment header"
+        )));
+    }
+    file.seek(SeekFrom::Current(16))
+        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    for field in ["name", "media type"] {
+        if used + 4 > length {
+            return Err(bad(format!("ends inside the attachment's {field} length")));
+        }
+        let mut len = [0u8; 4];
+        read(file, &mut len)?;
+        let len = u64::from(u32::from_le_bytes(len));
+        used += 4 + len;
+        if used > length {
+            return Err(bad(format!(
+                "declares an attachment {field} of {len} bytes beyond its {length} bytes"
+            )));
+        }
+        file.seek(SeekFrom::Current(len as i64))
+            .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    }
+    if used + 8 > length {
+        return Err(bad("ends inside the attachment's data length".into()));
+    }
+    let mut data_len = [0u8; 8];
+    read(file, &mut data_len)?;
+    let data_len = u64::from_le_bytes(data_len);
+    let room = length - used - 8;
+    if data_len.checked_add(4).is_none_or(|needed| needed > room) {
+        return Err(bad(format!(
+            "declares {data_len} bytes of attachment data and a CRC where {room} bytes follow"
+        )));
+    }
+    Ok(())
 }
 
 enum Inner {
