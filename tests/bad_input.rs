@@ -1018,3 +1018,21 @@ fn an_mcap_attachment_shorter_than_it_declares_is_refused() {
         &[&dir],
     );
 }
+
+/// Fuzz finding (`waymo_parquet` target): an 11 kB vehicle_pose file whose footer is sane but
+/// whose transform column has a corrupt data page header made the parquet crate's arrow reader
+/// use 8 GB before noticing. talo reads every page header first (headers only) and refuses the
+/// file at the corrupt one.
+#[test]
+fn a_parquet_page_header_that_cannot_be_read_is_refused_before_decoding() {
+    let input = fuzz_finding("waymo-vehicle-pose-page-header.parquet");
+    let error = talo::ingest::waymo::v2::read_vehicle_poses(&input, None).unwrap_err();
+    assert_eq!(error.exit_code(), 2, "{error}");
+    let message = error.to_string();
+    assert!(
+        message.contains("waymo-vehicle-pose-page-header.parquet")
+            && message.contains("world_from_vehicle.transform")
+            && message.contains("corrupt page header"),
+        "{message}"
+    );
+}

@@ -523,6 +523,7 @@ fn open(
     let builder = ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(|e| Error::input(path, format!("not a readable parquet file: {e}")))?;
     check_column_chunks(builder.metadata(), size).map_err(|e| Error::input(path, e))?;
+    check_page_headers(path).map_err(|e| Error::input(path, e))?;
     let schema = builder.schema().clone();
     let mut roots = Vec::new();
     for name in required {
@@ -625,6 +626,48 @@ fn check_column_chunks(
         }
     }
     Ok(())
+}
+
+/// Reads every page header of every column chunk (headers only: the pages are skipped) and
+/// checks that each data page holds no more values than its chunk declares: the arrow reader
+/// decodes what a corrupt header says before it notices, which can take gigabytes for a file of
+/// kilobytes.
+fn check_page_headers(path: &Path) -> std::result::Result<(), String> {
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let walk = || -> std::result::Result<(), String> {
+        let file = File::open(path).map_err(|e| format!("cannot open: {e}"))?;
+        let reader = SerializedFileReader::new(file).map_err(|e| e.to_string())?;
+        let metadata = reader.metadata();
+        for g in 0..metadata.num_row_groups() {
+            let group = reader.get_row_group(g).map_err(|e| e.to_string())?;
+            for (c, column) in metadata.row_group(g).columns().iter().enumerate() {
+                let at = || format!("row group {g}, column `{}`", column.column_path());
+                let mut pages = group
+                    .get_column_page_reader(c)
+                    .map_err(|e| format!("{}: {e}", at()))?;
+                let declared = u64::try_from(column.num_values()).unwrap_or(0);
+                let mut values = 0u64;
+                while let Some(page) = pages
+                    .peek_next_page()
+                    .map_err(|e| format!("{}: a corrupt page header: {e}", at()))?
+                {
+                    values += page.num_levels.unwrap_or(0) as u64;
+                    if values > declared {
+                        return Err(format!(
+                            "{}: its pages hold more values than the {declared} the chunk declares (the file is corrupt)",
+                            at()
+                        ));
+                    }
+                    pages
+                        .skip_next_page()
+                        .map_err(|e| format!("{}: a corrupt page: {e}", at()))?;
+                }
+            }
+        }
+        Ok(())
+    };
+    std::panic::catch_unwind(walk)
+        .unwrap_or_else(|_| Err("corrupt page headers the parquet reader cannot read".into()))
 }
 
 /// Calls `visit(batch, row)` for every row of a whole (small) component file.
