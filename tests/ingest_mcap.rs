@@ -449,6 +449,14 @@ fn ingest(args: &[&str]) -> std::process::Output {
     talo(&all)
 }
 
+/// `talo -q ingest mcap ARGS` is refused ([`common::refuses`]) and leaves nothing in the folder
+/// of the scene `out` it was to write.
+fn refuses_ingest(args: &[&str], words: &[&str], out: &Path) {
+    let mut all = vec!["-q", "ingest", "mcap"];
+    all.extend_from_slice(args);
+    common::refuses(&all, words, &[out.parent().unwrap()]);
+}
+
 /// The ingested scene reproduces the synthetic one: image bytes, intrinsics, mountings, poses
 /// and times (shifted to the recording's clock), within 1e-9.
 fn assert_same_scene(
@@ -781,23 +789,6 @@ fn zstd_ros1_recording_of_the_mcap_crate_lists() {
     );
 }
 
-/// The run failed with exit code 2, naming `needles`, and left nothing beside the recording.
-fn assert_refused(output: &std::process::Output, needles: &[&str], out: &Path) {
-    assert_eq!(output.status.code(), Some(2), "{}", describe(output));
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    for needle in needles {
-        assert!(stderr.contains(needle), "expected {needle:?} in: {stderr}");
-    }
-    assert!(!out.exists(), "{} was left behind", out.display());
-    let leftovers: Vec<_> = std::fs::read_dir(out.parent().unwrap())
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|name| name.starts_with('.'))
-        .collect();
-    assert!(leftovers.is_empty(), "partial folders left: {leftovers:?}");
-}
-
 #[test]
 fn truncated_recording_fails_naming_the_file() {
     let dir = scratch("ingest-mcap-truncated");
@@ -815,9 +806,8 @@ fn truncated_recording_fails_naming_the_file() {
     std::fs::write(&truncated, &bytes[..bytes.len() * 3 / 5]).unwrap();
     let out = dir.join("out").join("scene");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    let output = ingest(&[truncated.to_str().unwrap(), "-o", out.to_str().unwrap()]);
-    assert_refused(
-        &output,
+    refuses_ingest(
+        &[truncated.to_str().unwrap(), "-o", out.to_str().unwrap()],
         &["cut-short.mcap", "not a readable MCAP file"],
         &out,
     );
@@ -848,22 +838,28 @@ fn missing_topic_and_topic_of_unknown_schema_fail_naming_them() {
     w.finish();
     let out = dir.join("out").join("scene");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    let output = ingest(&[
-        recording.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--topics",
-        "/FRONT/image,/nope",
-    ]);
-    assert_refused(&output, &["with-lidar.mcap", "/nope", "/FRONT/image"], &out);
-    let output = ingest(&[
-        recording.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--topics",
-        "/lidar",
-    ]);
-    assert_refused(&output, &["/lidar", "foxglove.PointCloud"], &out);
+    refuses_ingest(
+        &[
+            recording.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--topics",
+            "/FRONT/image,/nope",
+        ],
+        &["with-lidar.mcap", "/nope", "/FRONT/image"],
+        &out,
+    );
+    refuses_ingest(
+        &[
+            recording.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--topics",
+            "/lidar",
+        ],
+        &["/lidar", "foxglove.PointCloud"],
+        &out,
+    );
     // Not asked for, the point cloud is skipped.
     let output = ingest(&[recording.to_str().unwrap(), "-o", out.to_str().unwrap()]);
     assert!(output.status.success(), "{}", describe(&output));
@@ -883,10 +879,9 @@ fn unreadable_image_fails_naming_its_topic_and_leaves_no_scene() {
     );
     let out = dir.join("out").join("scene");
     std::fs::create_dir_all(out.parent().unwrap()).unwrap();
-    let output = ingest(&[recording.to_str().unwrap(), "-o", out.to_str().unwrap()]);
     let at = format!("log time {}", EPOCH_NS + synthetic.frames[1].timestamp_ns);
-    assert_refused(
-        &output,
+    refuses_ingest(
+        &[recording.to_str().unwrap(), "-o", out.to_str().unwrap()],
         &[
             "bad-image.mcap",
             "/FRONT/image/compressed",
