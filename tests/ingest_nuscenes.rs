@@ -679,26 +679,24 @@ fn assert_only(dir: &Path, keep: &[&str]) {
     assert_eq!(names, keep, "files left in {}", dir.display());
 }
 
+/// `talo ingest nuscenes ROOT --scene scene-0061 -o SCENE_DIR` is refused ([`common::refuses`]):
+/// exit code 2, a message containing every one of `needles`, the data root and the scene folder's
+/// parent left as they were.
 fn ingest_fails(root: &Path, scene_dir: &Path, needles: &[&str]) -> String {
-    let output = talo(&[
-        "ingest",
-        "nuscenes",
-        root.to_str().unwrap(),
-        "--scene",
-        "scene-0061",
-        "-o",
-        scene_dir.to_str().unwrap(),
-        "-q",
-    ]);
-    assert_eq!(output.status.code(), Some(2), "{}", describe(&output));
-    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-    for needle in needles {
-        assert!(
-            stderr.contains(needle),
-            "stderr lacks {needle:?}:\n{stderr}"
-        );
-    }
-    stderr
+    common::refuses(
+        &[
+            "ingest",
+            "nuscenes",
+            root.to_str().unwrap(),
+            "--scene",
+            "scene-0061",
+            "-o",
+            scene_dir.to_str().unwrap(),
+            "-q",
+        ],
+        needles,
+        &[root, scene_dir.parent().unwrap()],
+    )
 }
 
 #[test]

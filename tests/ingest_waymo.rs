@@ -426,18 +426,10 @@ fn rerunning_replaces_an_earlier_scene_but_never_an_unrelated_folder() {
     assert_only(&dir, &["notes", "scene", "segment.tfrecord"]);
 }
 
-/// Runs an ingest that must fail with exit code 2 and a message containing every one of `needles`,
-/// leaving only `keep` in `dir`.
+/// Runs an ingest that must be refused ([`common::refuses`]: exit code 2, a message containing
+/// every one of `needles`, `dir` left as it was), and `dir` must hold only `keep`.
 fn ingest_fails(args: &[&str], needles: &[&str], dir: &Path, keep: &[&str]) -> String {
-    let output = talo(args);
-    assert_eq!(output.status.code(), Some(2), "{}", describe(&output));
-    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
-    for needle in needles {
-        assert!(
-            stderr.contains(needle),
-            "stderr lacks {needle:?}:\n{stderr}"
-        );
-    }
+    let stderr = common::refuses(args, needles, &[dir]);
     assert_only(dir, keep);
     stderr
 }
