@@ -33,9 +33,9 @@ const MAX_CHUNK_EXPANSION: u64 = 32 * 1024;
 /// record inside a chunk can exceed. A file too short to walk or without the MCAP magic is left
 /// to the crate, which reports it.
 pub fn record_length_limit(path: &Path) -> Result<usize> {
-    let cannot_read = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
+    let cannot_read = cannot_read(path);
     let mut file = File::open(path).map_err(|e| Error::input(path, format!("cannot open: {e}")))?;
-    let file_len = file.metadata().map_err(cannot_read)?.len();
+    let file_len = file.metadata().map_err(&cannot_read)?.len();
     let mut limit = 0u64;
     let mut magic = [0u8; 8];
     if file.read_exact(&mut magic).is_err() || &magic != MAGIC {
@@ -44,7 +44,7 @@ pub fn record_length_limit(path: &Path) -> Result<usize> {
     let mut at = MAGIC.len() as u64;
     while at + RECORD_PREFIX <= file_len {
         let mut prefix = [0u8; RECORD_PREFIX as usize];
-        file.read_exact(&mut prefix).map_err(cannot_read)?;
+        file.read_exact(&mut prefix).map_err(&cannot_read)?;
         let opcode = prefix[0];
         let mut length_bytes = [0u8; 8];
         length_bytes.copy_from_slice(&prefix[1..]);
@@ -73,7 +73,7 @@ pub fn record_length_limit(path: &Path) -> Result<usize> {
             break;
         }
         at = body + length;
-        file.seek(SeekFrom::Start(at)).map_err(cannot_read)?;
+        file.seek(SeekFrom::Start(at)).map_err(&cannot_read)?;
     }
     Ok(usize::try_from(limit).unwrap_or(usize::MAX))
 }
@@ -87,8 +87,7 @@ fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64
     if length < CHUNK_FIXED as u64 {
         return Err(short());
     }
-    file.read_exact(&mut fixed)
-        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    file.read_exact(&mut fixed).map_err(cannot_read(path))?;
     let u64_at = |i: usize| {
         let mut bytes = [0u8; 8];
         bytes.copy_from_slice(&fixed[i..i + 8]);
@@ -106,7 +105,7 @@ fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64
     let mut records_len = [0u8; 8];
     file.read_exact(&mut compression)
         .and_then(|()| file.read_exact(&mut records_len))
-        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+        .map_err(cannot_read(path))?;
     let compressed = u64::from_le_bytes(records_len);
     let room = length - records_at - 8;
     if compressed > room {
@@ -136,10 +135,7 @@ fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64
         )));
     }
     if compression.is_empty() {
-        check_inner_records(file, compressed).map_err(|e| match e {
-            Inner::Read(e) => Error::input(path, format!("cannot read: {e}")),
-            Inner::Overrun(why) => bad(why),
-        })?;
+        check_inner_records(path, file, at, compressed)?;
     }
     Ok(uncompressed)
 }
@@ -150,10 +146,8 @@ fn check_chunk(path: &Path, file: &mut File, at: u64, length: u64) -> Result<u64
 /// them unchecked).
 fn check_attachment(path: &Path, file: &mut File, at: u64, length: u64) -> Result<()> {
     let bad = |why: String| corrupt(path, at, OPCODE_ATTACHMENT, why);
-    let read = |file: &mut File, bytes: &mut [u8]| {
-        file.read_exact(bytes)
-            .map_err(|e| Error::input(path, format!("cannot read: {e}")))
-    };
+    let read =
+        |file: &mut File, bytes: &mut [u8]| file.read_exact(bytes).map_err(cannot_read(path));
     let mut used = 16u64; // log time, create time
     if used > length {
         return Err(bad(format!(
@@ -161,7 +155,7 @@ fn check_attachment(path: &Path, file: &mut File, at: u64, length: u64) -> Resul
         )));
     }
     file.seek(SeekFrom::Current(16))
-        .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+        .map_err(cannot_read(path))?;
     for field in ["name", "media type"] {
         if used + 4 > length {
             return Err(bad(format!("ends inside the attachment's {field} length")));
@@ -176,7 +170,7 @@ fn check_attachment(path: &Path, file: &mut File, at: u64, length: u64) -> Resul
             )));
         }
         file.seek(SeekFrom::Current(len as i64))
-            .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+            .map_err(cannot_read(path))?;
     }
     if used + 8 > length {
         return Err(bad("ends inside the attachment's data length".into()));
@@ -193,40 +187,41 @@ fn check_attachment(path: &Path, file: &mut File, at: u64, length: u64) -> Resul
     Ok(())
 }
 
-enum Inner {
-    Read(std::io::Error),
-    Overrun(String),
-}
-
-/// Walks the records of an uncompressed chunk (`records_len` bytes from the file's position),
-/// seeking over their bodies: each must end inside the chunk (the crate subtracts their lengths
-/// from what the chunk has left without checking).
-fn check_inner_records(file: &mut File, records_len: u64) -> std::result::Result<(), Inner> {
+/// Walks the records of the uncompressed chunk at `at` (`records_len` bytes from the file's
+/// position), seeking over their bodies: each must end inside the chunk (the crate subtracts their
+/// lengths from what the chunk has left without checking).
+fn check_inner_records(path: &Path, file: &mut File, at: u64, records_len: u64) -> Result<()> {
+    let bad = |why: String| corrupt(path, at, OPCODE_CHUNK, why);
     let mut offset = 0u64;
     while offset < records_len {
         let left = records_len - offset;
         if left < RECORD_PREFIX {
-            return Err(Inner::Overrun(format!(
+            return Err(bad(format!(
                 "ends {left} bytes into a record's {RECORD_PREFIX}-byte opcode and length (its records are {records_len} bytes)"
             )));
         }
         let mut prefix = [0u8; RECORD_PREFIX as usize];
-        file.read_exact(&mut prefix).map_err(Inner::Read)?;
+        file.read_exact(&mut prefix).map_err(cannot_read(path))?;
         let mut length = [0u8; 8];
         length.copy_from_slice(&prefix[1..]);
         let length = u64::from_le_bytes(length);
         if length > left - RECORD_PREFIX {
-            return Err(Inner::Overrun(format!(
+            return Err(bad(format!(
                 "holds a record (opcode {:#04x}) of {length} bytes at byte {offset} of its records, but only {} bytes of them follow",
                 prefix[0],
                 left - RECORD_PREFIX
             )));
         }
         file.seek(SeekFrom::Current(length as i64))
-            .map_err(Inner::Read)?;
+            .map_err(cannot_read(path))?;
         offset += RECORD_PREFIX + length;
     }
     Ok(())
+}
+
+/// The error of a read that failed on `path`.
+fn cannot_read(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
+    move |e| Error::input(path, format!("cannot read: {e}"))
 }
 
 fn corrupt(path: &Path, at: u64, opcode: u8, why: String) -> Error {
