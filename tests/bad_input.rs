@@ -892,6 +892,17 @@ fn fuzz_finding(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// A reader's refusal, called as a library function: an input error (exit code 2) whose message
+/// holds every one of `words`.
+fn assert_input_error<T: std::fmt::Debug>(result: talo::Result<T>, words: &[&str]) {
+    let error = result.unwrap_err();
+    assert_eq!(error.exit_code(), 2, "{error}");
+    let message = error.to_string();
+    for word in words {
+        assert!(message.contains(word), "{word:?} missing from: {message}");
+    }
+}
+
 /// Fuzz finding (`mcap` target): an uncompressed chunk holding a record longer than the chunk made
 /// the `mcap` crate subtract past zero (a panic with overflow checks, garbage without). talo walks
 /// an uncompressed chunk's records before the crate reads it.
@@ -924,16 +935,14 @@ fn an_mcap_chunk_whose_record_overruns_it_is_refused() {
 #[test]
 fn a_parquet_footer_with_a_chunk_outside_the_file_is_refused() {
     let input = fuzz_finding("waymo-vehicle-pose-negative-chunk.parquet");
-    let error = talo::ingest::waymo::v2::read_vehicle_poses(&input, None).unwrap_err();
-    assert_eq!(error.exit_code(), 2, "{error}");
-    let message = error.to_string();
-    for word in [
-        "waymo-vehicle-pose-negative-chunk.parquet",
-        "row group",
-        "the footer is corrupt",
-    ] {
-        assert!(message.contains(word), "{message}");
-    }
+    assert_input_error(
+        talo::ingest::waymo::v2::read_vehicle_poses(&input, None),
+        &[
+            "waymo-vehicle-pose-negative-chunk.parquet",
+            "row group",
+            "the footer is corrupt",
+        ],
+    );
 }
 
 /// Fuzz finding (`las` target): a header marking its points compressed (LAZ) with a 1.4 point
@@ -942,12 +951,9 @@ fn a_parquet_footer_with_a_chunk_outside_the_file_is_refused() {
 #[test]
 fn a_laz_header_with_a_huge_count_is_refused_as_laz() {
     let input = fuzz_finding("las-compressed-huge-count.las");
-    let error = talo::eval::ground_truth::read_cloud_positions(&input).unwrap_err();
-    assert_eq!(error.exit_code(), 2, "{error}");
-    let message = error.to_string();
-    assert!(
-        message.contains("las-compressed-huge-count.las") && message.contains("LAZ"),
-        "{message}"
+    assert_input_error(
+        talo::eval::ground_truth::read_cloud_positions(&input),
+        &["las-compressed-huge-count.las", "LAZ"],
     );
 }
 
@@ -974,12 +980,9 @@ fn a_las_extended_vlr_longer_than_the_file_is_refused() {
     las.extend(evlr);
     let input = dir.join("evlr.las");
     std::fs::write(&input, &las).unwrap();
-    let error = talo::eval::ground_truth::read_cloud_positions(&input).unwrap_err();
-    assert_eq!(error.exit_code(), 2, "{error}");
-    let message = error.to_string();
-    assert!(
-        message.contains("evlr.las") && message.contains("extended VLR"),
-        "{message}"
+    assert_input_error(
+        talo::eval::ground_truth::read_cloud_positions(&input),
+        &["evlr.las", "extended VLR"],
     );
     // The same file with an extended VLR that fits is read (no points).
     las[375 + 20..375 + 28].copy_from_slice(&0u64.to_le_bytes());
@@ -994,13 +997,9 @@ fn a_las_extended_vlr_longer_than_the_file_is_refused() {
 #[test]
 fn a_parquet_page_the_parquet_crate_panics_on_is_refused() {
     let input = fuzz_finding("waymo-vehicle-pose-bad-rle.parquet");
-    let error = talo::ingest::waymo::v2::read_vehicle_poses(&input, None).unwrap_err();
-    assert_eq!(error.exit_code(), 2, "{error}");
-    let message = error.to_string();
-    assert!(
-        message.contains("waymo-vehicle-pose-bad-rle.parquet")
-            && message.contains("corrupt page data"),
-        "{message}"
+    assert_input_error(
+        talo::ingest::waymo::v2::read_vehicle_poses(&input, None),
+        &["waymo-vehicle-pose-bad-rle.parquet", "corrupt page data"],
     );
 }
 
@@ -1026,13 +1025,12 @@ fn an_mcap_attachment_shorter_than_it_declares_is_refused() {
 #[test]
 fn a_parquet_page_header_that_cannot_be_read_is_refused_before_decoding() {
     let input = fuzz_finding("waymo-vehicle-pose-page-header.parquet");
-    let error = talo::ingest::waymo::v2::read_vehicle_poses(&input, None).unwrap_err();
-    assert_eq!(error.exit_code(), 2, "{error}");
-    let message = error.to_string();
-    assert!(
-        message.contains("waymo-vehicle-pose-page-header.parquet")
-            && message.contains("world_from_vehicle.transform")
-            && message.contains("corrupt page header"),
-        "{message}"
+    assert_input_error(
+        talo::ingest::waymo::v2::read_vehicle_poses(&input, None),
+        &[
+            "waymo-vehicle-pose-page-header.parquet",
+            "world_from_vehicle.transform",
+            "corrupt page header",
+        ],
     );
 }
