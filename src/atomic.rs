@@ -60,7 +60,9 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     write_file(path, |w| w.write_all(bytes))
 }
 
-fn temporary_sibling(path: &Path) -> PathBuf {
+/// The temporary name this process writes `path` under, `.NAME.tmpPID` beside it (removed by a
+/// later run if this process dies).
+pub fn temporary_sibling(path: &Path) -> PathBuf {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())

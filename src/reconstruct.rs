@@ -15,7 +15,7 @@ use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
     AlignmentRecord, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR,
-    WindowCache, WindowFile, WindowRecord, fuse, write_outputs,
+    WindowCache, WindowFile, WindowRecord, write_outputs,
 };
 use crate::scene::{Scene, validate_scene};
 use crate::window::{self, ScaleKind, Schedule, ScheduleOptions, Window, WindowPrediction};
@@ -161,13 +161,13 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
 
     let writing = Instant::now();
     outcome.alignment.record_window_files(&options.run_dir)?;
-    let fused = fuse(&outcome.alignment, load, progress)?;
     write_outputs(
         &options.run_dir,
         &scene,
         &schedule.cameras,
         &outcome.alignment,
-        &fused,
+        load,
+        progress,
     )?;
     // The alignment state and run.json last: a folder without them is not a finished run.
     outcome.alignment.write(&options.run_dir)?;

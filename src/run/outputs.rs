@@ -11,22 +11,15 @@ use indicatif::ProgressBar;
 
 use super::Alignment;
 use super::cache::for_each_prefetched;
-use super::ply::{PointCloud, write_ply};
+use super::ply::PlyMapWriter;
 use super::tum::{TumPose, timestamp_s_from_ns, write_tum};
 use crate::error::{Error, Result};
-use crate::geom::{Rigid3, Vec3};
+use crate::geom::Rigid3;
 use crate::scene::Scene;
 use crate::window::WindowPrediction;
 
 /// Grey for points of predictions made without their images.
 const NO_COLOUR: [u8; 3] = [160, 160, 160];
-
-/// The trajectory and the fused map of an aligned run.
-pub struct Fused {
-    /// `(scene frame index, T_world_from_reference_camera)` in frame order.
-    pub reference: Vec<(u32, Rigid3)>,
-    pub map: PointCloud,
-}
 
 /// One image's share of the fused map, as [`for_each_fused_image`] hands it out.
 pub struct FusedImage<'a> {
@@ -72,84 +65,61 @@ pub fn for_each_fused_image(
     })
 }
 
-/// Reads the `alignment.windows.len()` windows back through `load` and fuses them.
-pub fn fuse(
-    alignment: &Alignment,
-    load: impl FnMut(usize) -> Result<WindowPrediction>,
-    progress: &ProgressBar,
-) -> Result<Fused> {
-    let mut fused = Fused {
-        reference: Vec::new(),
-        map: PointCloud {
-            positions: Vec::new(),
-            rgb: Some(Vec::new()),
-            confidence: Some(Vec::new()),
-        },
-    };
-    for_each_fused_image(alignment, load, progress, |image| {
-        let (prediction, s) = (image.prediction, image.image);
-        if prediction.camera[s] == alignment.reference_camera {
-            let window = &alignment.windows[image.window];
-            fused.reference.push((
-                prediction.frame[s],
-                alignment.T_world_from_reference(window, prediction, s),
-            ));
-        }
-        let offset = s * prediction.height * prediction.width;
-        let map = &mut fused.map;
-        map.positions.extend(
-            image
-                .points_in_world
-                .chunks_exact(3)
-                .map(|p| Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
-        );
-        let colours = map.rgb.as_mut().expect("the map has colours");
-        colours.extend(image.pixels.iter().map(|&i| {
-            prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
-                let j = 3 * (offset + i as usize);
-                [rgb[j], rgb[j + 1], rgb[j + 2]]
-            })
-        }));
-        let confidence = map.confidence.as_mut().expect("the map has confidences");
-        confidence.extend(
-            image
-                .pixels
-                .iter()
-                .map(|&i| prediction.conf[offset + i as usize]),
-        );
-        Ok(())
-    })?;
-    fused.reference.sort_by_key(|(frame, _)| *frame);
-    Ok(fused)
-}
-
 /// Writes `trajectory.tum`, `cameras/<camera>.tum` for every camera in `cameras` (scene indices)
-/// and `map.ply` into `run_dir`, with the scene's timestamps.
+/// and `map.ply` into `run_dir`, with the scene's timestamps, reading the `alignment.windows.len()`
+/// windows back through `load`. The map goes to its file image by image (memory does not grow
+/// with it); the trajectories are written once it is complete, and the map last.
 pub fn write_outputs(
     run_dir: &Path,
     scene: &Scene,
     cameras: &[u32],
     alignment: &Alignment,
-    fused: &Fused,
+    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    progress: &ProgressBar,
 ) -> Result<()> {
+    let mut map = PlyMapWriter::create(&run_dir.join("map.ply"))?;
+    let mut reference: Vec<(u32, Rigid3)> = Vec::new();
+    for_each_fused_image(alignment, load, progress, |image| {
+        let (prediction, s) = (image.prediction, image.image);
+        if prediction.camera[s] == alignment.reference_camera {
+            let window = &alignment.windows[image.window];
+            reference.push((
+                prediction.frame[s],
+                alignment.T_world_from_reference(window, prediction, s),
+            ));
+        }
+        let offset = s * prediction.height * prediction.width;
+        map.extend(
+            image
+                .points_in_world
+                .chunks_exact(3)
+                .zip(image.pixels)
+                .map(|(p, &i)| {
+                    let i = offset + i as usize;
+                    let rgb = prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
+                        [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]
+                    });
+                    ([p[0], p[1], p[2]], rgb, prediction.conf[i])
+                }),
+        )
+    })?;
+    reference.sort_by_key(|(frame, _)| *frame);
+
     let timestamp = |frame: u32| {
         scene.frames.iter().find(|f| f.index == frame).map(|f| timestamp_s_from_ns(f.timestamp_ns)).ok_or_else(|| {
             Error::Input(format!("{}: the run has frame {frame}, which the scene does not (expected the run's own scene)", scene.source.id))
         })
     };
     let trajectory = |rig: Rigid3| -> Result<Vec<TumPose>> {
-        alignment.windows.first().map_or(Ok(Vec::new()), |_| {
-            fused
-                .reference
-                .iter()
-                .map(|&(frame, T_world_from_reference)| {
-                    Ok(TumPose::new(
-                        timestamp(frame)?,
-                        T_world_from_reference * rig,
-                    ))
-                })
-                .collect()
-        })
+        reference
+            .iter()
+            .map(|&(frame, T_world_from_reference)| {
+                Ok(TumPose::new(
+                    timestamp(frame)?,
+                    T_world_from_reference * rig,
+                ))
+            })
+            .collect()
     };
     write_tum(
         &run_dir.join("trajectory.tum"),
@@ -162,5 +132,5 @@ pub fn write_outputs(
             &trajectory(alignment.rig_transform(camera))?,
         )?;
     }
-    write_ply(&run_dir.join("map.ply"), &fused.map)
+    map.finish()
 }

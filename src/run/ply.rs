@@ -153,41 +153,18 @@ pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOpti
             "PLY: a cloud of {n} points has colours or confidences for a different number of points"
         )));
     }
-    let mut vertex = ElementDef::new("vertex".to_string());
-    vertex.count = n;
-    for axis in ["x", "y", "z"] {
-        vertex.properties.add(scalar(axis, ScalarType::Float));
-    }
-    if cloud.rgb.is_some() {
-        for channel in ["red", "green", "blue"] {
-            vertex.properties.add(scalar(channel, ScalarType::UChar));
-        }
-    }
-    if cloud.confidence.is_some() {
-        vertex
-            .properties
-            .add(scalar("confidence", ScalarType::Float));
-    }
-    for (name, values) in [("frame", options.frame), ("camera", options.camera)] {
-        if values.is_some() {
-            vertex.properties.add(scalar(name, ScalarType::UInt));
-        }
-    }
-    let mut header = Header::new();
-    header.encoding = if options.ascii {
-        Encoding::Ascii
-    } else {
-        Encoding::BinaryLittleEndian
+    let properties = Properties {
+        rgb: cloud.rgb.is_some(),
+        confidence: cloud.confidence.is_some(),
+        frame: options.frame.is_some(),
+        camera: options.camera.is_some(),
     };
-    header
-        .comments
-        .push(format!("written by talo {}", env!("CARGO_PKG_VERSION")));
-    header.elements.add(vertex.clone());
-
+    let (header, vertex) = header(n, properties, options.ascii);
     let writer = Writer::<Vertex>::new();
-    let io = |e: std::io::Error| Error::Failed(format!("PLY: cannot write: {e}"));
     let mut out = out;
-    writer.write_header(&mut out, &header).map_err(io)?;
+    writer
+        .write_header(&mut out, &header)
+        .map_err(cannot_write)?;
     for (i, position) in cloud.positions.iter().enumerate() {
         let element = Vertex {
             position: [position.x, position.y, position.z],
@@ -199,14 +176,142 @@ pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOpti
         if options.ascii {
             writer
                 .write_ascii_element(&mut out, &element, &vertex)
-                .map_err(io)?;
+                .map_err(cannot_write)?;
         } else {
             writer
                 .write_little_endian_element(&mut out, &element, &vertex)
-                .map_err(io)?;
+                .map_err(cannot_write)?;
         }
     }
     Ok(())
+}
+
+fn cannot_write(e: std::io::Error) -> Error {
+    Error::Failed(format!("PLY: cannot write: {e}"))
+}
+
+/// Which optional vertex properties a PLY file has, after `x y z`.
+#[derive(Clone, Copy)]
+struct Properties {
+    rgb: bool,
+    confidence: bool,
+    frame: bool,
+    camera: bool,
+}
+
+/// The header of a PLY file of `n` vertices with `properties`, and its vertex element.
+fn header(n: usize, properties: Properties, ascii: bool) -> (Header, ElementDef) {
+    let mut vertex = ElementDef::new("vertex".to_string());
+    vertex.count = n;
+    for axis in ["x", "y", "z"] {
+        vertex.properties.add(scalar(axis, ScalarType::Float));
+    }
+    if properties.rgb {
+        for channel in ["red", "green", "blue"] {
+            vertex.properties.add(scalar(channel, ScalarType::UChar));
+        }
+    }
+    if properties.confidence {
+        vertex
+            .properties
+            .add(scalar("confidence", ScalarType::Float));
+    }
+    for (name, present) in [("frame", properties.frame), ("camera", properties.camera)] {
+        if present {
+            vertex.properties.add(scalar(name, ScalarType::UInt));
+        }
+    }
+    let mut header = Header::new();
+    header.encoding = if ascii {
+        Encoding::Ascii
+    } else {
+        Encoding::BinaryLittleEndian
+    };
+    header
+        .comments
+        .push(format!("written by talo {}", env!("CARGO_PKG_VERSION")));
+    header.elements.add(vertex.clone());
+    (header, vertex)
+}
+
+/// A run's map (binary little-endian PLY: `x y z` float, `red green blue` uchar, `confidence`
+/// float, the bytes [`write_ply`] writes for such a cloud) written image by image, so that it is
+/// never held whole: the vertices go to a temporary file beside `path` as they come, and
+/// [`PlyMapWriter::finish`] writes `path` atomically, the header with the final count followed by
+/// them. Dropped unfinished, it removes its temporary file.
+pub struct PlyMapWriter {
+    path: std::path::PathBuf,
+    vertices_path: std::path::PathBuf,
+    vertices: std::io::BufWriter<std::fs::File>,
+    count: usize,
+    buffer: Vec<u8>,
+}
+
+/// Bytes of one vertex of a run's map.
+const MAP_VERTEX_BYTES: usize = 3 * 4 + 3 + 4;
+
+impl PlyMapWriter {
+    pub fn create(path: &Path) -> Result<PlyMapWriter> {
+        let vertices_path = atomic::temporary_sibling(&path.with_extension("vertices"));
+        let file = std::fs::File::create(&vertices_path)
+            .map_err(|e| Error::input(&vertices_path, format!("cannot create: {e}")))?;
+        Ok(PlyMapWriter {
+            path: path.to_path_buf(),
+            vertices_path,
+            vertices: std::io::BufWriter::with_capacity(1 << 20, file),
+            count: 0,
+            buffer: Vec::new(),
+        })
+    }
+
+    /// Appends the points `(position, colour, confidence)`.
+    pub fn extend(
+        &mut self,
+        points: impl ExactSizeIterator<Item = ([f32; 3], [u8; 3], f32)>,
+    ) -> Result<()> {
+        self.buffer.clear();
+        self.buffer.reserve(points.len() * MAP_VERTEX_BYTES);
+        for (position, rgb, confidence) in points {
+            for x in position {
+                self.buffer.extend_from_slice(&x.to_le_bytes());
+            }
+            self.buffer.extend_from_slice(&rgb);
+            self.buffer.extend_from_slice(&confidence.to_le_bytes());
+            self.count += 1;
+        }
+        self.vertices
+            .write_all(&self.buffer)
+            .map_err(|e| Error::input(&self.vertices_path, format!("cannot write: {e}")))
+    }
+
+    /// Writes `path`: the header, then the vertices.
+    pub fn finish(mut self) -> Result<()> {
+        let properties = Properties {
+            rgb: true,
+            confidence: true,
+            frame: false,
+            camera: false,
+        };
+        let (header, _) = header(self.count, properties, false);
+        let mut header_bytes = Vec::new();
+        Writer::<Vertex>::new()
+            .write_header(&mut header_bytes, &header)
+            .map_err(cannot_write)?;
+        self.vertices
+            .flush()
+            .map_err(|e| Error::input(&self.vertices_path, format!("cannot write: {e}")))?;
+        atomic::write_file(&self.path, |out| {
+            out.write_all(&header_bytes)?;
+            std::io::copy(&mut std::fs::File::open(&self.vertices_path)?, out)?;
+            Ok(())
+        })
+    }
+}
+
+impl Drop for PlyMapWriter {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.vertices_path);
+    }
 }
 
 /// Writes `cloud` to `path` atomically as binary little-endian PLY.
