@@ -55,6 +55,7 @@ pub fn run(out_dir: &Path, progress: &ProgressBar) -> Result<DemoOutputs> {
         }),
         schedule: ScheduleOptions::default(),
         align: AlignMethod::Talo(TaloConfig::default()),
+        stream: false,
     };
     progress.reset();
     reconstruct::run(&options, progress)?;

@@ -3,12 +3,16 @@
 //! elsewhere) cached in `RUN_DIR/windows/`, align them (TALO, or a baseline), write the
 //! trajectories, the fused map and the alignment state, and describe the run in `RUN_DIR/run.json`.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use indicatif::ProgressBar;
 
-use crate::align::{Outcome, Sim3Config, Sl4Config, TaloConfig, align_sim3, align_sl4, align_talo};
+use crate::align::{
+    OnWindow, Outcome, Placement, Sim3Config, Sl4Config, TaloConfig, align_sim3, align_sl4,
+    align_talo,
+};
 use crate::error::{Error, Result};
 use crate::model::onnx::OnnxSettings;
 use crate::model::simulated::{SimulatedModel, SimulatedSettings};
@@ -53,6 +57,8 @@ pub struct ReconstructOptions {
     pub schedule: ScheduleOptions,
     /// How to align the windows.
     pub align: AlignMethod,
+    /// Print one JSON line per window on stdout as soon as it is aligned ([`stream_line`]).
+    pub stream: bool,
 }
 
 /// The window predictions of a run, cached in `RUN_DIR/windows/`: what the alignment reads, one
@@ -149,6 +155,18 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
 
     let aligning = Instant::now();
     let load = |k: usize| predictions.load(&schedule.windows[k]);
+    let mut stdout = std::io::stdout();
+    let mut stream = |placed: Placement<'_>| {
+        if !options.stream {
+            return Ok(());
+        }
+        let line = stream_line(&scene, schedule.cameras[0], &placed)?;
+        writeln!(stdout, "{line}")
+            .and_then(|()| stdout.flush())
+            .map_err(|e| {
+                Error::Failed(format!("reconstruct --stream: cannot write to stdout: {e}"))
+            })
+    };
     let (mut outcome, alignment) = align(
         &options.align,
         schedule.windows.len(),
@@ -156,6 +174,7 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         schedule.cameras[0],
         predictions.model.scale.is_metric(),
         progress,
+        &mut stream,
     )?;
     let align_s = aligning.elapsed().as_secs_f64();
 
@@ -200,6 +219,50 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
 }
 
 /// Aligns the windows with `method`; models with metric scale get no scale estimation.
+/// The `--stream` line of a window just aligned: its index, the frames it adds to the
+/// reconstruction (those it owns) with their timestamps and the reference camera's
+/// `T_world_from_camera` as the window places it (before rig averaging, which needs every window),
+/// its control points and scale, and the alignment's time on it.
+pub fn stream_line(
+    scene: &Scene,
+    reference_camera: u32,
+    placed: &Placement<'_>,
+) -> Result<serde_json::Value> {
+    let frames = placed
+        .images
+        .iter()
+        .filter(|(_, camera, _)| *camera == reference_camera)
+        .map(|&(frame, _, T_world_from_camera)| {
+            let timestamp_ns = scene
+                .frames
+                .iter()
+                .find(|f| f.index == frame)
+                .map(|f| f.timestamp_ns)
+                .ok_or_else(|| {
+                    Error::Failed(format!(
+                        "window {}: frame {frame} is not in the scene",
+                        placed.stats.window
+                    ))
+                })?;
+            Ok(serde_json::json!({
+                "frame": frame,
+                "timestamp_ns": timestamp_ns,
+                "T_world_from_camera": T_world_from_camera.to_rows(),
+            }))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(serde_json::json!({
+        "window": placed.stats.window,
+        "frames": frames,
+        "scale": placed.alignment.scale,
+        "control_points": {
+            "propagated": placed.stats.propagated,
+            "created": placed.stats.created,
+        },
+        "latency_ms": placed.stats.align_ms,
+    }))
+}
+
 fn align(
     method: &AlignMethod,
     count: usize,
@@ -207,6 +270,7 @@ fn align(
     reference_camera: u32,
     metric: bool,
     progress: &ProgressBar,
+    on_window: &mut OnWindow<'_>,
 ) -> Result<(Outcome, AlignmentRecord)> {
     fn settings(config: &impl serde::Serialize) -> serde_json::Value {
         serde_json::to_value(config).unwrap_or_default()
@@ -218,7 +282,7 @@ fn align(
                 ..config.clone()
             };
             (
-                align_talo(count, load, reference_camera, &config, progress)?,
+                align_talo(count, load, reference_camera, &config, progress, on_window)?,
                 "talo",
                 settings(&config),
             )
@@ -229,13 +293,13 @@ fn align(
                 ..config.clone()
             };
             (
-                align_sim3(count, load, reference_camera, &config, progress)?,
+                align_sim3(count, load, reference_camera, &config, progress, on_window)?,
                 "sim3",
                 settings(&config),
             )
         }
         AlignMethod::Sl4(config) => (
-            align_sl4(count, load, reference_camera, config, progress)?,
+            align_sl4(count, load, reference_camera, config, progress, on_window)?,
             "sl4",
             settings(config),
         ),

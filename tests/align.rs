@@ -210,3 +210,87 @@ fn outputs_are_read_by_evo_and_plyfile_and_the_baselines_write_the_same_folder()
         assert_eq!(properties, "x y z red green blue confidence");
     }
 }
+
+/// The TUM file's poses as `(timestamp s, [tx, ty, tz, qx, qy, qz, qw])`.
+fn tum_poses(path: &Path) -> Vec<(f64, [f64; 7])> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            (v[0], std::array::from_fn(|i| v[i + 1]))
+        })
+        .collect()
+}
+
+#[test]
+fn stream_prints_each_window_once_with_the_frames_it_adds_and_their_final_poses() {
+    let scene = scene("mono");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(scene.join("scene.json")).unwrap()).unwrap();
+    let timestamps: Vec<u64> = manifest["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["timestamp_ns"].as_u64().unwrap())
+        .collect();
+    for method in ["talo", "sim3"] {
+        let run_dir = scratch(&format!("align-stream-{method}")).join("run");
+        let output = talo(&[
+            "-q",
+            "reconstruct",
+            scene.to_str().unwrap(),
+            "-o",
+            run_dir.to_str().unwrap(),
+            "--simulate",
+            "case3",
+            "--network-size",
+            "112x70",
+            "--align",
+            method,
+            "--stream",
+        ]);
+        assert!(output.status.success(), "{}", describe(&output));
+        let lines: Vec<serde_json::Value> = String::from_utf8(output.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("each stdout line is one JSON object"))
+            .collect();
+        let run: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run_dir.join("run.json")).unwrap()).unwrap();
+        assert_eq!(lines.len(), run["windows"].as_array().unwrap().len());
+        // Every frame once, in order, at the scene's timestamp; with one camera the streamed pose
+        // is the final one (rig averaging pools nothing else) up to the TUM file's printing.
+        let trajectory = tum_poses(&run_dir.join("trajectory.tum"));
+        let streamed: Vec<&serde_json::Value> = lines
+            .iter()
+            .flat_map(|l| l["frames"].as_array().unwrap())
+            .collect();
+        assert_eq!(streamed.len(), trajectory.len());
+        for (k, line) in lines.iter().enumerate() {
+            assert_eq!(line["window"], k);
+            assert!(line["latency_ms"].as_f64().unwrap() >= 0.0);
+            if k > 0 && method == "talo" {
+                assert!(
+                    line["control_points"]["created"].as_u64().unwrap() > 0,
+                    "{line}"
+                );
+            }
+        }
+        for (i, (frame, (t, pose))) in streamed.iter().zip(&trajectory).enumerate() {
+            assert_eq!(frame["frame"], i);
+            let ns = frame["timestamp_ns"].as_u64().unwrap();
+            assert_eq!(ns, timestamps[i]);
+            assert!((ns as f64 * 1e-9 - t).abs() < 1e-6);
+            let rows = &frame["T_world_from_camera"];
+            for (axis, expected) in pose[..3].iter().enumerate() {
+                let found = rows[axis][3].as_f64().unwrap();
+                assert!(
+                    (found - expected).abs() < 1e-9,
+                    "{method} frame {i}: t{axis} {found} streamed, {expected} in trajectory.tum"
+                );
+            }
+        }
+    }
+}

@@ -27,6 +27,54 @@ pub use talo::{AlignStats, Outcome, TpsRefit, WindowStats, align_talo};
 
 use serde::{Deserialize, Serialize};
 
+use crate::geom::Rigid3;
+use crate::run::WindowAlignment;
+use crate::window::WindowPrediction;
+
+/// A window as soon as the alignment has placed it (before the TPS refits, which move points,
+/// not poses, and before rig averaging, which needs every window): what `reconstruct --stream`
+/// prints.
+pub struct Placement<'a> {
+    pub alignment: &'a WindowAlignment,
+    pub stats: &'a WindowStats,
+    /// `(frame, camera, T_world_from_camera)` of every image of the frames the window owns.
+    pub images: Vec<(u32, u32, Rigid3)>,
+}
+
+impl Placement<'_> {
+    /// The placement of `alignment`'s window, whose prediction `prediction` has the window's
+    /// scale `scale` applied already (1 when it is not).
+    fn new<'a>(
+        alignment: &'a WindowAlignment,
+        stats: &'a WindowStats,
+        prediction: &WindowPrediction,
+        applied_scale: f64,
+    ) -> Placement<'a> {
+        let unapplied = WindowAlignment {
+            scale: alignment.scale / applied_scale,
+            ..alignment.clone()
+        };
+        let images = (0..prediction.len())
+            .filter(|&s| alignment.owned_frames.contains(&prediction.frame[s]))
+            .map(|s| {
+                (
+                    prediction.frame[s],
+                    prediction.camera[s],
+                    unapplied.T_world_from_camera(prediction, s),
+                )
+            })
+            .collect();
+        Placement {
+            alignment,
+            stats,
+            images,
+        }
+    }
+}
+
+/// Called with each window as soon as it is placed; an error stops the alignment.
+pub type OnWindow<'a> = dyn FnMut(Placement<'_>) -> crate::error::Result<()> + Send + 'a;
+
 /// When the TPS deformations are (re)fitted from the control points gathered so far.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TpsSchedule {

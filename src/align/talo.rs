@@ -16,7 +16,7 @@ use super::propagation::ControlPool;
 use super::registration::register;
 use super::rig::{WindowPoses, rig_cameras};
 use super::scale::{ScaleEstimate, estimate_scale};
-use super::{TaloConfig, TpsSchedule};
+use super::{OnWindow, Placement, TaloConfig, TpsSchedule};
 use crate::error::Result;
 use crate::run::{Alignment, WindowAlignment, for_each_prefetched};
 use crate::window::WindowPrediction;
@@ -75,6 +75,7 @@ pub fn align_talo(
     reference_camera: u32,
     config: &TaloConfig,
     progress: &ProgressBar,
+    on_window: &mut OnWindow<'_>,
 ) -> Result<Outcome> {
     let mut pool = ControlPool::default();
     let mut recent: VecDeque<Placed> = VecDeque::new();
@@ -168,6 +169,12 @@ pub fn align_talo(
         });
         poses.push(image_poses(&window.prediction));
         fitted_at.push(None);
+        on_window(Placement::new(
+            &windows[k],
+            &stats.windows[k],
+            &window.prediction,
+            window.scale,
+        ))?;
 
         let due = match config.tps_at {
             TpsSchedule::Online => k.saturating_sub(2)..k + 1,
@@ -337,6 +344,7 @@ mod tests {
             0,
             &TaloConfig::default(),
             &ProgressBar::hidden(),
+            &mut |_| Ok(()),
         )
         .unwrap();
         let alignment = &outcome.alignment;
@@ -384,6 +392,7 @@ mod tests {
                     ..TaloConfig::default()
                 },
                 &ProgressBar::hidden(),
+                &mut |_| Ok(()),
             )
             .unwrap()
         };
@@ -415,6 +424,7 @@ mod tests {
             0,
             &TaloConfig::default(),
             &ProgressBar::hidden(),
+            &mut |_| Ok(()),
         )
         .unwrap();
         let alignment = &outcome.alignment;

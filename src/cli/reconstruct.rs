@@ -64,6 +64,12 @@ pub struct ReconstructArgs {
     /// ONNX models are declared metric (MapAnything always is).
     #[arg(long)]
     metric: bool,
+    /// Print one JSON line per window on stdout as soon as it is aligned: `window`, the `frames` it
+    /// adds (`frame`, `timestamp_ns`, the reference camera's `T_world_from_camera` as the window
+    /// places it, before rig averaging), `scale`, `control_points` (`propagated`, `created`) and
+    /// `latency_ms` (the alignment's time on it).
+    #[arg(long)]
+    stream: bool,
     #[command(flatten)]
     sim: SimArgs,
     #[command(flatten)]
@@ -399,6 +405,7 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
             frames: args.frames.unwrap_or_default(),
         },
         align: args.align.method(),
+        stream: args.stream,
     };
     let progress = progress_bar(quiet, "windows");
     let manifest = talo::reconstruct::run(&options, &progress)?;
