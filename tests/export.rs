@@ -321,6 +321,100 @@ im = sorted(r.images.values(), key=lambda i: i.image_id)[0]
 print(im.name, im.camera_id)
 "#;
 
+/// Reads two COLMAP model folders with pycolmap and prints whether they hold the same model,
+/// then the counts and the second image's pose.
+const COLMAP_EQUAL_SCRIPT: &str = r#"
+import sys, numpy as np, pycolmap
+a, b = (pycolmap.Reconstruction(d) for d in sys.argv[1:3])
+same = (a.num_cameras(), a.num_images(), a.num_points3D()) == (b.num_cameras(), b.num_images(), b.num_points3D())
+for i, c in a.cameras.items():
+    d = b.cameras[i]
+    same &= (c.model.name, c.width, c.height) == (d.model.name, d.width, d.height)
+    same &= np.allclose(c.params, d.params, rtol=1e-15, atol=0)
+for i, im in a.images.items():
+    jm = b.images[i]
+    same &= (im.name, im.camera_id) == (jm.name, jm.camera_id)
+    same &= np.allclose(im.cam_from_world().matrix(), jm.cam_from_world().matrix(), rtol=1e-12, atol=1e-12)
+for i, p in a.points3D.items():
+    q = b.points3D[i]
+    same &= np.allclose(p.xyz, q.xyz, rtol=1e-12, atol=1e-12) and (p.color == q.color).all()
+print(same)
+print(b.num_cameras(), b.num_images(), b.num_points3D())
+print(" ".join(f"{v:.9f}" for v in b.images[2].cam_from_world().translation))
+"#;
+
+#[test]
+fn colmap_binary_model_is_read_by_pycolmap_and_equals_the_text_model() {
+    let dir = scratch("export-colmap-bin");
+    export(&["--colmap", s(&dir.join("txt")), "--voxel", "0.5"]);
+    export(&[
+        "--colmap",
+        s(&dir.join("bin")),
+        "--colmap-format",
+        "bin",
+        "--voxel",
+        "0.5",
+    ]);
+    for name in ["cameras", "images", "points3D"] {
+        assert!(dir.join(format!("bin/{name}.bin")).is_file(), "{name}.bin");
+        assert!(!dir.join(format!("bin/{name}.txt")).exists(), "{name}.txt");
+    }
+    // cameras.bin: a uint64 count, then per camera id, model (PINHOLE = 1), width, height, 4 params.
+    let cameras = read(&dir.join("bin/cameras.bin"));
+    assert_eq!(cameras.len(), 8 + 5 * (4 + 4 + 8 + 8 + 4 * 8));
+    assert_eq!(u64::from_le_bytes(cameras[..8].try_into().unwrap()), 5);
+    assert_eq!(i32::from_le_bytes(cameras[12..16].try_into().unwrap()), 1);
+    let refused = talo(&[
+        "-q",
+        "export",
+        s(run_dir()),
+        "--colmap-format",
+        "bin",
+        "--tum",
+        "-",
+    ]);
+    assert_eq!(refused.status.code(), Some(2), "{}", describe(&refused));
+    if !python_has("pycolmap") {
+        return;
+    }
+    let out = python(
+        COLMAP_EQUAL_SCRIPT,
+        &[s(&dir.join("txt")), s(&dir.join("bin"))],
+    );
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(
+        lines[0], "True",
+        "the binary model is the text model: {out}"
+    );
+    let counts: Vec<usize> = lines[1].split(' ').map(|v| v.parse().unwrap()).collect();
+    let points3d = String::from_utf8(read(&dir.join("txt/points3D.txt"))).unwrap();
+    assert_eq!(
+        counts,
+        [
+            5,
+            40,
+            points3d.lines().filter(|l| !l.starts_with('#')).count()
+        ],
+        "{out}"
+    );
+    // The second image's translation as images.txt writes it.
+    let images = String::from_utf8(read(&dir.join("txt/images.txt"))).unwrap();
+    let second: Vec<f64> = images
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.is_empty())
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .skip(5)
+        .take(3)
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let read_back: Vec<f64> = lines[2].split(' ').map(|v| v.parse().unwrap()).collect();
+    for (a, b) in second.iter().zip(&read_back) {
+        assert!((a - b).abs() < 1e-8, "{second:?} against {read_back:?}");
+    }
+}
+
 #[test]
 fn colmap_text_is_read_by_pycolmap_and_nerfstudio_json_names_its_cloud() {
     let dir = scratch("export-colmap");

@@ -47,10 +47,19 @@ pub struct ExportArgs {
     /// coordinate system noted in a `talo` VLR). Example: --las map.las
     #[arg(long, value_name = "FILE")]
     las: Option<PathBuf>,
-    /// COLMAP text model folder: cameras.txt (PINHOLE), images.txt, points3D.txt (voxelised map).
-    /// Example: --colmap colmap/
+    /// COLMAP model folder: cameras (PINHOLE), images, points3D (voxelised map), as text or
+    /// binary files (--colmap-format). Example: --colmap colmap/
     #[arg(long, value_name = "DIR")]
     colmap: Option<PathBuf>,
+    /// COLMAP files: txt (cameras.txt, images.txt, points3D.txt) or bin (cameras.bin, images.bin,
+    /// points3D.bin, as splatting trainers load them). Example: --colmap sparse/0 --colmap-format bin
+    #[arg(
+        long,
+        value_name = "FORMAT",
+        default_value = "txt",
+        requires = "colmap"
+    )]
+    colmap_format: talo::export::ColmapFormat,
     /// nerfstudio folder: transforms.json (OpenGL camera-to-world, per-frame intrinsics) and
     /// sparse_pc.ply. Example: --nerfstudio ns/
     #[arg(long, value_name = "DIR")]
@@ -149,6 +158,7 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
         ply_indices: args.ply_indices,
         las: args.las,
         colmap: args.colmap,
+        colmap_format: args.colmap_format,
         nerfstudio: args.nerfstudio,
         cameras: cameras.clone(),
         filter: PointFilter {

@@ -6,6 +6,7 @@
 //! partial output. Depends on `scene`, `run`, `window` and `geom` only.
 
 mod colmap;
+pub use colmap::ColmapFormat;
 mod filter;
 mod las;
 mod nerfstudio;
@@ -75,8 +76,10 @@ pub struct ExportOptions {
     pub ply_indices: bool,
     /// LAS 1.4 point cloud.
     pub las: Option<PathBuf>,
-    /// COLMAP text model folder.
+    /// COLMAP model folder.
     pub colmap: Option<PathBuf>,
+    /// Text or binary COLMAP files.
+    pub colmap_format: ColmapFormat,
     /// nerfstudio folder (`transforms.json` and `sparse_pc.ply`).
     pub nerfstudio: Option<PathBuf>,
     pub cameras: CameraSelection,
@@ -470,7 +473,7 @@ pub fn export(
     if options.colmap.is_some() || options.nerfstudio.is_some() {
         let model_points = voxel_downsample(&data.points, voxel_m.unwrap_or(options.model_voxel_m));
         if let Some(dir) = &options.colmap {
-            for (name, bytes) in colmap::colmap_text(&data, &model_points)? {
+            for (name, bytes) in colmap::colmap_files(&data, &model_points, options.colmap_format) {
                 rendered.push(Rendered {
                     target: Target::File(dir.join(name)),
                     bytes,
