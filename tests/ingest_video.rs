@@ -132,6 +132,28 @@ fn frame_folder_is_read_in_natural_order_with_unknowns_marked() {
 }
 
 #[test]
+fn the_summary_says_what_frame_rate_was_assumed_and_what_was_dropped() {
+    let dir = scratch("ingest-video-summary");
+    let frames = frame_folder(&dir.join("frames"), 16);
+    let out = dir.join("scene");
+    let output = talo(&[
+        "ingest",
+        "video",
+        frames.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains(
+            "2 frames (16 images at 30 fps (--input-fps) span 0.53 s; kept 2 frames at 2 Hz (--hz))"
+        ),
+        "{stderr}"
+    );
+}
+
+#[test]
 fn rate_range_resize_and_field_of_view_apply_to_a_folder() {
     let dir = scratch("ingest-video-options");
     let frames = frame_folder(&dir.join("frames"), 10);

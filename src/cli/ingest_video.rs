@@ -95,18 +95,20 @@ pub fn run(args: VideoArgs, quiet: bool) -> talo::Result<()> {
         fov_deg: args.fov_deg,
     };
     let progress = progress_bar(quiet, "video");
-    let scene = talo::ingest::video::ingest(&input, &args.output, &options, &progress)?;
+    let ingested = talo::ingest::video::ingest(&input, &args.output, &options, &progress)?;
+    let scene = &ingested.scene;
     progress.finish_and_clear();
     let names: Vec<&str> = scene.cameras.iter().map(|c| c.name.as_str()).collect();
     say(
         quiet,
         &format!(
-            "wrote {}: {} camera{} ({}), {} frames{}",
+            "wrote {}: {} camera{} ({}), {} frames ({}){}",
             args.output.display(),
             names.len(),
             if names.len() == 1 { "" } else { "s" },
             names.join(", "),
             scene.frames.len(),
+            ingested.sampling,
             if scene.unknown.intrinsics.is_empty() {
                 ""
             } else {

@@ -129,6 +129,13 @@ struct InputImage {
     timestamp_ns: i64,
 }
 
+/// What an ingest wrote, and how it chose the frames it kept.
+pub struct VideoIngest {
+    pub scene: Scene,
+    /// One line on the sampling: what was assumed (`--input-fps`) and what was dropped (`--hz`).
+    pub sampling: String,
+}
+
 /// Ingests `input` — a folder of frames, a video file, or with `options.multi` a folder of
 /// per-camera frame folders — into the scene folder `scene_dir` and returns its manifest.
 /// `progress` counts stored images.
@@ -137,9 +144,14 @@ pub fn ingest(
     scene_dir: &Path,
     options: &VideoOptions,
     progress: &ProgressBar,
-) -> Result<Scene> {
+) -> Result<VideoIngest> {
     check_options(options)?;
     let output = SceneOutput::create(scene_dir)?;
+    let rate = match options.rate {
+        Rate::Hz(hz) => format!("at {hz} Hz (--hz)"),
+        Rate::All => "(--hz all)".to_string(),
+    };
+    let mut sampling = String::new();
     let mut cameras = if options.multi {
         multi_camera_inputs(input, options)?
     } else if input.is_dir() {
@@ -147,6 +159,12 @@ pub fn ingest(
         check_camera_name(name, input)?;
         let images = folder_images(input)?;
         let selected = select_folder_frames(options, images.len());
+        sampling = format!(
+            "{} images at {} fps (--input-fps) span {:.2} s; ",
+            images.len(),
+            options.folder_fps,
+            images.len() as f64 / options.folder_fps
+        );
         vec![folder_input(input, name, &images, &selected, options)?]
     } else if input.is_file() {
         let name = options.camera.as_deref().unwrap_or(DEFAULT_CAMERA);
@@ -233,7 +251,12 @@ pub fn ingest(
         },
     };
     output.finish(&scene)?;
-    Ok(scene)
+    let kept = scene.frames.len();
+    sampling.push_str(&format!(
+        "kept {kept} frame{} {rate}",
+        if kept == 1 { "" } else { "s" }
+    ));
+    Ok(VideoIngest { scene, sampling })
 }
 
 fn placeholder_sample() -> CameraSample {
