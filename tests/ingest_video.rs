@@ -383,6 +383,37 @@ fn mp4_from_ffmpeg_gives_the_frame_count_and_timing() {
     assert!((camera.intrinsics.fx - 16.0 / 30f64.to_radians().tan()).abs() < 1e-9);
     validates(&out);
 
+    // A stream that starts at 10 s keeps its own times, and --start counts from its start.
+    let offset = dir.join("offset.mp4");
+    let encoded = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-nostdin", "-i"])
+        .arg(&video)
+        .args(["-c", "copy", "-output_ts_offset", "10"])
+        .arg(&offset)
+        .output()
+        .unwrap();
+    assert!(encoded.status.success(), "{}", describe(&encoded));
+    let out = dir.join("offset");
+    let output = ingest(&[
+        offset.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--hz",
+        "5",
+        "--start",
+        "0.2",
+        "--duration",
+        "0.6",
+    ]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let times_ms: Vec<i64> = Scene::read(&out)
+        .unwrap()
+        .frames
+        .iter()
+        .map(|f| (f.timestamp_ns as f64 / 1e6).round() as i64)
+        .collect();
+    assert_eq!(times_ms, [10_200, 10_400, 10_600]);
+
     // A file ffmpeg cannot decode is named, with exit code 2 and no scene.
     let broken = dir.join("broken.mp4");
     std::fs::write(&broken, b"no video in here").unwrap();

@@ -1,8 +1,10 @@
 //! Video files decoded by the `ffmpeg` program (any container and codec it reads: mp4, mov, mkv;
 //! H.264, HEVC, AV1…). One run seeks to `--start`, reads `--duration`, keeps the frames at the rate
 //! with a `select` filter, logs each kept frame's presentation time with `showinfo`, resizes with
-//! `scale` and writes high-quality JPEGs. Frame times are the stream's own (variable-rate phone
-//! videos keep their real timing), and ffmpeg applies the rotation metadata.
+//! `scale` and writes high-quality JPEGs. Frame times are the stream's own (`-copyts`: a stream
+//! that starts at 10 s gives frames from 10 s, so they line up with the other sensors of the
+//! recording; variable-rate phone videos keep their real timing), `--start` counts from the
+//! stream's start, and ffmpeg applies the rotation metadata.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -20,7 +22,7 @@ pub(super) struct Extracted {
 
 pub(super) struct ExtractedFrame {
     pub path: PathBuf,
-    /// Presentation time, ns from the start of the video.
+    /// Presentation time, the stream's own, ns.
     pub timestamp_ns: i64,
 }
 
@@ -48,7 +50,14 @@ pub(super) fn extract(
         ));
     }
     let mut command = Command::new("ffmpeg");
-    command.args(["-hide_banner", "-nostdin", "-nostats", "-v", "info"]);
+    command.args([
+        "-hide_banner",
+        "-nostdin",
+        "-nostats",
+        "-v",
+        "info",
+        "-copyts",
+    ]);
     if start_s > 0.0 {
         command.args(["-ss", &format!("{start_s}")]);
     }
@@ -97,8 +106,6 @@ pub(super) fn extract(
             video.display()
         ))
     })?;
-    let start_ns = (start_s * 1e9).round() as i64;
-    let end_ns = duration_s.map_or(i64::MAX, |d| start_ns + (d * 1e9).round() as i64);
     let mut frames = Vec::with_capacity(shown.frames.len());
     for (k, shown_frame) in shown.frames.iter().enumerate() {
         let path = into.join(format!("{k:08}.jpg"));
@@ -110,10 +117,10 @@ pub(super) fn extract(
                 path.display()
             )));
         }
-        let timestamp_ns = start_ns + shown_frame.pts_ns;
-        if timestamp_ns < end_ns {
-            frames.push(ExtractedFrame { path, timestamp_ns });
-        }
+        frames.push(ExtractedFrame {
+            path,
+            timestamp_ns: shown_frame.pts_ns,
+        });
     }
     let input_size = shown.frames.first().map(|f| f.size).unwrap_or((0, 0));
     if frames.is_empty() {
