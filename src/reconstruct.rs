@@ -155,19 +155,23 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
 
     let aligning = Instant::now();
     let load = |k: usize| predictions.load(&schedule.windows[k]);
+    // A consumer that stops reading ends the stream, not the run (recorded as a warning).
     let mut stdout = std::io::stdout();
+    let mut stream_cut: Option<String> = None;
     let mut stream = |placed: Placement<'_>| {
-        if !options.stream {
+        if !options.stream || stream_cut.is_some() {
             return Ok(());
         }
         let line = stream_line(&scene, schedule.cameras[0], &placed)?;
-        writeln!(stdout, "{line}")
-            .and_then(|()| stdout.flush())
-            .map_err(|e| {
-                Error::Failed(format!("reconstruct --stream: cannot write to stdout: {e}"))
-            })
+        if let Err(e) = writeln!(stdout, "{line}").and_then(|()| stdout.flush()) {
+            stream_cut = Some(format!(
+                "window {}: --stream stopped, stdout could not be written ({e}); the run went on",
+                placed.stats.window
+            ));
+        }
+        Ok(())
     };
-    let (mut outcome, alignment) = align(
+    let (mut outcome, mut alignment) = align(
         &options.align,
         schedule.windows.len(),
         load,
@@ -176,6 +180,9 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         progress,
         &mut stream,
     )?;
+    if let (Some(why), Some(warnings)) = (stream_cut, alignment.stats["warnings"].as_array_mut()) {
+        warnings.push(why.into());
+    }
     let align_s = aligning.elapsed().as_secs_f64();
 
     let writing = Instant::now();

@@ -18,9 +18,9 @@ fn run(args: &[&str]) {
     );
 }
 
-/// A small seeded scene of `rig` (10 frames, 160×96).
-fn scene(rig: &str) -> PathBuf {
-    let dir = scratch(&format!("align-{rig}")).join("scene");
+/// A small seeded scene of `rig` (10 frames, 160×96), in a folder of the test `test`'s own.
+fn scene(rig: &str, test: &str) -> PathBuf {
+    let dir = scratch(&format!("align-{test}-{rig}")).join("scene");
     common::synth(
         &dir,
         &[
@@ -57,7 +57,7 @@ fn number(metrics: &serde_json::Value, section: &str, key: &str) -> f64 {
 #[test]
 fn tps_beats_registration_alone_on_case3_and_is_no_worse_on_case1_on_every_rig() {
     for rig in ["waymo5", "nuscenes6", "mono"] {
-        let scene = scene(rig);
+        let scene = scene(rig, "tps");
         let root = scene.parent().unwrap().to_path_buf();
         for case in ["case1", "case3"] {
             let (online, never) = (
@@ -116,7 +116,7 @@ fn tps_beats_registration_alone_on_case3_and_is_no_worse_on_case1_on_every_rig()
 
 #[test]
 fn outputs_are_read_by_evo_and_plyfile_and_the_baselines_write_the_same_folder() {
-    let scene = scene("waymo5");
+    let scene = scene("waymo5", "outputs");
     let root = scene.parent().unwrap().to_path_buf();
     let talo_run = root.join("talo");
     reconstruct(
@@ -226,7 +226,7 @@ fn tum_poses(path: &Path) -> Vec<(f64, [f64; 7])> {
 
 #[test]
 fn stream_prints_each_window_once_with_the_frames_it_adds_and_their_final_poses() {
-    let scene = scene("mono");
+    let scene = scene("mono", "stream");
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(scene.join("scene.json")).unwrap()).unwrap();
     let timestamps: Vec<u64> = manifest["frames"]
@@ -293,4 +293,30 @@ fn stream_prints_each_window_once_with_the_frames_it_adds_and_their_final_poses(
             }
         }
     }
+}
+
+#[test]
+fn a_stream_reader_that_goes_away_ends_the_stream_not_the_run() {
+    let scene = scene("mono", "stream-cut");
+    let run_dir = scratch("align-stream-cut").join("run");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_talo"))
+        .args(["-q", "reconstruct", scene.to_str().unwrap(), "-o"])
+        .arg(&run_dir)
+        .args([
+            "--simulate",
+            "case1",
+            "--network-size",
+            "112x70",
+            "--stream",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take()); // the reader closes the pipe before the first line
+    let output = child.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", describe(&output));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("--stream stopped"), "{stderr}");
+    assert!(run_dir.join("run.json").is_file() && run_dir.join("map.ply").is_file());
 }
