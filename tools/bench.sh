@@ -44,11 +44,14 @@ for i in $(seq "$RUNS"); do
   rm -rf "$scene"
   measure synth - -- "$TALO" -q synth -o "$scene" --frames "$FRAMES" "${SYNTH[@]}"
 done
+# Every run into a new folder, so that none reuses a cache.
 for i in $(seq "$RUNS"); do
+  rm -rf "$OUT/run"
   measure reconstruct "$OUT/run" -- "$TALO" -q reconstruct "$scene" -o "$OUT/run" "${SIM[@]}"
 done
 for method in talo sim3 sl4; do
   for i in $(seq "$RUNS"); do
+    rm -rf "$OUT/align-$method"
     measure "align-$method" "$OUT/align-$method" -- "$TALO" -q reconstruct "$scene" \
       -o "$OUT/align-$method" --predictions "$OUT/run/windows" --align "$method"
   done
