@@ -354,29 +354,24 @@ fn mp4_from_ffmpeg_gives_the_frame_count_and_timing() {
     assert_eq!(scene.unknown.intrinsics, ["cam0"]);
     validates(&out);
 
-    let out = dir.join("range");
-    let output = ingest(&[
-        video.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--hz",
-        "5",
-        "--start",
-        "0.2",
-        "--duration",
-        "0.6",
-        "--resize",
-        "32",
-        "--fov-deg",
-        "60",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
-    let scene = Scene::read(&out).unwrap();
-    let times_ms: Vec<i64> = scene
-        .frames
-        .iter()
-        .map(|f| (f.timestamp_ns as f64 / 1e6).round() as i64)
-        .collect();
+    // The frames at 5 Hz from 0.2 s for 0.6 s of `video`, with `extra` options, into `dir/name`:
+    // the scene folder, its manifest and its frame times in ms.
+    let range = |video: &Path, name: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let mut args = vec![video.to_str().unwrap(), "-o", out.to_str().unwrap()];
+        args.extend_from_slice(&["--hz", "5", "--start", "0.2", "--duration", "0.6"]);
+        args.extend_from_slice(extra);
+        let output = ingest(&args);
+        assert!(output.status.success(), "{}", describe(&output));
+        let scene = Scene::read(&out).unwrap();
+        let times_ms: Vec<i64> = scene
+            .frames
+            .iter()
+            .map(|f| (f.timestamp_ns as f64 / 1e6).round() as i64)
+            .collect();
+        (out, scene, times_ms)
+    };
+    let (out, scene, times_ms) = range(&video, "range", &["--resize", "32", "--fov-deg", "60"]);
     assert_eq!(times_ms, [200, 400, 600]);
     let camera = &scene.cameras[0];
     assert_eq!((camera.width, camera.height), (32, 24));
@@ -393,25 +388,7 @@ fn mp4_from_ffmpeg_gives_the_frame_count_and_timing() {
         .output()
         .unwrap();
     assert!(encoded.status.success(), "{}", describe(&encoded));
-    let out = dir.join("offset");
-    let output = ingest(&[
-        offset.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--hz",
-        "5",
-        "--start",
-        "0.2",
-        "--duration",
-        "0.6",
-    ]);
-    assert!(output.status.success(), "{}", describe(&output));
-    let times_ms: Vec<i64> = Scene::read(&out)
-        .unwrap()
-        .frames
-        .iter()
-        .map(|f| (f.timestamp_ns as f64 / 1e6).round() as i64)
-        .collect();
+    let (_, _, times_ms) = range(&offset, "offset", &[]);
     assert_eq!(times_ms, [10_200, 10_400, 10_600]);
 
     // A file ffmpeg cannot decode is named, with exit code 2 and no scene.
