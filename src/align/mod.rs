@@ -42,8 +42,9 @@ pub struct Placement<'a> {
 }
 
 impl Placement<'_> {
-    /// The placement of `alignment`'s window, whose prediction `prediction` has the window's
-    /// scale `scale` applied already (1 when it is not).
+    /// The placement of `alignment`'s window, whose prediction `prediction` has `applied_scale`
+    /// of the window's scale applied already (TALO rescales its working copy; 1 for the
+    /// baselines, whose scale is in their placement).
     fn new<'a>(
         alignment: &'a WindowAlignment,
         stats: &'a WindowStats,
