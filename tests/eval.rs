@@ -812,3 +812,75 @@ fn a_synthetic_run_reports_the_truth_error_and_exact_predictions_have_none() {
     let notes = report["notes"].to_string();
     assert!(notes.contains("truth error not evaluated"), "{notes}");
 }
+
+#[test]
+fn plot_map_colours_the_map_by_its_distance_to_the_lidar_with_a_colour_bar() {
+    use talo::eval::plot::ramp_colour;
+    let dir = scratch("eval-plot-map");
+    let scene_dir = synth_scene(&dir);
+    let run_dir = dir.join("run");
+    let made = talo(&[
+        "-q",
+        "reconstruct",
+        s(&scene_dir),
+        "-o",
+        s(&run_dir),
+        "--simulate",
+        "case3",
+        "--network-size",
+        "112x70",
+    ]);
+    assert!(made.status.success(), "{}", describe(&made));
+    let plot = dir.join("map.png");
+    let output = talo(&["-q", "eval", s(&run_dir), "--plot-map", s(&plot), "--json"]);
+    assert!(output.status.success(), "{}", describe(&output));
+    let image = image::open(&plot).unwrap().to_rgb8();
+    assert_eq!(image.dimensions(), (1000, 800));
+    let count = |x: std::ops::Range<u32>, colour: [u8; 3]| {
+        x.flat_map(|x| (0..800).map(move |y| (x, y)))
+            .filter(|&(x, y)| image.get_pixel(x, y).0 == colour)
+            .count()
+    };
+    // The LiDAR in grey beneath, and map points of low and of high error.
+    assert!(
+        count(0..870, [205, 205, 205]) > 100,
+        "no ground truth drawn"
+    );
+    let coloured = (0..870)
+        .flat_map(|x| (0..800).map(move |y| (x, y)))
+        .filter(|&(x, y)| {
+            let [r, g, b] = image.get_pixel(x, y).0;
+            let spread = r.max(g).max(b) - r.min(g).min(b);
+            spread > 60 && [r, g, b] != [230, 0, 160]
+        })
+        .count();
+    assert!(coloured > 2000, "{coloured} coloured map pixels");
+    // The colour bar: the ramp's bottom step below its top step, beside the map.
+    let rows_of = |colour: [u8; 3]| -> Vec<u32> {
+        (0..800)
+            .filter(|&y| (870..1000).any(|x| image.get_pixel(x, y).0 == colour))
+            .collect()
+    };
+    let (bottom, top) = (rows_of(ramp_colour(0.005)), rows_of(ramp_colour(0.995)));
+    assert!(!bottom.is_empty() && !top.is_empty(), "no colour bar");
+    assert!(
+        top.iter().max() < bottom.iter().min(),
+        "the bar runs from 0 at the bottom up"
+    );
+    assert_eq!(ramp_colour(0.0), [40, 20, 110]);
+    assert_eq!(
+        ramp_colour(2.0),
+        ramp_colour(1.0),
+        "errors beyond the range take the top colour"
+    );
+
+    let two = talo(&[
+        "-q",
+        "eval",
+        s(&run_dir),
+        s(&run_dir),
+        "--plot-map",
+        s(&plot),
+    ]);
+    assert_eq!(two.status.code(), Some(2), "{}", describe(&two));
+}

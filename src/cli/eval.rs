@@ -67,6 +67,11 @@ pub struct EvalArgs {
     /// Write a top-down plot of the aligned trajectories (PNG); a single run or --traj only.
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
+    /// Write the aligned map from above (PNG), each point coloured by its distance to the nearest
+    /// LiDAR point (0–1 m, a colour bar beside it), the LiDAR in light grey beneath and both
+    /// trajectories on top; a single run.
+    #[arg(long, value_name = "FILE.png")]
+    plot_map: Option<PathBuf>,
 }
 
 pub fn run(args: EvalArgs, quiet: bool) -> talo::Result<()> {
@@ -80,12 +85,18 @@ pub fn run(args: EvalArgs, quiet: bool) -> talo::Result<()> {
         voxel_m: args.voxel,
         max_time_diff_s: args.max_time_diff,
         gt_scene_dir: args.gt.clone(),
+        plot_map: args.plot_map.clone(),
     };
     let format = if args.csv {
         TableFormat::Csv
     } else {
         TableFormat::Markdown
     };
+    if args.plot_map.is_some() && args.runs.len() != 1 {
+        return Err(talo::Error::Input(
+            "eval: --plot-map takes a single run".into(),
+        ));
+    }
     if args.runs.is_empty() {
         let files = talo::eval::FileInputs {
             trajectory: args.traj.clone(),

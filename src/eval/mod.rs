@@ -69,6 +69,9 @@ pub struct EvalOptions {
     pub max_time_diff_s: f64,
     /// Evaluate a run against this scene instead of the one in its `run.json`.
     pub gt_scene_dir: Option<PathBuf>,
+    /// Draw the run's map from above, coloured by each point's distance to the ground truth
+    /// ([`plot::write_map_plot`]), into this PNG.
+    pub plot_map: Option<PathBuf>,
 }
 
 impl Default for EvalOptions {
@@ -82,6 +85,7 @@ impl Default for EvalOptions {
             voxel_m: None,
             max_time_diff_s: 0.01,
             gt_scene_dir: None,
+            plot_map: None,
         }
     }
 }
@@ -299,6 +303,9 @@ pub fn evaluate_run(
         let predicted = read_nonempty_cloud(&map_path, read_ply(&map_path)?.positions)?;
         let map_points = predicted.len();
         let predicted = transform_points(&alignment, predicted);
+        if let Some(path) = &options.plot_map {
+            plot::write_map_plot(path, &report, &predicted, &gt_points, options.max_dist_m)?;
+        }
         progress.inc(1);
         let centres: Vec<Vec3> = gt.iter().map(|pose| pose.translation).collect();
         let mut geometry = score_geometry(predicted, gt_points, options, &centres)?;
@@ -312,6 +319,15 @@ pub fn evaluate_run(
             &mut report.notes,
         )?;
         report.geometry = Some(geometry);
+    }
+    if let (Some(path), None) = (&options.plot_map, &report.geometry) {
+        return Err(Error::input(
+            path,
+            format!(
+                "--plot-map needs the run's map and the scene's LiDAR ({})",
+                report.notes.last().map_or("", String::as_str)
+            ),
+        ));
     }
     progress.inc(1);
     Ok(report)

@@ -1,8 +1,10 @@
-//! The top-down trajectory plot of `talo eval --plot FILE.png`: ground-truth and aligned estimated
-//! camera centres on the world x–y plane, equal metres on both axes, with a legend and the
-//! metrics in the title. Drawn with plotters into a pixel buffer and encoded as PNG; the text uses
-//! DejaVu Sans embedded in the binary (the `dejavu` crate through plotters' `ab_glyph` feature),
-//! so the plot needs no system fonts.
+//! The top-down plots of `talo eval`, on the world x–y plane with equal metres on both axes:
+//! `--plot FILE.png`, the ground-truth and aligned estimated camera centres with a legend and the
+//! metrics in the title; `--plot-map FILE.png`, the aligned map with each point coloured by its
+//! distance to the nearest ground-truth point (a colour bar in metres), the LiDAR ground truth in
+//! light grey beneath it and both trajectories on top. Drawn with plotters into a pixel buffer and
+//! encoded as PNG; the text uses DejaVu Sans embedded in the binary (the `dejavu` crate through
+//! plotters' `ab_glyph` feature), so the plots need no system fonts.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -11,9 +13,13 @@ use image::ImageEncoder as _;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use rayon::prelude::*;
+
 use super::Report;
+use super::geometry::ClampedReference;
 use crate::atomic;
 use crate::error::{Error, Result};
+use crate::geom::Vec3;
 
 /// Plot size in pixels.
 const WIDTH_PX: u32 = 1000;
@@ -21,6 +27,24 @@ const HEIGHT_PX: u32 = 800;
 const MARGIN_PX: u32 = 20;
 const X_LABEL_AREA_PX: u32 = 50;
 const Y_LABEL_AREA_PX: u32 = 80;
+
+/// Width of the colour bar's area of the map plot, pixels.
+const COLOUR_BAR_AREA_PX: u32 = 130;
+/// The map plot's colours span distances 0 to this, metres; farther points take the top colour.
+pub const MAP_COLOUR_MAX_M: f64 = 1.0;
+/// Most points of each cloud the map plot draws (evenly strided through the cloud).
+const MAP_POINTS: usize = 400_000;
+/// The grey of the ground truth beneath the map.
+const GT_GREY: RGBColor = RGBColor(205, 205, 205);
+/// The colour ramp of the map plot, from 0 to [`MAP_COLOUR_MAX_M`]: dark blue, blue, green,
+/// yellow, red.
+const RAMP: [(f64, [u8; 3]); 5] = [
+    (0.0, [40, 20, 110]),
+    (0.25, [40, 110, 230]),
+    (0.5, [40, 190, 110]),
+    (0.75, [245, 200, 40]),
+    (1.0, [210, 30, 30]),
+];
 
 /// The family name the embedded font is registered under.
 const FONT: &str = "sans-serif";
@@ -64,11 +88,183 @@ pub fn write_trajectory_plot(path: &Path, report: &Report) -> Result<()> {
         metrics.alignment.as_str(),
     )
     .map_err(|e| Error::Failed(format!("plot {}: {e}", path.display())))?;
+    write_png(path, &pixels)
+}
+
+/// The ramp's colour at `t` (0–1, clamped), interpolated linearly between its stops.
+pub fn ramp_colour(t: f64) -> [u8; 3] {
+    let t = t.clamp(0.0, 1.0);
+    let upper = RAMP
+        .iter()
+        .position(|&(at, _)| at >= t)
+        .unwrap_or(RAMP.len() - 1)
+        .max(1);
+    let ((t0, c0), (t1, c1)) = (RAMP[upper - 1], RAMP[upper]);
+    let f = (t - t0) / (t1 - t0);
+    std::array::from_fn(|i| (c0[i] as f64 + f * (c1[i] as f64 - c0[i] as f64)).round() as u8)
+}
+
+/// Every `len / most`-th point, at most about `most` of them.
+fn strided(points: &[Vec3], most: usize) -> impl Iterator<Item = &Vec3> {
+    points.iter().step_by(points.len().div_ceil(most).max(1))
+}
+
+/// Writes the map plot of `report`'s trajectories with the aligned map `map` and the
+/// ground-truth cloud `gt` (distances clamped at `max_dist_m`, as the metrics clamp them) to
+/// `path` (PNG), atomically.
+pub fn write_map_plot(
+    path: &Path,
+    report: &Report,
+    map: &[Vec3],
+    gt: &[Vec3],
+    max_dist_m: f64,
+) -> Result<()> {
+    let Some(aligned) = &report.aligned else {
+        return Err(Error::input(path, "--plot-map needs a run to evaluate"));
+    };
+    register_font()?;
+    let reference = ClampedReference::new(gt, max_dist_m)
+        .ok_or_else(|| Error::input(path, "--plot-map: the ground truth has no finite point"))?;
+    let sample: Vec<&Vec3> = strided(map, MAP_POINTS).collect();
+    let mut points: Vec<(f64, f64, f64)> = sample
+        .par_iter()
+        .map(|p| {
+            let d = reference.distance_within_clamp(p).unwrap_or(max_dist_m);
+            (p.x, p.y, d)
+        })
+        .collect();
+    // The largest errors are drawn last, on top, where a reviewer looks for them.
+    points.sort_by(|a, b| a.2.total_cmp(&b.2));
+    let gt: Vec<(f64, f64)> = strided(gt, MAP_POINTS).map(|p| (p.x, p.y)).collect();
+    let trajectories = (
+        aligned.gt.iter().map(|p| (p.x, p.y)).collect::<Vec<_>>(),
+        aligned
+            .estimate
+            .iter()
+            .map(|p| (p.x, p.y))
+            .collect::<Vec<_>>(),
+    );
+    let title = match &report.trajectory {
+        Some(m) => format!(
+            "map coloured by distance to the LiDAR; {}: ATE {:.3} m",
+            m.camera, m.ate_m
+        ),
+        None => "map coloured by distance to the LiDAR".to_string(),
+    };
+    let mut pixels = vec![255u8; (WIDTH_PX * HEIGHT_PX * 3) as usize];
+    draw_map(&mut pixels, &title, &points, &gt, &trajectories)
+        .map_err(|e| Error::Failed(format!("plot {}: {e}", path.display())))?;
+    write_png(path, &pixels)
+}
+
+fn write_png(path: &Path, pixels: &[u8]) -> Result<()> {
     let mut png = Vec::new();
     image::codecs::png::PngEncoder::new(&mut png)
-        .write_image(&pixels, WIDTH_PX, HEIGHT_PX, image::ExtendedColorType::Rgb8)
+        .write_image(pixels, WIDTH_PX, HEIGHT_PX, image::ExtendedColorType::Rgb8)
         .map_err(|e| Error::Failed(format!("plot {}: cannot encode PNG: {e}", path.display())))?;
     atomic::write_bytes(path, &png)
+}
+
+fn draw_map(
+    pixels: &mut [u8],
+    title: &str,
+    points: &[(f64, f64, f64)],
+    gt: &[(f64, f64)],
+    (gt_centres, estimate): &(Vec<(f64, f64)>, Vec<(f64, f64)>),
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::with_buffer(pixels, (WIDTH_PX, HEIGHT_PX)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let area = root.titled(title, (FONT, 24))?;
+    let (area_w, _) = area.dim_in_pixel();
+    let (main, bar) = area.split_horizontally(area_w.saturating_sub(COLOUR_BAR_AREA_PX));
+    let (main_w, main_h) = main.dim_in_pixel();
+    let plot_w = main_w
+        .saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX)
+        .max(1) as f64;
+    let plot_h = main_h
+        .saturating_sub(2 * MARGIN_PX + X_LABEL_AREA_PX)
+        .max(1) as f64;
+    let extent: Vec<(f64, f64)> = gt
+        .iter()
+        .chain(gt_centres)
+        .chain(estimate)
+        .copied()
+        .collect();
+    let ((x0, x1), (y0, y1)) = equal_aspect_ranges(&extent, plot_w, plot_h);
+    let mut chart = ChartBuilder::on(&main)
+        .margin(MARGIN_PX)
+        .x_label_area_size(X_LABEL_AREA_PX)
+        .y_label_area_size(Y_LABEL_AREA_PX)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style((FONT, 16))
+        .axis_desc_style((FONT, 18))
+        .disable_mesh()
+        .draw()?;
+    chart.draw_series(gt.iter().map(|&p| Pixel::new(p, GT_GREY)))?;
+    chart.draw_series(points.iter().map(|&(x, y, d)| {
+        let [r, g, b] = ramp_colour(d / MAP_COLOUR_MAX_M);
+        Pixel::new((x, y), RGBColor(r, g, b))
+    }))?;
+    let gt_colour = RGBColor(30, 30, 30);
+    let estimate_colour = RGBColor(230, 0, 160);
+    chart
+        .draw_series(LineSeries::new(
+            gt_centres.iter().copied(),
+            gt_colour.stroke_width(3),
+        ))?
+        .label("ground-truth trajectory")
+        .legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 24, y)], gt_colour.stroke_width(3))
+        });
+    chart
+        .draw_series(LineSeries::new(
+            estimate.iter().copied(),
+            estimate_colour.stroke_width(2),
+        ))?
+        .label("estimated trajectory (aligned)")
+        .legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 24, y)], estimate_colour.stroke_width(2))
+        });
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 16))
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .draw()?;
+
+    // The colour bar: the ramp from 0 (bottom) to MAP_COLOUR_MAX_M (top), in metres.
+    let steps = 100;
+    let mut scale = ChartBuilder::on(&bar)
+        .margin_top(MARGIN_PX)
+        .margin_bottom(MARGIN_PX + X_LABEL_AREA_PX)
+        .margin_right(10)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..1.0, 0.0..MAP_COLOUR_MAX_M)?;
+    scale
+        .configure_mesh()
+        .disable_x_axis()
+        .disable_mesh()
+        .y_desc(format!(
+            "distance to LiDAR (m), ≥ {MAP_COLOUR_MAX_M} at the top"
+        ))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 14))
+        .draw()?;
+    scale.draw_series((0..steps).map(|i| {
+        let (a, b) = (i as f64 / steps as f64, (i + 1) as f64 / steps as f64);
+        let [r, g, bl] = ramp_colour(0.5 * (a + b));
+        Rectangle::new(
+            [(0.0, a * MAP_COLOUR_MAX_M), (1.0, b * MAP_COLOUR_MAX_M)],
+            RGBColor(r, g, bl).filled(),
+        )
+    }))?;
+    root.present()?;
+    Ok(())
 }
 
 /// Axis ranges holding every point with a margin, with equal metres per pixel on both axes of a
