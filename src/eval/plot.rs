@@ -136,14 +136,8 @@ pub fn write_map_plot(
     // The largest errors are drawn last, on top, where a reviewer looks for them.
     points.sort_by(|a, b| a.2.total_cmp(&b.2));
     let gt: Vec<(f64, f64)> = strided(gt, MAP_POINTS).map(|p| (p.x, p.y)).collect();
-    let trajectories = (
-        aligned.gt.iter().map(|p| (p.x, p.y)).collect::<Vec<_>>(),
-        aligned
-            .estimate
-            .iter()
-            .map(|p| (p.x, p.y))
-            .collect::<Vec<_>>(),
-    );
+    let gt_centres: Vec<(f64, f64)> = aligned.gt.iter().map(|p| (p.x, p.y)).collect();
+    let estimate: Vec<(f64, f64)> = aligned.estimate.iter().map(|p| (p.x, p.y)).collect();
     let title = match &report.trajectory {
         Some(m) => format!(
             "map coloured by distance to the LiDAR; {}: ATE {:.3} m",
@@ -152,7 +146,7 @@ pub fn write_map_plot(
         None => "map coloured by distance to the LiDAR".to_string(),
     };
     let mut pixels = vec![255u8; (WIDTH_PX * HEIGHT_PX * 3) as usize];
-    draw_map(&mut pixels, &title, &points, &gt, &trajectories)
+    draw_map(&mut pixels, &title, &points, &gt, &gt_centres, &estimate)
         .map_err(|e| Error::Failed(format!("plot {}: {e}", path.display())))?;
     write_png(path, &pixels)
 }
@@ -170,7 +164,8 @@ fn draw_map(
     title: &str,
     points: &[(f64, f64, f64)],
     gt: &[(f64, f64)],
-    (gt_centres, estimate): &(Vec<(f64, f64)>, Vec<(f64, f64)>),
+    gt_centres: &[(f64, f64)],
+    estimate: &[(f64, f64)],
 ) -> std::result::Result<(), Box<dyn std::error::Error>> {
     let root = BitMapBackend::with_buffer(pixels, (WIDTH_PX, HEIGHT_PX)).into_drawing_area();
     root.fill(&WHITE)?;
