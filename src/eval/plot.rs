@@ -10,6 +10,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use image::ImageEncoder as _;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -206,24 +207,20 @@ fn draw_map(
     }))?;
     let gt_colour = RGBColor(30, 30, 30);
     let estimate_colour = RGBColor(230, 0, 160);
-    chart
-        .draw_series(LineSeries::new(
-            gt_centres.iter().copied(),
-            gt_colour.stroke_width(3),
-        ))?
-        .label("ground-truth trajectory")
-        .legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 24, y)], gt_colour.stroke_width(3))
-        });
-    chart
-        .draw_series(LineSeries::new(
-            estimate.iter().copied(),
-            estimate_colour.stroke_width(2),
-        ))?
-        .label("estimated trajectory (aligned)")
-        .legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 24, y)], estimate_colour.stroke_width(2))
-        });
+    draw_line(
+        &mut chart,
+        gt_centres,
+        gt_colour,
+        3,
+        "ground-truth trajectory",
+    )?;
+    draw_line(
+        &mut chart,
+        estimate,
+        estimate_colour,
+        2,
+        "estimated trajectory (aligned)",
+    )?;
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperLeft)
@@ -259,6 +256,30 @@ fn draw_map(
         )
     }))?;
     root.present()?;
+    Ok(())
+}
+
+/// A plot's x–y chart in metres.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws `points` as a line of `colour`, `width` pixels wide, named `label` in the legend.
+fn draw_line(
+    chart: &mut Chart<'_, '_>,
+    points: &[(f64, f64)],
+    colour: RGBColor,
+    width: u32,
+    label: &str,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    chart
+        .draw_series(LineSeries::new(
+            points.iter().copied(),
+            colour.stroke_width(width),
+        ))?
+        .label(label)
+        .legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(width))
+        });
     Ok(())
 }
 
@@ -327,24 +348,9 @@ fn draw(
 
     let gt_colour = RGBColor(30, 30, 30);
     let estimate_colour = RGBColor(220, 50, 32);
-    chart
-        .draw_series(LineSeries::new(
-            gt.iter().copied(),
-            gt_colour.stroke_width(3),
-        ))?
-        .label("ground truth")
-        .legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 24, y)], gt_colour.stroke_width(3))
-        });
-    chart
-        .draw_series(LineSeries::new(
-            estimate.iter().copied(),
-            estimate_colour.stroke_width(2),
-        ))?
-        .label(format!("estimate ({alignment}-aligned)"))
-        .legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 24, y)], estimate_colour.stroke_width(2))
-        });
+    draw_line(&mut chart, gt, gt_colour, 3, "ground truth")?;
+    let label = format!("estimate ({alignment}-aligned)");
+    draw_line(&mut chart, estimate, estimate_colour, 2, &label)?;
     chart.draw_series(
         estimate
             .iter()
