@@ -10,6 +10,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use image::ImageEncoder as _;
+use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
@@ -173,33 +174,14 @@ fn draw_map(
     let area = root.titled(title, (FONT, 24))?;
     let (area_w, _) = area.dim_in_pixel();
     let (main, bar) = area.split_horizontally(area_w.saturating_sub(COLOUR_BAR_AREA_PX));
-    let (main_w, main_h) = main.dim_in_pixel();
-    let plot_w = main_w
-        .saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX)
-        .max(1) as f64;
-    let plot_h = main_h
-        .saturating_sub(2 * MARGIN_PX + X_LABEL_AREA_PX)
-        .max(1) as f64;
     let extent: Vec<(f64, f64)> = gt
         .iter()
         .chain(gt_centres)
         .chain(estimate)
         .copied()
         .collect();
-    let ((x0, x1), (y0, y1)) = equal_aspect_ranges(&extent, plot_w, plot_h);
-    let mut chart = ChartBuilder::on(&main)
-        .margin(MARGIN_PX)
-        .x_label_area_size(X_LABEL_AREA_PX)
-        .y_label_area_size(Y_LABEL_AREA_PX)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc("x (m)")
-        .y_desc("y (m)")
-        .label_style((FONT, 16))
-        .axis_desc_style((FONT, 18))
-        .disable_mesh()
-        .draw()?;
+    // No grid lines: they would hide the points.
+    let mut chart = xy_chart(&main, &extent, false)?;
     chart.draw_series(gt.iter().map(|&p| Pixel::new(p, GT_GREY)))?;
     chart.draw_series(points.iter().map(|&(x, y, d)| {
         let [r, g, b] = ramp_colour(d / MAP_COLOUR_MAX_M);
@@ -263,6 +245,41 @@ fn draw_map(
 type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
+/// The x–y chart in metres on `area`, holding every point of `extent` with equal metres per pixel
+/// on both axes, its axes labelled, with light grid lines if `grid`.
+fn xy_chart<'a, 'b>(
+    area: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    extent: &[(f64, f64)],
+    grid: bool,
+) -> std::result::Result<Chart<'a, 'b>, Box<dyn std::error::Error>> {
+    let (area_w, area_h) = area.dim_in_pixel();
+    let plot_w = area_w
+        .saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX)
+        .max(1) as f64;
+    let plot_h = area_h
+        .saturating_sub(2 * MARGIN_PX + X_LABEL_AREA_PX)
+        .max(1) as f64;
+    let ((x0, x1), (y0, y1)) = equal_aspect_ranges(extent, plot_w, plot_h);
+    let mut chart = ChartBuilder::on(area)
+        .margin(MARGIN_PX)
+        .x_label_area_size(X_LABEL_AREA_PX)
+        .y_label_area_size(Y_LABEL_AREA_PX)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style((FONT, 16))
+        .axis_desc_style((FONT, 18));
+    if grid {
+        mesh.light_line_style(RGBColor(238, 238, 238))
+            .max_light_lines(4);
+    } else {
+        mesh.disable_mesh();
+    }
+    mesh.draw()?;
+    Ok(chart)
+}
+
 /// Draws `points` as a line of `colour`, `width` pixels wide, named `label` in the legend.
 fn draw_line(
     chart: &mut Chart<'_, '_>,
@@ -321,30 +338,8 @@ fn draw(
     let root = BitMapBackend::with_buffer(pixels, (WIDTH_PX, HEIGHT_PX)).into_drawing_area();
     root.fill(&WHITE)?;
     let area = root.titled(title, (FONT, 26))?;
-    let (area_w, area_h) = area.dim_in_pixel();
-    let plot_w = area_w
-        .saturating_sub(2 * MARGIN_PX + Y_LABEL_AREA_PX)
-        .max(1) as f64;
-    let plot_h = area_h
-        .saturating_sub(2 * MARGIN_PX + X_LABEL_AREA_PX)
-        .max(1) as f64;
     let all: Vec<(f64, f64)> = gt.iter().chain(estimate).copied().collect();
-    let ((x0, x1), (y0, y1)) = equal_aspect_ranges(&all, plot_w, plot_h);
-
-    let mut chart = ChartBuilder::on(&area)
-        .margin(MARGIN_PX)
-        .x_label_area_size(X_LABEL_AREA_PX)
-        .y_label_area_size(Y_LABEL_AREA_PX)
-        .build_cartesian_2d(x0..x1, y0..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc("x (m)")
-        .y_desc("y (m)")
-        .label_style((FONT, 16))
-        .axis_desc_style((FONT, 18))
-        .light_line_style(RGBColor(238, 238, 238))
-        .max_light_lines(4)
-        .draw()?;
+    let mut chart = xy_chart(&area, &all, true)?;
 
     let gt_colour = RGBColor(30, 30, 30);
     let estimate_colour = RGBColor(220, 50, 32);
