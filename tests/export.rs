@@ -809,3 +809,141 @@ fn colmap_and_nerfstudio_exports_give_every_pixel_the_same_ray() {
         }
     }
 }
+
+/// Reads `talo export --mcap` with the `mcap` and `mcap-protobuf-support` packages and compares it
+/// with the PLY (with indices) of the same filters: prints the messages per topic and schema, the
+/// `/trajectory` log times, whether every message's own timestamp is its log time (frame messages)
+/// or its image's time, the last `/trajectory` pose, the first FRONT `/tf` pose, whether each
+/// `/map` message holds exactly the PLY's points of its frame (decoded through its `fields`),
+/// whether the first FRONT image is the scene's file, and the first FRONT calibration's K.
+const MCAP_SCRIPT: &str = r#"
+import sys, collections, numpy as np, plyfile
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+mcap_path, ply_path, image_path = sys.argv[1:4]
+ply = plyfile.PlyData.read(ply_path)['vertex']
+types = {7: 'f4', 1: 'u1'}
+counts = collections.Counter()
+times, clouds, front_tf, images, calibrations = [], [], [], [], []
+stamps_are_log_times = True
+with open(mcap_path, 'rb') as f:
+    for schema, channel, message, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(log_time_order=True):
+        counts[channel.topic + ':' + schema.name] += 1
+        stamp = m.timestamp.seconds * 10**9 + m.timestamp.nanos
+        if channel.topic in ('/trajectory', '/map') or (channel.topic == '/tf' and m.parent_frame_id == 'world'):
+            stamps_are_log_times &= stamp == message.log_time
+        if channel.topic == '/trajectory':
+            times.append(message.log_time)
+            last = m.poses[-1]
+        elif channel.topic == '/map':
+            dtype = np.dtype({'names': [x.name for x in m.fields], 'formats': [types[x.type] for x in m.fields],
+                              'offsets': [x.offset for x in m.fields], 'itemsize': m.point_stride})
+            clouds.append(np.frombuffer(m.data, dtype=dtype))
+        elif channel.topic == '/tf' and m.child_frame_id == 'FRONT':
+            front_tf.append(m)
+        elif channel.topic == '/FRONT/image':
+            images.append(m)
+        elif channel.topic == '/FRONT/calibration':
+            calibrations.append(m)
+print(' '.join(f'{k}={v}' for k, v in sorted(counts.items())))
+print(' '.join(str(t) for t in times))
+print(stamps_are_log_times)
+def pose(p, q):
+    return ' '.join(repr(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w))
+print(pose(last.position, last.orientation))
+print(pose(front_tf[0].translation, front_tf[0].rotation))
+same = len(clouds) == int(ply['frame'].max()) + 1
+for frame, cloud in enumerate(clouds):
+    mine = ply.data[ply['frame'] == frame]
+    same &= len(cloud) == len(mine) and all((cloud[a] == mine[b]).all() for a, b in
+        [('x', 'x'), ('y', 'y'), ('z', 'z'), ('confidence', 'confidence'), ('red', 'red'), ('green', 'green'), ('blue', 'blue')])
+    same &= (cloud['alpha'] == 255).all()
+print(same, sum(len(c) for c in clouds), ply.count)
+print(images[0].format, images[0].frame_id, bytes(images[0].data) == open(image_path, 'rb').read())
+print(calibrations[0].width, calibrations[0].height, ' '.join(repr(v) for v in calibrations[0].K))
+"#;
+
+#[test]
+fn mcap_is_read_by_the_mcap_packages_and_holds_the_trajectory_images_and_points_of_the_other_exports()
+ {
+    let dir = scratch("export-mcap");
+    let (mcap, ply, tum) = (dir.join("m.mcap"), dir.join("m.ply"), dir.join("m.tum"));
+    let filters = ["--voxel", "0.3", "--max-depth", "30", "--frames", "1.."];
+    let mut args = vec![
+        "--mcap",
+        s(&mcap),
+        "--ply",
+        s(&ply),
+        "--ply-indices",
+        "--tum",
+        s(&tum),
+    ];
+    args.extend_from_slice(&filters);
+    export(&args);
+    assert_eq!(&read(&mcap)[..8], b"\x89MCAP0\r\n", "the MCAP magic");
+    if !python_has("mcap_protobuf") || !python_has("plyfile") {
+        return;
+    }
+    let scene_dir = run_dir().parent().unwrap().join("scene");
+    let scene: serde_json::Value =
+        serde_json::from_slice(&read(&scene_dir.join("scene.json"))).unwrap();
+    let image = scene_dir.join(scene["frames"][0]["samples"][0]["image"].as_str().unwrap());
+    let out = python(MCAP_SCRIPT, &[s(&mcap), s(&ply), s(&image)]);
+    let lines: Vec<&str> = out.lines().collect();
+    // 8 frames; 5 cameras, each in the run's tree and the ground-truth tree.
+    let mut expected = vec![
+        "/ground_truth/trajectory:foxglove.PosesInFrame=8".to_string(),
+        "/map:foxglove.PointCloud=8".into(),
+        "/tf:foxglove.FrameTransform=80".into(),
+        "/trajectory:foxglove.PosesInFrame=8".into(),
+    ];
+    for camera in [
+        "FRONT",
+        "FRONT_LEFT",
+        "FRONT_RIGHT",
+        "SIDE_LEFT",
+        "SIDE_RIGHT",
+    ] {
+        expected.push(format!(
+            "/{camera}/calibration:foxglove.CameraCalibration=8"
+        ));
+        expected.push(format!("/{camera}/image:foxglove.CompressedImage=8"));
+    }
+    expected.sort();
+    assert_eq!(lines[0], expected.join(" "), "{out}");
+    let rows = tum_rows(&tum);
+    let times: Vec<i64> = lines[1].split(' ').map(|t| t.parse().unwrap()).collect();
+    let tum_times: Vec<i64> = rows.iter().map(|r| (r[0] * 1e9).round() as i64).collect();
+    assert_eq!(times, tum_times, "{out}");
+    assert_eq!(
+        lines[2], "True",
+        "message timestamps are the frame times: {out}"
+    );
+    for (line, row) in [(lines[3], &rows[7]), (lines[4], &rows[0])] {
+        let pose: Vec<f64> = line.split(' ').map(|v| v.parse().unwrap()).collect();
+        for (a, b) in pose.iter().zip(&row[1..]) {
+            assert!((a - b).abs() < 1e-12, "{line} against the TUM {row:?}");
+        }
+    }
+    let points: Vec<&str> = lines[5].split(' ').collect();
+    assert_eq!(
+        points[0], "True",
+        "each /map message is its frame's PLY points: {out}"
+    );
+    assert_eq!(points[1], points[2]);
+    assert!(points[1].parse::<usize>().unwrap() > 100, "{out}");
+    assert_eq!(lines[6], "png FRONT True", "{out}");
+    let k = &scene["cameras"][0]["intrinsics"];
+    let f = |name: &str| k[name].as_f64().unwrap();
+    assert_eq!(
+        lines[7],
+        format!(
+            "160 96 {:?} 0.0 {:?} 0.0 {:?} {:?} 0.0 0.0 1.0",
+            f("fx"),
+            f("cx"),
+            f("fy"),
+            f("cy")
+        ),
+        "{out}"
+    );
+}

@@ -14,6 +14,7 @@ pub const EXAMPLES: &str = "Examples:
   talo export street-run --ply map.ply --ascii --ply-indices --frames 0..8 --max-depth 40
   talo export street-run --las map.las --voxel 0.05 --min-conf 30
   talo export street-run --colmap colmap/ --nerfstudio ns/
+  talo export street-run --mcap street.mcap --voxel 0.1
   talo export street-run --las gt.las --tum gt.tum --metric-from-gt
 
 Everything is re-derived from RUN_DIR's alignment.json and cached windows (RUN_DIR/windows/);
@@ -64,6 +65,11 @@ pub struct ExportArgs {
     /// sparse_pc.ply. Example: --nerfstudio ns/
     #[arg(long, value_name = "DIR")]
     nerfstudio: Option<PathBuf>,
+    /// Foxglove recording: per frame at its time, the camera poses (/tf), each camera's image and
+    /// calibration, the frame's points (/map) and the trajectory so far; the ground-truth poses as
+    /// a second tree when the scene has them. Open it in Foxglove. Example: --mcap street.mcap
+    #[arg(long, value_name = "FILE")]
+    mcap: Option<PathBuf>,
     /// Cameras: `all`, or names separated by commas. Trajectories: which cameras (default the
     /// reference camera); points: whose points are kept (default all). Example: --cameras FRONT,SIDE_LEFT
     #[arg(long, value_name = "all|NAME,…")]
@@ -129,9 +135,10 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
         args.las.is_some(),
         args.colmap.is_some(),
         args.nerfstudio.is_some(),
+        args.mcap.is_some(),
     ];
     if !outputs.contains(&true) {
-        return Err(usage("nothing to export: give at least one of --tum, --kitti, --ply, --las, --colmap, --nerfstudio".into()));
+        return Err(usage("nothing to export: give at least one of --tum, --kitti, --ply, --las, --colmap, --nerfstudio, --mcap".into()));
     }
     let cameras = match args.cameras.as_deref() {
         None => CameraSelection::Reference,
@@ -160,6 +167,7 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
         colmap: args.colmap,
         colmap_format: args.colmap_format,
         nerfstudio: args.nerfstudio,
+        mcap: args.mcap,
         cameras: cameras.clone(),
         filter: PointFilter {
             voxel_m: args.voxel,

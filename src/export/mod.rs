@@ -1,14 +1,15 @@
 //! `talo export`: re-derives a run folder's trajectories and fused map from its alignment state and
 //! cached window predictions, filters the points, and writes them for downstream tools — TUM and
-//! KITTI trajectories, PLY and LAS 1.4 point clouds, a COLMAP text model and a nerfstudio
-//! `transforms.json`. Every output is rendered in memory first and written atomically only when all
+//! KITTI trajectories, PLY and LAS 1.4 point clouds, a COLMAP model, a nerfstudio
+//! `transforms.json` and a Foxglove recording (MCAP). Every output is rendered in memory first and written atomically only when all
 //! of them have been made, so a failing export (a missing or corrupted window file) leaves no
-//! partial output. Depends on `scene`, `run`, `window` and `geom` only.
+//! partial output. Depends on `scene`, `run`, `window` and `geom`, and on the Foxglove SDK for MCAP.
 
 mod colmap;
 pub use colmap::ColmapFormat;
 mod filter;
 mod las;
+mod mcap;
 mod nerfstudio;
 mod trajectory;
 
@@ -82,6 +83,8 @@ pub struct ExportOptions {
     pub colmap_format: ColmapFormat,
     /// nerfstudio folder (`transforms.json` and `sparse_pc.ply`).
     pub nerfstudio: Option<PathBuf>,
+    /// Foxglove recording (MCAP).
+    pub mcap: Option<PathBuf>,
     pub cameras: CameraSelection,
     pub filter: PointFilter,
     /// Voxel size for COLMAP's `points3D.txt` and nerfstudio's cloud when `filter.voxel_m` is unset.
@@ -430,7 +433,7 @@ pub fn export(
         }
     }
     let voxel_m = options.filter.voxel_m;
-    let needs_points = options.ply.is_some() || options.las.is_some();
+    let needs_points = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
     let points = if needs_points {
         voxel_m.map_or_else(
             || data.points.clone(),
@@ -442,7 +445,7 @@ pub fn export(
     if needs_points {
         if points.is_empty() {
             return Err(Error::Input(format!(
-                "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's {} points (expected a selection with points for --ply or --las)",
+                "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's {} points (expected a selection with points for --ply, --las or --mcap)",
                 run_dir.display(),
                 data.points.len()
             )));
@@ -468,6 +471,12 @@ pub fn export(
         rendered.push(Rendered {
             target: Target::File(path.clone()),
             bytes,
+        });
+    }
+    if let Some(path) = &options.mcap {
+        rendered.push(Rendered {
+            target: Target::File(path.clone()),
+            bytes: mcap::mcap_bytes(&data, &points, options.metric_from_gt)?,
         });
     }
     if options.colmap.is_some() || options.nerfstudio.is_some() {
@@ -511,7 +520,7 @@ fn refuse_shared_paths(rendered: &[Rendered]) -> Result<()> {
             if !seen.insert(absolute) {
                 return Err(Error::input(
                     path,
-                    "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio)",
+                    "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio, --mcap)",
                 ));
             }
         }
