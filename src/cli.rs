@@ -80,7 +80,7 @@ enum Command {
     #[command(after_help = eval::EXAMPLES)]
     Eval(eval::EvalArgs),
     /// Export a run's trajectories and map for downstream tools: TUM, KITTI, PLY, LAS 1.4, COLMAP
-    /// text, nerfstudio transforms.json.
+    /// (text or binary), nerfstudio transforms.json, a Foxglove recording (MCAP).
     #[command(after_help = export::EXAMPLES)]
     Export(export::ExportArgs),
     /// Run the main job on the embedded default: synthesise a street scene, reconstruct it with the
