@@ -5,6 +5,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use indicatif::ProgressBar;
@@ -70,17 +71,36 @@ pub struct Predictions {
     pub model: ModelRecord,
     /// One record per window of the schedule.
     pub windows: Vec<WindowRecord>,
+    /// The identity of each window's file when it was first read (for `alignment.json`).
+    files: Mutex<Vec<Option<WindowFile>>>,
 }
 
 impl Predictions {
     /// Reads and validates the cached prediction of `window`, checking that it is at the network
-    /// resolution its record (and so every window) has.
+    /// resolution its record (and so every window) has, and that its file is the one an earlier
+    /// read of this run found.
     pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
-        let prediction = self.cache.load(window)?;
+        let (prediction, file) = self.cache.load(window)?;
+        let path = self.cache.prediction_path(window.index);
+        let mut files = self.files.lock().unwrap_or_else(|e| e.into_inner());
+        match &files[window.index] {
+            None => files[window.index] = Some(file),
+            Some(first) if *first != file => {
+                return Err(Error::input(
+                    &path,
+                    format!(
+                        "the file changed during the run ({} bytes, XXH3 {}; first read as {} bytes, XXH3 {})",
+                        file.bytes, file.xxh3_64, first.bytes, first.xxh3_64
+                    ),
+                ));
+            }
+            Some(_) => {}
+        }
+        drop(files);
         if let Some(record) = self.windows.get(window.index) {
             if (prediction.height, prediction.width) != (record.height, record.width) {
                 return Err(Error::input(
-                    &self.cache.prediction_path(window.index),
+                    &path,
                     format!(
                         "the prediction is at {}×{} px (H×W) but its record says {}×{} (expected the window file talo cached)",
                         prediction.height, prediction.width, record.height, record.width
@@ -89,6 +109,21 @@ impl Predictions {
             }
         }
         Ok(prediction)
+    }
+
+    /// The identities of the window files, as the alignment read them; an error naming the first
+    /// window not read.
+    pub fn files(&self) -> Result<Vec<WindowFile>> {
+        let files = self.files.lock().unwrap_or_else(|e| e.into_inner());
+        files
+            .iter()
+            .enumerate()
+            .map(|(k, file)| {
+                file.clone().ok_or_else(|| {
+                    Error::Failed(format!("window {k} was never read by the alignment"))
+                })
+            })
+            .collect()
     }
 }
 
@@ -186,7 +221,14 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
     let align_s = aligning.elapsed().as_secs_f64();
 
     let writing = Instant::now();
-    outcome.alignment.record_window_files(&options.run_dir)?;
+    for (window, file) in outcome
+        .alignment
+        .windows
+        .iter_mut()
+        .zip(predictions.files()?)
+    {
+        window.file = Some(file);
+    }
     write_outputs(
         &options.run_dir,
         &scene,
@@ -394,12 +436,7 @@ pub fn predict(
                 check_resolution(first, &made.record, &source)?;
                 let writing = Instant::now();
                 match &made.imported {
-                    Some(identity) => cache.import_prediction(
-                        window.index,
-                        &source,
-                        identity,
-                        &made.prediction,
-                    )?,
+                    Some(bytes) => cache.import_prediction(window.index, &source, bytes)?,
                     None => cache.write_prediction(window.index, &made.prediction)?,
                 }
                 let record = WindowRecord {
@@ -416,6 +453,7 @@ pub fn predict(
     Ok(Predictions {
         cache,
         model: record,
+        files: Mutex::new(vec![None; windows.len()]),
         windows,
     })
 }
@@ -484,8 +522,8 @@ fn onnx_model(settings: &OnnxSettings, _run_dir: &Path) -> Result<Box<dyn Window
 struct Made {
     prediction: WindowPrediction,
     record: WindowRecord,
-    /// The identity of the file an imported prediction was read from.
-    imported: Option<WindowFile>,
+    /// The bytes of the file an imported prediction was read from.
+    imported: Option<Vec<u8>>,
 }
 
 fn run_model(
@@ -531,8 +569,7 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
     let reading = Instant::now();
     let bytes =
         std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-    let identity = WindowFile::of(&bytes);
-    let prediction = window::decode_prediction(&path, bytes)?;
+    let prediction = window::decode_prediction(&path, &bytes)?;
     prediction.check_images(window).map_err(|why| {
         Error::input(
             &path,
@@ -543,7 +580,7 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
     Ok(Made {
         record: record(window, &prediction, read_s, 0.0, None),
         prediction,
-        imported: Some(identity),
+        imported: Some(bytes),
     })
 }
 
@@ -582,4 +619,76 @@ fn camera_names(scene: &Scene, schedule: &Schedule) -> Vec<String> {
 fn absolute(path: &Path) -> Result<PathBuf> {
     std::path::absolute(path)
         .map_err(|e| Error::input(path, format!("cannot resolve the path: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geom::{Mat3, Rigid3};
+    use crate::run::{CacheKey, ModelRecord};
+    use crate::window::{ImageId, ScaleKind, write_prediction};
+
+    fn one_pixel(depth: f32) -> WindowPrediction {
+        WindowPrediction {
+            frame: vec![0],
+            camera: vec![0],
+            K: vec![Mat3::new(
+                300.0, 0.0, 160.0, 0.0, 300.0, 90.0, 0.0, 0.0, 1.0,
+            )],
+            T_window_from_camera: vec![Rigid3::identity()],
+            height: 1,
+            width: 1,
+            points: vec![0.0, 0.0, depth],
+            conf: vec![1.0],
+            rgb: None,
+        }
+    }
+
+    #[test]
+    fn the_alignment_records_the_files_it_read_and_refuses_one_that_changes_during_the_run() {
+        let run_dir = std::env::temp_dir().join(format!("talo-files-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&run_dir);
+        let key = CacheKey {
+            scene_dir: run_dir.join("scene"),
+            window_new: 1,
+            window_overlap: 0,
+            cameras: vec!["FRONT".into()],
+            frames: vec![0],
+            model: ModelRecord {
+                source: "predictions".into(),
+                scale: ScaleKind::UpToScale,
+                predictions_dir: None,
+                settings: serde_json::json!({}),
+            },
+        };
+        let cache = WindowCache::open(&run_dir, &key).unwrap();
+        write_prediction(&cache.prediction_path(0), &one_pixel(5.0)).unwrap();
+        let window = Window {
+            index: 0,
+            frames: vec![0],
+            overlap: 0,
+            images: vec![ImageId {
+                frame: 0,
+                camera: 0,
+            }],
+        };
+        let predictions = Predictions {
+            cache,
+            model: key.model.clone(),
+            windows: Vec::new(),
+            files: Mutex::new(vec![None]),
+        };
+        assert!(predictions.files().is_err(), "no window read yet");
+        predictions.load(&window).unwrap();
+        predictions.load(&window).unwrap();
+        let bytes = std::fs::read(predictions.cache.prediction_path(0)).unwrap();
+        assert_eq!(predictions.files().unwrap(), vec![WindowFile::of(&bytes)]);
+        write_prediction(&predictions.cache.prediction_path(0), &one_pixel(6.0)).unwrap();
+        let message = predictions.load(&window).unwrap_err().to_string();
+        assert!(
+            message.contains("w00000.npz") && message.contains("changed during the run"),
+            "{message}"
+        );
+        std::fs::remove_dir_all(&run_dir).unwrap();
+    }
 }

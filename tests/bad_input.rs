@@ -515,8 +515,8 @@ fn alignment_states_with_impossible_numbers_are_refused_by_export() {
 /// Regression (issue 15, defect 7): `export` did not notice that `alignment.json` and the cached
 /// windows disagree — a window removed from `alignment.json` exported fewer poses, `w00002.npz`
 /// copied over `w00001.npz` moved a pose by metres. `alignment.json` records each window file's
-/// size and FNV-1a hash; a mismatch, a count that differs or a state without the record is
-/// refused, naming the window file and `alignment.json`.
+/// size and XXH3 hash; a mismatch, a count that differs or a state without the record (or with
+/// the FNV-1a hash of older talos) is refused, naming the window file and `alignment.json`.
 #[test]
 fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
     let dir = scratch("bad-input-window-identity");
@@ -532,7 +532,7 @@ fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
     };
     let window = |run: &Path, k: usize| run.join(format!("windows/w{k:05}.npz"));
     type Case<'a> = (&'a str, &'a dyn Fn(&Path), Vec<String>);
-    let cases: [Case; 4] = [
+    let cases: [Case; 5] = [
         (
             "swapped",
             &|run| {
@@ -570,6 +570,19 @@ fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
                 })
             },
             vec!["windows[0].file".into(), "re-run".into()],
+        ),
+        (
+            "fnv",
+            &|run| {
+                edit_alignment(run, &|a| {
+                    for w in a["windows"].as_array_mut().unwrap() {
+                        let file = w["file"].as_object_mut().unwrap();
+                        let hash = file.remove("xxh3_64").unwrap();
+                        file.insert("fnv1a64".into(), hash);
+                    }
+                })
+            },
+            vec!["windows[0].file".into(), "xxh3_64".into(), "re-run".into()],
         ),
     ];
     for (name, break_it, words) in cases {

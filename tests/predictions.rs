@@ -743,24 +743,6 @@ while k * L < len(frames):
     k += 1
 "#;
 
-/// Compares the windows talo imported with the files Python wrote.
-const COMPARE_PREDICTIONS: &str = r#"
-import sys
-import numpy as np
-theirs, ours, windows = sys.argv[1], sys.argv[2], int(sys.argv[3])
-for k in range(windows):
-    a = np.load("%s/w%05d.npz" % (theirs, k))
-    b = np.load("%s/w%05d.npz" % (ours, k))
-    assert sorted(a.files) == sorted(b.files), (a.files, b.files)
-    assert b["frame"].dtype == np.int32 and b["K"].dtype == np.float64 and b["points"].dtype == np.float32
-    for name in a.files:
-        x, y = a[name], b[name]
-        if name == "points":
-            x = np.where(np.isfinite(x), x, 0)
-        assert x.shape == y.shape and np.array_equal(x.astype(y.dtype), y), name
-print("ok")
-"#;
-
 fn python_predictions(name: &str, corrupt: &str) -> (PathBuf, PathBuf, PathBuf) {
     let scene_dir = synth(name, "waymo5", 5);
     let predictions = scene_dir.with_file_name("from-python");
@@ -805,14 +787,15 @@ fn predictions_written_by_numpy_import() {
         (10, 6, 8)
     );
     assert!(imported.rgb.is_some());
-    assert_eq!(
-        python(
-            COMPARE_PREDICTIONS,
-            &[path(&predictions), path(&run_dir.join("windows")), "3"]
-        )
-        .trim(),
-        "ok"
-    );
+    // Each imported file is in the cache as it is: hard-linked (one file on this file system).
+    for k in 0..3 {
+        let name = format!("w{k:05}.npz");
+        let (theirs, ours) = (predictions.join(&name), run_dir.join("windows").join(&name));
+        assert_eq!(std::fs::read(&theirs).unwrap(), std::fs::read(&ours).unwrap());
+        use std::os::unix::fs::MetadataExt;
+        let inode = |p: &Path| std::fs::metadata(p).unwrap().ino();
+        assert_eq!(inode(&theirs), inode(&ours), "{name} is a hard link");
+    }
 }
 
 #[test]

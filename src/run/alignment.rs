@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use twox_hash::XxHash3_64;
 
 use super::WINDOWS_DIR;
 use crate::atomic;
@@ -48,10 +49,9 @@ pub struct WindowAlignment {
     pub owned_frames: Vec<u32>,
     /// The window's deformation in world coordinates; `None` = registration alone.
     pub tps: Option<ThinPlateSpline>,
-    /// What the window's cache file (`windows/wNNNNN.npz`) was when the alignment was written, so
-    /// that re-deriving the outputs from another file is refused. Filled by `reconstruct` before
-    /// it writes the state ([`Alignment::record_window_files`]); absent in files of older talos,
-    /// which are refused.
+    /// What the window's cache file (`windows/wNNNNN.npz`) was when the alignment read it, so
+    /// that re-deriving the outputs from another file is refused. Filled by `reconstruct` from
+    /// the files its alignment read; absent in files of older talos, which are refused.
     #[serde(default)]
     pub file: Option<WindowFile>,
 }
@@ -61,8 +61,10 @@ pub struct WindowAlignment {
 pub struct WindowFile {
     /// Its size, bytes.
     pub bytes: u64,
-    /// FNV-1a 64 of its bytes, 16 lowercase hex digits.
-    pub fnv1a64: String,
+    /// XXH3-64 of its bytes, 16 lowercase hex digits; empty in the files of talos that hashed
+    /// with FNV-1a, which are refused.
+    #[serde(default)]
+    pub xxh3_64: String,
 }
 
 impl WindowFile {
@@ -70,19 +72,9 @@ impl WindowFile {
     pub fn of(bytes: &[u8]) -> WindowFile {
         WindowFile {
             bytes: bytes.len() as u64,
-            fnv1a64: format!("{:016x}", fnv1a64(bytes)),
+            xxh3_64: format!("{:016x}", XxHash3_64::oneshot(bytes)),
         }
     }
-}
-
-/// The 64-bit FNV-1a hash (Fowler, Noll, Vo): for each byte, xor it in, then multiply by the
-/// FNV prime. Not cryptographic: it tells a replaced or changed cache file, not a forged one.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    const OFFSET_BASIS: u64 = 0xcbf2_9ce4_8422_2325;
-    const PRIME: u64 = 0x0000_0100_0000_01b3;
-    bytes.iter().fold(OFFSET_BASIS, |hash, &b| {
-        (hash ^ u64::from(b)).wrapping_mul(PRIME)
-    })
 }
 
 /// A camera's rig transform.
@@ -101,11 +93,15 @@ impl Alignment {
         let alignment: Alignment = serde_json::from_str(&text)
             .map_err(|e| Error::input(&path, format!("not a talo alignment state: {e}")))?;
         alignment.check().map_err(|why| Error::input(&path, why))?;
-        if let Some(k) = alignment.windows.iter().position(|w| w.file.is_none()) {
+        if let Some(k) = alignment
+            .windows
+            .iter()
+            .position(|w| w.file.as_ref().is_none_or(|f| f.xxh3_64.is_empty()))
+        {
             return Err(Error::input(
                 &path,
                 format!(
-                    "windows[{k}].file: missing (an alignment state written before talo recorded its window files; re-run `talo reconstruct` into this run folder, which reuses the cached windows)"
+                    "windows[{k}].file: missing or without `xxh3_64` (an alignment state written by an older talo; re-run `talo reconstruct` into this run folder, which reuses the cached windows)"
                 ),
             ));
         }
@@ -123,17 +119,6 @@ impl Alignment {
         Ok(alignment)
     }
 
-    /// Records every window's cache file (`RUN_DIR/windows/wNNNNN.npz`) in its `file`.
-    pub fn record_window_files(&mut self, run_dir: &Path) -> Result<()> {
-        for (k, window) in self.windows.iter_mut().enumerate() {
-            let path = window_path(run_dir, k);
-            let bytes = std::fs::read(&path)
-                .map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-            window.file = Some(WindowFile::of(&bytes));
-        }
-        Ok(())
-    }
-
     /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
     /// the alignment state was made from (a different size or hash), naming both files.
     pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
@@ -147,16 +132,16 @@ impl Alignment {
             return Err(Error::input(
                 &path,
                 format!(
-                    "{} bytes with FNV-1a {}, but {} recorded windows[{k}] as {} bytes with FNV-1a {} (the window file changed after the alignment; re-run `talo reconstruct`)",
+                    "{} bytes with XXH3 {}, but {} recorded windows[{k}] as {} bytes with XXH3 {} (the window file changed after the alignment; re-run `talo reconstruct`)",
                     found.bytes,
-                    found.fnv1a64,
+                    found.xxh3_64,
                     run_dir.join(ALIGNMENT).display(),
                     recorded.bytes,
-                    recorded.fnv1a64
+                    recorded.xxh3_64
                 ),
             ));
         }
-        decode_prediction(&path, bytes)
+        decode_prediction(&path, &bytes)
     }
 
     /// Whether every number is one talo can have written, the field and the reason if not: the

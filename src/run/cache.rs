@@ -113,14 +113,17 @@ impl WindowCache {
         Ok(Some(record))
     }
 
-    /// Reads and validates the prediction of `window`, checking that it is of the window's images.
-    pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
+    /// Reads and validates the prediction of `window`, checking that it is of the window's images;
+    /// with the identity of the file it was read from.
+    pub fn load(&self, window: &Window) -> Result<(WindowPrediction, WindowFile)> {
         let path = self.prediction_path(window.index);
-        let prediction = window::read_prediction(&path)?;
+        let bytes =
+            std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
+        let prediction = window::decode_prediction(&path, &bytes)?;
         prediction
             .check_images(window)
             .map_err(|why| Error::input(&path, why))?;
-        Ok(prediction)
+        Ok((prediction, WindowFile::of(&bytes)))
     }
 
     /// Writes window `k`'s prediction atomically. Write its record after it: the record marks the
@@ -129,23 +132,15 @@ impl WindowCache {
         window::write_prediction(&self.prediction_path(k), prediction)
     }
 
-    /// Places the imported file `source` (whose bytes were `identity`), already read and validated
-    /// as `prediction`, as window `k`'s prediction. The cache holds talo's own encoding of every
-    /// window; when the file already is exactly that (an import from another run's `windows/`), it
-    /// is hard-linked where the file system allows, so that no bytes are copied.
-    pub fn import_prediction(
-        &self,
-        k: usize,
-        source: &Path,
-        identity: &WindowFile,
-        prediction: &WindowPrediction,
-    ) -> Result<()> {
+    /// Places the imported file `source`, already read (as `bytes`) and validated, as window `k`'s
+    /// prediction: hard-linked where the file system allows, so that no bytes are copied, else a
+    /// copy of `bytes`. Any valid window file is a valid cache file, so it is kept as it is.
+    pub fn import_prediction(&self, k: usize, source: &Path, bytes: &[u8]) -> Result<()> {
         let path = self.prediction_path(k);
-        let bytes = window::encode_prediction(&path, prediction)?;
-        if WindowFile::of(&bytes) == *identity && atomic::link_file(source, &path).is_ok() {
+        if atomic::link_file(source, &path).is_ok() {
             return Ok(());
         }
-        atomic::write_bytes(&path, &bytes)
+        atomic::write_bytes(&path, bytes)
     }
 
     /// Writes window `k`'s record atomically, after its prediction.

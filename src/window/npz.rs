@@ -43,7 +43,7 @@ pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()
 }
 
 /// The bytes [`write_prediction`] writes to `path` (named in the errors).
-pub fn encode_prediction(path: &Path, prediction: &WindowPrediction) -> Result<Vec<u8>> {
+fn encode_prediction(path: &Path, prediction: &WindowPrediction) -> Result<Vec<u8>> {
     prediction
         .check_sizes()
         .map_err(|why| Error::Failed(format!("{}: not written: {why}", path.display())))?;
@@ -56,11 +56,11 @@ pub fn encode_prediction(path: &Path, prediction: &WindowPrediction) -> Result<V
 /// Points of pixels with confidence 0 are not used by talo; non-finite ones are set to 0.
 pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
     let bytes = std::fs::read(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
-    decode_prediction(path, bytes)
+    decode_prediction(path, &bytes)
 }
 
 /// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
-pub fn decode_prediction(path: &Path, bytes: Vec<u8>) -> Result<WindowPrediction> {
+pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     let mut archive = ZipArchive::new(Cursor::new(bytes))
         .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
@@ -258,10 +258,13 @@ macro_rules! element {
 element!(i8 => "|i1", i16 => "<i2", i32 => "<i4", i64 => "<i8", u8 => "|u1", u16 => "<u2",
     u32 => "<u4", u64 => "<u8", f32 => "<f4", f64 => "<f8");
 
+/// A window file being read: its bytes as a zip archive.
+type Archive<'a> = ZipArchive<Cursor<&'a [u8]>>;
+
 /// The `.npy` bytes of array `name`, parsed to a header; a missing array or an unreadable one is
 /// a message for the caller to attach the file and array name to.
 fn open_array(
-    archive: &mut ZipArchive<Cursor<Vec<u8>>>,
+    archive: &mut Archive<'_>,
     name: &str,
 ) -> std::result::Result<NpyFile<Cursor<Vec<u8>>>, String> {
     let mut entry = archive
@@ -351,7 +354,7 @@ fn wrong_type(npy: &NpyFile<Cursor<Vec<u8>>>, expected: &str) -> String {
     format!("dtype {} (expected {expected})", npy.dtype().descr())
 }
 
-fn read_ints(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<i64> {
+fn read_ints(archive: &mut Archive<'_>, name: &str) -> Array<i64> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     let data: Vec<i64> = match type_of(&npy) {
@@ -371,7 +374,7 @@ fn read_ints(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<i64
     Ok((shape, data))
 }
 
-fn read_f64(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<f64> {
+fn read_f64(archive: &mut Archive<'_>, name: &str) -> Array<f64> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     let data = match type_of(&npy) {
@@ -382,7 +385,7 @@ fn read_f64(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<f64>
     Ok((shape, data))
 }
 
-fn read_f32(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<f32> {
+fn read_f32(archive: &mut Archive<'_>, name: &str) -> Array<f32> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     let data = match type_of(&npy) {
@@ -393,7 +396,7 @@ fn read_f32(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<f32>
     Ok((shape, data))
 }
 
-fn read_u8(archive: &mut ZipArchive<Cursor<Vec<u8>>>, name: &str) -> Array<u8> {
+fn read_u8(archive: &mut Archive<'_>, name: &str) -> Array<u8> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     match type_of(&npy) {
