@@ -56,6 +56,7 @@ pub fn run(out_dir: &Path, progress: &ProgressBar) -> Result<DemoOutputs> {
         schedule: ScheduleOptions::default(),
         align: AlignMethod::Talo(TaloConfig::default()),
         stream: false,
+        follow: None,
     };
     progress.reset();
     reconstruct::run(&options, progress)?;

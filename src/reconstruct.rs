@@ -6,7 +6,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use indicatif::ProgressBar;
 
@@ -60,6 +60,15 @@ pub struct ReconstructOptions {
     pub align: AlignMethod,
     /// Print one JSON line per window on stdout as soon as it is aligned ([`stream_line`]).
     pub stream: bool,
+    /// Follow a scene whose manifest grows (`--follow`).
+    pub follow: Option<Follow>,
+}
+
+/// `--follow`: align the windows of a growing scene as their frames arrive.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Follow {
+    /// Stop (and finish the run folder) once the scene has this many frames (`--until-frames`).
+    pub until_frames: Option<usize>,
 }
 
 /// The window predictions of a run, cached in `RUN_DIR/windows/`: what the alignment reads, one
@@ -76,6 +85,16 @@ pub struct Predictions {
 }
 
 impl Predictions {
+    /// The predictions of `windows`, in `cache`, none read yet.
+    fn new(cache: WindowCache, model: ModelRecord, windows: Vec<WindowRecord>) -> Predictions {
+        Predictions {
+            cache,
+            model,
+            files: Mutex::new(vec![None; windows.len()]),
+            windows,
+        }
+    }
+
     /// Reads and validates the cached prediction of `window`, checking that it is at the network
     /// resolution its record (and so every window) has, and that its file is the one an earlier
     /// read of this run found.
@@ -83,6 +102,9 @@ impl Predictions {
         let (prediction, file) = self.cache.load(window)?;
         let path = self.cache.prediction_path(window.index);
         let mut files = self.files.lock().unwrap_or_else(|e| e.into_inner());
+        if files.len() <= window.index {
+            files.resize(window.index + 1, None);
+        }
         match &files[window.index] {
             None => files[window.index] = Some(file),
             Some(first) if *first != file => {
@@ -178,6 +200,9 @@ fn remove_unfinished(run_dir: &Path) {
 }
 
 fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<RunManifest> {
+    if let Some(follow) = &options.follow {
+        return follow_stages(options, follow.until_frames, progress);
+    }
     let started = Instant::now();
     let scene_dir = absolute(&options.scene_dir)?;
     let scene = validate_scene(&scene_dir)?;
@@ -189,37 +214,203 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
     let predictions_s = predicting.elapsed().as_secs_f64();
 
     let aligning = Instant::now();
-    let load = |k: usize| predictions.load(&schedule.windows[k]);
-    // A consumer that stops reading ends the stream, not the run (recorded as a warning).
-    let mut stdout = std::io::stdout();
-    let mut stream_cut: Option<String> = None;
-    let mut stream = |placed: Placement<'_>| {
-        if !options.stream || stream_cut.is_some() {
-            return Ok(());
-        }
-        let line = stream_line(&scene, schedule.cameras[0], &placed)?;
-        if let Err(e) = writeln!(stdout, "{line}").and_then(|()| stdout.flush()) {
-            stream_cut = Some(format!(
-                "window {}: --stream stopped, stdout could not be written ({e}); the run went on",
-                placed.stats.window
-            ));
-        }
-        Ok(())
-    };
-    let (mut outcome, mut alignment) = align(
+    let mut streamer = Streamer::new(options.stream);
+    let (outcome, mut alignment) = align(
         &options.align,
         schedule.windows.len(),
-        load,
+        |k| predictions.load(&schedule.windows[k]),
         schedule.cameras[0],
         predictions.model.scale.is_metric(),
         progress,
-        &mut stream,
+        &mut |placed| streamer.emit(&scene, schedule.cameras[0], &placed),
     )?;
-    if let (Some(why), Some(warnings)) = (stream_cut, alignment.stats["warnings"].as_array_mut()) {
-        warnings.push(why.into());
-    }
-    let align_s = aligning.elapsed().as_secs_f64();
+    streamer.finish(&mut alignment);
+    let timings = Timings {
+        schedule_s,
+        predictions_s,
+        align_s: aligning.elapsed().as_secs_f64(),
+        outputs_s: 0.0,
+        total_s: 0.0,
+    };
+    let run = Aligned {
+        scene_dir,
+        scene,
+        schedule,
+        predictions,
+        outcome,
+        alignment,
+    };
+    finish(options, run, timings, started, progress)
+}
 
+/// How long `--follow` waits before reading a growing scene's manifest again.
+const FOLLOW_POLL: Duration = Duration::from_millis(100);
+
+/// `--follow`: reconstructs a scene folder whose manifest grows (frames appended by a writer
+/// beside talo, each manifest written whole), predicting and aligning each window as soon as its
+/// frames are there. With `until_frames`, the run ends once the scene has that many frames (of
+/// `--frames`), finished as a run of those frames would be; without, it runs until it is stopped,
+/// the windows aligned so far streamed and cached (a later run reuses them).
+fn follow_stages(
+    options: &ReconstructOptions,
+    until_frames: Option<usize>,
+    progress: &ProgressBar,
+) -> Result<RunManifest> {
+    let started = Instant::now();
+    let scene_dir = absolute(&options.scene_dir)?;
+    let manifest = scene_dir.join(crate::scene::MANIFEST);
+    while !manifest.exists() {
+        std::thread::sleep(FOLLOW_POLL);
+    }
+    let scene = validate_scene(&scene_dir)?;
+    let schedule = plan_until(&scene, &options.schedule, until_frames)?;
+    let predictor = Predictor::new(&scene, &scene_dir, options)?;
+    let reference_camera = schedule.cameras[0];
+    let new = options.schedule.window_new;
+    let count = until_frames.map_or(usize::MAX, |n| n.div_ceil(new));
+    let hidden = ProgressBar::hidden();
+    let progress = if until_frames.is_some() {
+        progress
+    } else {
+        &hidden
+    };
+    let cache = WindowCache::open_growing(
+        &options.run_dir,
+        &predictor.cache_key(&scene, &scene_dir, &schedule),
+    )?;
+    let mut predictions = Predictions::new(cache, predictor.record.clone(), Vec::new());
+    let latest = Mutex::new((scene, schedule));
+    let mut predictions_s = 0.0;
+    let aligning = Instant::now();
+    let mut streamer = Streamer::new(options.stream);
+    let load = |k: usize| -> Result<WindowPrediction> {
+        let needed = ((k + 1) * new).min(until_frames.unwrap_or(usize::MAX));
+        let (scene, schedule) = loop {
+            let (scene, schedule) = read_growing(&scene_dir, options, until_frames, &latest)?;
+            if schedule.frames.len() >= needed {
+                break (scene, schedule);
+            }
+            std::thread::sleep(FOLLOW_POLL);
+        };
+        let preparing = Instant::now();
+        predictions.cache = WindowCache::open_growing(
+            &options.run_dir,
+            &predictor.cache_key(&scene, &scene_dir, &schedule),
+        )?;
+        let window = &schedule.windows[k];
+        let record = predictor.prepare(
+            &predictions.cache,
+            &scene,
+            &scene_dir,
+            window,
+            predictions.windows.first(),
+        )?;
+        predictions.windows.truncate(k);
+        predictions.windows.push(record);
+        predictions_s += preparing.elapsed().as_secs_f64();
+        predictions.load(window)
+    };
+    let (outcome, mut alignment) = align(
+        &options.align,
+        count,
+        load,
+        reference_camera,
+        predictor.record.scale.is_metric(),
+        progress,
+        &mut |placed| streamer.emit(&latest_scene(&latest).0, reference_camera, &placed),
+    )?;
+    streamer.finish(&mut alignment);
+    let (scene, schedule) = latest.into_inner().unwrap_or_else(|e| e.into_inner());
+    let timings = Timings {
+        schedule_s: 0.0,
+        predictions_s,
+        align_s: aligning.elapsed().as_secs_f64() - predictions_s,
+        outputs_s: 0.0,
+        total_s: 0.0,
+    };
+    let run = Aligned {
+        scene_dir,
+        scene,
+        schedule,
+        predictions,
+        outcome,
+        alignment,
+    };
+    finish(options, run, timings, started, progress)
+}
+
+fn latest_scene(latest: &Mutex<(Scene, Schedule)>) -> std::sync::MutexGuard<'_, (Scene, Schedule)> {
+    latest.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The windows over the scene's frames, the first `until_frames` of them when given.
+fn plan_until(
+    scene: &Scene,
+    options: &ScheduleOptions,
+    until_frames: Option<usize>,
+) -> Result<Schedule> {
+    let schedule = plan(scene, options)?;
+    match until_frames {
+        Some(n) if schedule.frames.len() > n => {
+            let cameras: Vec<&str> = scene.cameras.iter().map(|c| c.name.as_str()).collect();
+            Schedule::plan(&schedule.frames[..n], &cameras, options)
+        }
+        _ => Ok(schedule),
+    }
+}
+
+/// The followed scene as its manifest is now, and its windows ([`plan_until`]), recorded in
+/// `latest`; refused when the frames read before are no longer its first ones.
+fn read_growing(
+    scene_dir: &Path,
+    options: &ReconstructOptions,
+    until_frames: Option<usize>,
+    latest: &Mutex<(Scene, Schedule)>,
+) -> Result<(Scene, Schedule)> {
+    let scene = validate_scene(scene_dir)?;
+    let schedule = plan_until(&scene, &options.schedule, until_frames)?;
+    let mut latest = latest_scene(latest);
+    if !schedule.frames.starts_with(&latest.1.frames) {
+        return Err(Error::input(
+            &scene_dir.join(crate::scene::MANIFEST),
+            format!(
+                "--follow: the scene's frames changed: {} frames read before, {} now, not their continuation (expected frames only appended)",
+                latest.1.frames.len(),
+                schedule.frames.len()
+            ),
+        ));
+    }
+    *latest = (scene.clone(), schedule.clone());
+    Ok((scene, schedule))
+}
+
+/// A run's windows, aligned: what [`finish`] writes the outputs of.
+struct Aligned {
+    scene_dir: PathBuf,
+    scene: Scene,
+    schedule: Schedule,
+    predictions: Predictions,
+    outcome: Outcome,
+    alignment: AlignmentRecord,
+}
+
+/// Writes the run folder's outputs, then the alignment state and `run.json`, last: a folder
+/// without them is not a finished run.
+fn finish(
+    options: &ReconstructOptions,
+    run: Aligned,
+    timings: Timings,
+    started: Instant,
+    progress: &ProgressBar,
+) -> Result<RunManifest> {
+    let Aligned {
+        scene_dir,
+        scene,
+        schedule,
+        predictions,
+        mut outcome,
+        alignment,
+    } = run;
     let writing = Instant::now();
     for (window, file) in outcome
         .alignment
@@ -234,13 +425,10 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         &scene,
         &schedule.cameras,
         &outcome.alignment,
-        load,
+        |k| predictions.load(&schedule.windows[k]),
         progress,
     )?;
-    // The alignment state and run.json last: a folder without them is not a finished run.
     outcome.alignment.write(&options.run_dir)?;
-    let outputs_s = writing.elapsed().as_secs_f64();
-
     let manifest = RunManifest {
         tool: format!("talo {}", env!("CARGO_PKG_VERSION")),
         scene_dir,
@@ -256,15 +444,49 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         windows: predictions.windows,
         alignment: Some(alignment),
         timings: Some(Timings {
-            schedule_s,
-            predictions_s,
-            align_s,
-            outputs_s,
+            outputs_s: writing.elapsed().as_secs_f64(),
             total_s: started.elapsed().as_secs_f64(),
+            ..timings
         }),
     };
     manifest.write(&options.run_dir)?;
     Ok(manifest)
+}
+
+/// `--stream`: each window's [`stream_line`] on stdout as soon as it is aligned. A consumer that
+/// stops reading ends the stream, not the run (recorded as a warning).
+struct Streamer {
+    on: bool,
+    cut: Option<String>,
+}
+
+impl Streamer {
+    fn new(on: bool) -> Streamer {
+        Streamer { on, cut: None }
+    }
+
+    fn emit(&mut self, scene: &Scene, reference_camera: u32, placed: &Placement<'_>) -> Result<()> {
+        if !self.on || self.cut.is_some() {
+            return Ok(());
+        }
+        let line = stream_line(scene, reference_camera, placed)?;
+        let mut stdout = std::io::stdout().lock();
+        if let Err(e) = writeln!(stdout, "{line}").and_then(|()| stdout.flush()) {
+            self.cut = Some(format!(
+                "window {}: --stream stopped, stdout could not be written ({e}); the run went on",
+                placed.stats.window
+            ));
+        }
+        Ok(())
+    }
+
+    /// Records a cut stream among the alignment's warnings.
+    fn finish(self, alignment: &mut AlignmentRecord) {
+        if let (Some(why), Some(warnings)) = (self.cut, alignment.stats["warnings"].as_array_mut())
+        {
+            warnings.push(why.into());
+        }
+    }
 }
 
 /// Aligns the windows with `method`; models with metric scale get no scale estimation.
@@ -380,82 +602,108 @@ pub fn predict(
     options: &ReconstructOptions,
     progress: &ProgressBar,
 ) -> Result<Predictions> {
-    let (model, record) = match &options.source {
-        PredictionSource::Simulate(settings) => with_record(Box::new(SimulatedModel::new(
-            settings.clone(),
-            scene,
-            scene_dir,
-        )?)),
-        PredictionSource::Onnx(settings) => with_record(onnx_model(settings, &options.run_dir)?),
-        PredictionSource::Import { dir, metric } => (
-            None,
-            ModelRecord {
-                source: "predictions".into(),
-                scale: ScaleKind::declared(*metric),
-                predictions_dir: Some(absolute(dir)?),
-                settings: serde_json::json!({}),
-            },
-        ),
-    };
-    let key = CacheKey {
-        scene_dir: scene_dir.to_path_buf(),
-        window_new: schedule.window_new,
-        window_overlap: schedule.window_overlap,
-        cameras: camera_names(scene, schedule),
-        frames: schedule.frames.clone(),
-        model: record.clone(),
-    };
-    let cache = WindowCache::open(&options.run_dir, &key)?;
-
+    let predictor = Predictor::new(scene, scene_dir, options)?;
+    let cache = WindowCache::open(
+        &options.run_dir,
+        &predictor.cache_key(scene, scene_dir, schedule),
+    )?;
     progress.set_length(schedule.windows.len() as u64);
     let mut windows = Vec::with_capacity(schedule.windows.len());
     for window in &schedule.windows {
-        let first = windows.first();
-        let record = match cache.lookup(window.index)? {
-            Some(record) if record.frames == window.frames => {
-                check_resolution(first, &record, &cache.prediction_path(window.index))?;
-                WindowRecord {
-                    cached: true,
-                    ..record
-                }
-            }
-            Some(_) | None => {
-                let made = match (&model, &record.predictions_dir) {
-                    (Some(model), _) => run_model(model.as_ref(), scene, scene_dir, window)?,
-                    (None, Some(dir)) => import(dir, window)?,
-                    (None, None) => {
-                        return Err(Error::Failed(
-                            "no model and no predictions to import".into(),
-                        ));
-                    }
-                };
-                let source = match &record.predictions_dir {
-                    Some(dir) => dir.join(window::window_file_name(window.index)),
-                    None => cache.prediction_path(window.index),
-                };
-                check_resolution(first, &made.record, &source)?;
-                let writing = Instant::now();
-                match &made.imported {
-                    Some(bytes) => cache.import_prediction(window.index, &source, bytes)?,
-                    None => cache.write_prediction(window.index, &made.prediction)?,
-                }
-                let record = WindowRecord {
-                    write_s: writing.elapsed().as_secs_f64(),
-                    ..made.record
-                };
-                cache.write_record(window.index, &record)?;
-                record
-            }
-        };
+        let record = predictor.prepare(&cache, scene, scene_dir, window, windows.first())?;
         windows.push(record);
         progress.inc(1);
     }
-    Ok(Predictions {
-        cache,
-        model: record,
-        files: Mutex::new(vec![None; windows.len()]),
-        windows,
-    })
+    Ok(Predictions::new(cache, predictor.record, windows))
+}
+
+/// What makes the windows' predictions: the model (none for an import) and its record.
+struct Predictor {
+    model: Option<Box<dyn WindowModel>>,
+    record: ModelRecord,
+}
+
+impl Predictor {
+    fn new(scene: &Scene, scene_dir: &Path, options: &ReconstructOptions) -> Result<Predictor> {
+        let (model, record) = match &options.source {
+            PredictionSource::Simulate(settings) => with_record(Box::new(SimulatedModel::new(
+                settings.clone(),
+                scene,
+                scene_dir,
+            )?)),
+            PredictionSource::Onnx(settings) => {
+                with_record(onnx_model(settings, &options.run_dir)?)
+            }
+            PredictionSource::Import { dir, metric } => (
+                None,
+                ModelRecord {
+                    source: "predictions".into(),
+                    scale: ScaleKind::declared(*metric),
+                    predictions_dir: Some(absolute(dir)?),
+                    settings: serde_json::json!({}),
+                },
+            ),
+        };
+        Ok(Predictor { model, record })
+    }
+
+    /// The key of the cache holding `schedule`'s windows as this predictor makes them.
+    fn cache_key(&self, scene: &Scene, scene_dir: &Path, schedule: &Schedule) -> CacheKey {
+        CacheKey {
+            scene_dir: scene_dir.to_path_buf(),
+            window_new: schedule.window_new,
+            window_overlap: schedule.window_overlap,
+            cameras: camera_names(scene, schedule),
+            frames: schedule.frames.clone(),
+            model: self.record.clone(),
+        }
+    }
+
+    /// The record of `window`, whose prediction is reused from `cache` where it holds one of the
+    /// window's frames, else made (or imported) and cached; `first` is the first window's record.
+    fn prepare(
+        &self,
+        cache: &WindowCache,
+        scene: &Scene,
+        scene_dir: &Path,
+        window: &Window,
+        first: Option<&WindowRecord>,
+    ) -> Result<WindowRecord> {
+        if let Some(record) = cache.lookup(window.index)?
+            && record.frames == window.frames
+        {
+            check_resolution(first, &record, &cache.prediction_path(window.index))?;
+            return Ok(WindowRecord {
+                cached: true,
+                ..record
+            });
+        }
+        let made = match (&self.model, &self.record.predictions_dir) {
+            (Some(model), _) => run_model(model.as_ref(), scene, scene_dir, window)?,
+            (None, Some(dir)) => import(dir, window)?,
+            (None, None) => {
+                return Err(Error::Failed(
+                    "no model and no predictions to import".into(),
+                ));
+            }
+        };
+        let source = match &self.record.predictions_dir {
+            Some(dir) => dir.join(window::window_file_name(window.index)),
+            None => cache.prediction_path(window.index),
+        };
+        check_resolution(first, &made.record, &source)?;
+        let writing = Instant::now();
+        match &made.imported {
+            Some(bytes) => cache.import_prediction(window.index, &source, bytes)?,
+            None => cache.write_prediction(window.index, &made.prediction)?,
+        }
+        let record = WindowRecord {
+            write_s: writing.elapsed().as_secs_f64(),
+            ..made.record
+        };
+        cache.write_record(window.index, &record)?;
+        Ok(record)
+    }
 }
 
 /// Refuses a window whose network resolution (H×W) differs from the first window's: the
@@ -672,13 +920,7 @@ mod tests {
                 camera: 0,
             }],
         };
-        let predictions = Predictions {
-            cache,
-            model: key.model.clone(),
-            windows: Vec::new(),
-            files: Mutex::new(vec![None]),
-        };
-        assert!(predictions.files().is_err(), "no window read yet");
+        let predictions = Predictions::new(cache, key.model.clone(), Vec::new());
         predictions.load(&window).unwrap();
         predictions.load(&window).unwrap();
         let bytes = std::fs::read(predictions.cache.prediction_path(0)).unwrap();

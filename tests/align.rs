@@ -320,3 +320,157 @@ fn a_stream_reader_that_goes_away_ends_the_stream_not_the_run() {
     assert!(stderr.contains("--stream stopped"), "{stderr}");
     assert!(run_dir.join("run.json").is_file() && run_dir.join("map.ply").is_file());
 }
+
+/// Copies the scene folder `from` into `to` without its manifest, and returns a writer of `to`'s
+/// manifest with the first `n` frames of `from`'s (written whole, then renamed into place).
+fn growing_copy(from: &Path, to: &Path) -> impl Fn(usize) {
+    fn copy(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap().map(|e| e.unwrap()) {
+            let target = to.join(entry.file_name());
+            if entry.file_type().unwrap().is_dir() {
+                copy(&entry.path(), &target);
+            } else if entry.file_name() != "scene.json" {
+                std::fs::copy(entry.path(), target).unwrap();
+            }
+        }
+    }
+    copy(from, to);
+    let full: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(from.join("scene.json")).unwrap()).unwrap();
+    let to = to.to_path_buf();
+    move |n| {
+        let mut scene = full.clone();
+        scene["frames"].as_array_mut().unwrap().truncate(n);
+        let temporary = to.join(".scene.json.writing");
+        std::fs::write(&temporary, serde_json::to_vec(&scene).unwrap()).unwrap();
+        std::fs::rename(&temporary, to.join("scene.json")).unwrap();
+    }
+}
+
+/// A stream line without its latency (the one field that differs between two runs).
+fn without_latency(line: &str) -> serde_json::Value {
+    let mut value: serde_json::Value = serde_json::from_str(line).unwrap();
+    value.as_object_mut().unwrap().remove("latency_ms");
+    value
+}
+
+#[test]
+fn follow_aligns_a_growing_scene_as_its_frames_arrive_and_equals_a_batch_run() {
+    use std::io::BufRead;
+    use std::process::{Command, Stdio};
+    use std::time::Duration;
+    let full = scene("waymo5", "follow");
+    let dir = full.parent().unwrap();
+    let growing = dir.join("growing");
+    let write_frames = growing_copy(&full, &growing);
+    let (followed, batch) = (dir.join("followed"), dir.join("batch"));
+    let common = [
+        "--simulate",
+        "case3",
+        "--network-size",
+        "112x70",
+        "--stream",
+    ];
+    let mut child = Command::new(env!("CARGO_BIN_EXE_talo"))
+        .args(["-q", "reconstruct", growing.to_str().unwrap(), "-o"])
+        .arg(&followed)
+        .args(common)
+        .args(["--follow", "--until-frames", "10"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // talo waits for the manifest; the lines come through a channel as they are printed.
+    std::thread::sleep(Duration::from_millis(300));
+    let (sender, lines) = std::sync::mpsc::channel();
+    let stdout = child.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines() {
+            let _ = sender.send(line.unwrap());
+        }
+    });
+    write_frames(3);
+    let first = lines
+        .recv_timeout(Duration::from_secs(120))
+        .expect("window 0 is streamed while the scene has 3 of its 10 frames");
+    // Nothing more can be aligned until window 1's frames (2 and 3) are all there.
+    assert!(
+        lines.recv_timeout(Duration::from_millis(500)).is_err(),
+        "window 1 waits for frame 3"
+    );
+    for n in 4..=10 {
+        write_frames(n);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let output = child.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", describe(&output));
+    let mut streamed = vec![first];
+    streamed.extend(lines.try_iter());
+    let mut args = vec![
+        "-q",
+        "reconstruct",
+        full.to_str().unwrap(),
+        "-o",
+        batch.to_str().unwrap(),
+    ];
+    args.extend(common);
+    let by_batch = talo(&args);
+    assert!(by_batch.status.success(), "{}", describe(&by_batch));
+    let batch_lines: Vec<serde_json::Value> = String::from_utf8(by_batch.stdout)
+        .unwrap()
+        .lines()
+        .map(without_latency)
+        .collect();
+    let followed_lines: Vec<serde_json::Value> =
+        streamed.iter().map(|l| without_latency(l)).collect();
+    assert_eq!(followed_lines.len(), 5, "10 frames, 2 new per window");
+    assert_eq!(
+        followed_lines, batch_lines,
+        "the streamed windows are the batch run's"
+    );
+    for file in ["trajectory.tum", "map.ply", "alignment.json"] {
+        assert!(
+            std::fs::read(followed.join(file)).unwrap() == std::fs::read(batch.join(file)).unwrap(),
+            "{file} of the followed run is the batch run's"
+        );
+    }
+    // Following without an end, a scene whose frames are rewritten instead of appended is
+    // refused, naming its manifest.
+    write_frames(6);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_talo"))
+        .args(["-q", "reconstruct", growing.to_str().unwrap(), "-o"])
+        .arg(dir.join("rewritten"))
+        .args(common)
+        .arg("--follow")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    stdout.read_line(&mut line).unwrap();
+    assert!(line.contains("\"window\":0"), "{line}");
+    write_frames(2);
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("scene.json") && stderr.contains("frames changed"),
+        "{stderr}"
+    );
+    let conflict = talo(&[
+        "reconstruct",
+        growing.to_str().unwrap(),
+        "-o",
+        dir.join("conflict").to_str().unwrap(),
+        "--follow",
+        "--predictions",
+        "x",
+    ]);
+    assert_eq!(
+        conflict.status.code(),
+        Some(2),
+        "--follow with --predictions"
+    );
+}

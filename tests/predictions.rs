@@ -791,7 +791,10 @@ fn predictions_written_by_numpy_import() {
     for k in 0..3 {
         let name = format!("w{k:05}.npz");
         let (theirs, ours) = (predictions.join(&name), run_dir.join("windows").join(&name));
-        assert_eq!(std::fs::read(&theirs).unwrap(), std::fs::read(&ours).unwrap());
+        assert_eq!(
+            std::fs::read(&theirs).unwrap(),
+            std::fs::read(&ours).unwrap()
+        );
         use std::os::unix::fs::MetadataExt;
         let inode = |p: &Path| std::fs::metadata(p).unwrap().ino();
         assert_eq!(inode(&theirs), inode(&ours), "{name} is a hard link");

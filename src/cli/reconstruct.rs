@@ -20,6 +20,7 @@ pub const EXAMPLES: &str = "Examples:
   talo reconstruct street -o imported --predictions gpu-job/windows
   talo reconstruct street -o street-sim3 --predictions street-run/windows --align sim3
   talo reconstruct street -o street-vggt --model vggt.onnx --model-kind vggt --sky-model skyseg.onnx
+  talo reconstruct growing-scene -o live --simulate case3 --follow --until-frames 40 --stream
 
 A re-run into the same run folder reuses its cached windows (RUN_DIR/windows/) when the scene,
 schedule and model settings are the same, and refuses, naming what differs, when they are not.
@@ -70,6 +71,16 @@ pub struct ReconstructArgs {
     /// `latency_ms` (the alignment's time on it).
     #[arg(long)]
     stream: bool,
+    /// Follow a scene folder that grows: read its scene.json again as frames are appended (each
+    /// version written whole, e.g. renamed into place) and predict and align each window as soon
+    /// as its frames are there, until stopped or --until-frames. Use with --stream to see each
+    /// window's poses as it is aligned. Example: --follow --until-frames 40 --stream
+    #[arg(long, conflicts_with = "predictions")]
+    follow: bool,
+    /// With --follow: stop once the scene has N frames (of --frames) and finish the run folder as
+    /// a run of those frames would be (trajectories, map.ply, alignment.json). Example: --until-frames 40
+    #[arg(long, value_name = "N", requires = "follow", value_parser = clap::value_parser!(u64).range(1..))]
+    until_frames: Option<u64>,
     #[command(flatten)]
     sim: SimArgs,
     #[command(flatten)]
@@ -406,6 +417,9 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
         },
         align: args.align.method(),
         stream: args.stream,
+        follow: args.follow.then_some(talo::reconstruct::Follow {
+            until_frames: args.until_frames.map(|n| n as usize),
+        }),
     };
     let progress = progress_bar(quiet, "windows");
     let manifest = talo::reconstruct::run(&options, &progress)?;

@@ -46,6 +46,16 @@ impl WindowCache {
     /// reused if its key is equal and refused (exit 2) otherwise, naming every field that differs.
     /// A folder with window files but no key is refused too.
     pub fn open(run_dir: &Path, key: &CacheKey) -> Result<WindowCache> {
+        Self::open_with(run_dir, key, false)
+    }
+
+    /// [`WindowCache::open`] for a scene that grows (`reconstruct --follow`): a cache whose key
+    /// differs only in having fewer frames, the first of `key`'s, is reused and its key extended.
+    pub fn open_growing(run_dir: &Path, key: &CacheKey) -> Result<WindowCache> {
+        Self::open_with(run_dir, key, true)
+    }
+
+    fn open_with(run_dir: &Path, key: &CacheKey, growing: bool) -> Result<WindowCache> {
         let dir = run_dir.join(WINDOWS_DIR);
         let key_path = dir.join(CACHE_KEY);
         let wanted = serde_json::to_value(key)
@@ -56,7 +66,19 @@ impl WindowCache {
             let found: serde_json::Value = serde_json::from_str(&text)
                 .map_err(|e| Error::input(&key_path, format!("not a talo cache key: {e}")))?;
             let differences = differences(&found, &wanted);
-            if !differences.is_empty() {
+            let grown = growing
+                && serde_json::from_value::<CacheKey>(found).is_ok_and(|found| {
+                    key.frames.starts_with(&found.frames)
+                        && CacheKey {
+                            frames: key.frames.clone(),
+                            ..found
+                        } == *key
+                });
+            if grown && !differences.is_empty() {
+                let json = serde_json::to_vec_pretty(&wanted)
+                    .map_err(|e| Error::Failed(format!("cannot serialise the cache key: {e}")))?;
+                atomic::write_bytes(&key_path, &json)?;
+            } else if !differences.is_empty() {
                 return Err(Error::Input(format!(
                     "{}: the cached window predictions were made with different settings (cache → this run):\n  {}\nuse another run folder (-o), or delete {} to predict again",
                     key_path.display(),
