@@ -212,7 +212,12 @@ fn a_manifest_runs_on_local_ray_with_retries_failures_and_skips_and_matches_the_
                 &metrics["geometry"]["truth_error_mean_m"],
             ),
         ] {
-            assert_eq!(&r[column], value, "{name} {column}: {r}");
+            // Equal up to the last bits: eval's parallel sums are not added in a fixed order.
+            let (found, expected) = (r[column].as_f64().unwrap(), value.as_f64().unwrap());
+            assert!(
+                (found - expected).abs() <= 1e-12 * expected.abs(),
+                "{name} {column}: {found} against {expected} by hand"
+            );
         }
         let frames = synth[synth.iter().position(|a| a == "--frames").unwrap() + 1].clone();
         assert_eq!(r["frames"].to_string(), frames, "{r}");
