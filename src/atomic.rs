@@ -16,6 +16,39 @@ pub fn write_file(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<()> {
+    stage(path, write)?.commit()
+}
+
+/// A file written whole under its temporary name, not yet in place: [`Staged::commit`] renames it
+/// to its path; dropped without that, it is removed. Several outputs that must appear together
+/// are staged one by one and committed only when all were made.
+#[derive(Debug)]
+pub struct Staged {
+    temporary: PathBuf,
+    path: PathBuf,
+}
+
+impl Staged {
+    /// Renames the staged file into place.
+    pub fn commit(self) -> Result<()> {
+        let renamed = fs::rename(&self.temporary, &self.path);
+        renamed.map_err(|e| Error::input(&self.path, format!("cannot write: {e}")))
+    }
+}
+
+impl Drop for Staged {
+    fn drop(&mut self) {
+        // After a commit the temporary is gone and this does nothing.
+        let _ = fs::remove_file(&self.temporary);
+    }
+}
+
+/// Writes `path`'s bytes to its temporary sibling, flushed and synced, with its parent folders
+/// created: the file [`Staged::commit`] puts in place.
+pub fn stage(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<Staged> {
     let parent = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -23,19 +56,18 @@ pub fn write_file(
     fs::create_dir_all(parent)
         .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
     remove_stale_temporaries_once(parent);
-    let temporary = temporary_sibling(path);
+    let staged = Staged {
+        temporary: temporary_sibling(path),
+        path: path.to_path_buf(),
+    };
     let result = (|| {
-        let mut file = BufWriter::new(fs::File::create(&temporary)?);
+        let mut file = BufWriter::new(fs::File::create(&staged.temporary)?);
         write(&mut file)?;
         file.flush()?;
-        file.get_ref().sync_all()?;
-        drop(file);
-        fs::rename(&temporary, path)
+        file.get_ref().sync_all()
     })();
-    result.map_err(|e| {
-        let _ = fs::remove_file(&temporary);
-        Error::input(path, format!("cannot write: {e}"))
-    })
+    result.map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+    Ok(staged)
 }
 
 /// Makes `path` a hard link to the file `source`, atomically (a link under a temporary name,

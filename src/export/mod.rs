@@ -1,9 +1,9 @@
 //! `talo export`: re-derives a run folder's trajectories and fused map from its alignment state and
 //! cached window predictions, filters the points, and writes them for downstream tools — TUM and
 //! KITTI trajectories, PLY and LAS 1.4 point clouds, a COLMAP model, a nerfstudio
-//! `transforms.json` and a Foxglove recording (MCAP). Every output is rendered in memory first and written atomically only when all
-//! of them have been made, so a failing export (a missing or corrupted window file) leaves no
-//! partial output. Depends on `scene`, `run`, `window` and `geom`, and on the Foxglove SDK for MCAP.
+//! `transforms.json` and a Foxglove recording (MCAP). Every output is written under a temporary
+//! name and all are renamed into place only when all of them have been made, so a failing export
+//! (a missing or corrupted window file) leaves no partial output. Depends on `scene`, `run`, `window` and `geom`, and on the Foxglove SDK for MCAP.
 
 mod colmap;
 pub use colmap::ColmapFormat;
@@ -17,6 +17,7 @@ pub use filter::{FrameRange, PointFilter, percentile, voxel_downsample};
 pub use las::{LAS_SCALE_M, las_bytes};
 pub use trajectory::{kitti_text, tum_text};
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use indicatif::ProgressBar;
@@ -377,10 +378,55 @@ fn apply_similarity(data: &mut RunData, T_gt_from_world: &Sim3) {
     data.T_gt_from_world = Some(*T_gt_from_world);
 }
 
-/// One rendered output: where it goes and its bytes.
-struct Rendered {
-    target: Target,
-    bytes: Vec<u8>,
+/// The outputs made so far: files staged under their temporary names (put in place together by
+/// [`Outputs::commit`], removed if the export fails before), bytes bound for stdout.
+#[derive(Default)]
+struct Outputs {
+    staged: Vec<atomic::Staged>,
+    files: Vec<PathBuf>,
+    stdout: Vec<u8>,
+}
+
+impl Outputs {
+    /// Writes one output to `target`; refuses a second output bound for the same file
+    /// (`--ply X --las X`), which would overwrite the first.
+    fn add(
+        &mut self,
+        target: &Target,
+        write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+    ) -> Result<()> {
+        match target {
+            Target::Stdout => write(&mut self.stdout)
+                .map_err(|e| Error::Failed(format!("cannot render the output: {e}"))),
+            Target::File(path) => {
+                let absolute =
+                    |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+                if self.files.iter().any(|f| absolute(f) == absolute(path)) {
+                    return Err(Error::input(
+                        path,
+                        "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio, --mcap)",
+                    ));
+                }
+                self.staged.push(atomic::stage(path, write)?);
+                self.files.push(path.clone());
+                Ok(())
+            }
+        }
+    }
+
+    fn add_bytes(&mut self, target: &Target, bytes: &[u8]) -> Result<()> {
+        self.add(target, |w| w.write_all(bytes))
+    }
+
+    /// Puts every staged file in place.
+    fn commit(self, summary: &mut ExportSummary) -> Result<()> {
+        for staged in self.staged {
+            staged.commit()?;
+        }
+        summary.files = self.files;
+        summary.stdout = self.stdout;
+        Ok(())
+    }
 }
 
 /// Exports `run_dir` as `options` say. Nothing is written unless every output could be made.
@@ -399,7 +445,7 @@ pub fn export(
         apply_similarity(&mut data, &similarity);
         summary.metric_from_gt = Some(similarity);
     }
-    let mut rendered = Vec::new();
+    let mut outputs = Outputs::default();
     let trajectory_cameras = trajectory_cameras(&data, &options.cameras)?;
     for (target, render) in [
         (&options.tum, tum_text as TrajectoryRenderer),
@@ -412,10 +458,9 @@ pub fn export(
             "txt"
         };
         match (&trajectory_cameras, target) {
-            (TrajectoryCameras::One(camera), _) => rendered.push(Rendered {
-                target: target.clone(),
-                bytes: render(&data, *camera)?,
-            }),
+            (TrajectoryCameras::One(camera), _) => {
+                outputs.add_bytes(target, &render(&data, *camera)?)?
+            }
             (TrajectoryCameras::Folder(_), Target::Stdout) => {
                 return Err(Error::Input(
                     "several cameras' trajectories go into a folder, not to stdout (`-`)".into(),
@@ -424,30 +469,32 @@ pub fn export(
             (TrajectoryCameras::Folder(cameras), Target::File(dir)) => {
                 for &camera in cameras {
                     let name = &data.scene.cameras[camera as usize].name;
-                    rendered.push(Rendered {
-                        target: Target::File(dir.join(format!("{name}.{extension}"))),
-                        bytes: render(&data, camera)?,
-                    });
+                    outputs.add_bytes(
+                        &Target::File(dir.join(format!("{name}.{extension}"))),
+                        &render(&data, camera)?,
+                    )?;
                 }
             }
         }
     }
     let voxel_m = options.filter.voxel_m;
+    // COLMAP's and nerfstudio's voxelised cloud first, so that the points can then be moved, not
+    // copied, into the point outputs.
+    let model_points = (options.colmap.is_some() || options.nerfstudio.is_some())
+        .then(|| voxel_downsample(&data.points, voxel_m.unwrap_or(options.model_voxel_m)));
     let needs_points = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
-    let points = if needs_points {
-        voxel_m.map_or_else(
-            || data.points.clone(),
-            |v| voxel_downsample(&data.points, v),
-        )
-    } else {
-        ExportCloud::default()
+    let selected = data.points.len();
+    let points = match (needs_points, voxel_m) {
+        (false, _) => ExportCloud::default(),
+        (true, Some(v)) => voxel_downsample(&data.points, v),
+        (true, None) => std::mem::take(&mut data.points),
     };
     if needs_points {
         if points.is_empty() {
             return Err(Error::Input(format!(
                 "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's {} points (expected a selection with points for --ply, --las or --mcap)",
                 run_dir.display(),
-                data.points.len()
+                selected
             )));
         }
         summary.points = points.len();
@@ -458,74 +505,34 @@ pub fn export(
             frame: options.ply_indices.then_some(points.frame.as_slice()),
             camera: options.ply_indices.then_some(points.camera.as_slice()),
         };
-        let mut bytes = Vec::with_capacity(points.len() * 27 + 512);
-        write_ply_with(&mut bytes, &points.cloud, &ply_options)?;
-        rendered.push(Rendered {
-            target: target.clone(),
-            bytes,
-        });
+        outputs.add(target, |w| {
+            write_ply_with(w, &points.cloud, &ply_options)
+                .map_err(|e| std::io::Error::other(e.to_string()))
+        })?;
     }
     if let Some(path) = &options.las {
         let bytes = las::run_las_bytes(&data, &points, options.metric_from_gt)
             .map_err(|e| Error::input(path, e))?;
-        rendered.push(Rendered {
-            target: Target::File(path.clone()),
-            bytes,
-        });
+        outputs.add_bytes(&Target::File(path.clone()), &bytes)?;
     }
     if let Some(path) = &options.mcap {
-        rendered.push(Rendered {
-            target: Target::File(path.clone()),
-            bytes: mcap::mcap_bytes(&data, &points, options.metric_from_gt)?,
-        });
+        let bytes = mcap::mcap_bytes(&data, &points, options.metric_from_gt)?;
+        outputs.add_bytes(&Target::File(path.clone()), &bytes)?;
     }
-    if options.colmap.is_some() || options.nerfstudio.is_some() {
-        let model_points = voxel_downsample(&data.points, voxel_m.unwrap_or(options.model_voxel_m));
+    if let Some(model_points) = &model_points {
         if let Some(dir) = &options.colmap {
-            for (name, bytes) in colmap::colmap_files(&data, &model_points, options.colmap_format) {
-                rendered.push(Rendered {
-                    target: Target::File(dir.join(name)),
-                    bytes,
-                });
+            for (name, bytes) in colmap::colmap_files(&data, model_points, options.colmap_format) {
+                outputs.add_bytes(&Target::File(dir.join(name)), &bytes)?;
             }
         }
         if let Some(dir) = &options.nerfstudio {
-            for (name, bytes) in nerfstudio::nerfstudio_files(&data, &model_points)? {
-                rendered.push(Rendered {
-                    target: Target::File(dir.join(name)),
-                    bytes,
-                });
+            for (name, bytes) in nerfstudio::nerfstudio_files(&data, model_points)? {
+                outputs.add_bytes(&Target::File(dir.join(name)), &bytes)?;
             }
         }
     }
-    refuse_shared_paths(&rendered)?;
-    for output in rendered {
-        match output.target {
-            Target::Stdout => summary.stdout.extend_from_slice(&output.bytes),
-            Target::File(path) => {
-                atomic::write_bytes(&path, &output.bytes)?;
-                summary.files.push(path);
-            }
-        }
-    }
+    outputs.commit(&mut summary)?;
     Ok(summary)
-}
-
-/// Refuses two outputs bound for one file (`--ply X --las X`), which would overwrite each other.
-fn refuse_shared_paths(rendered: &[Rendered]) -> Result<()> {
-    let mut seen = std::collections::HashSet::new();
-    for output in rendered {
-        if let Target::File(path) = &output.target {
-            let absolute = std::path::absolute(path).unwrap_or_else(|_| path.clone());
-            if !seen.insert(absolute) {
-                return Err(Error::input(
-                    path,
-                    "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio, --mcap)",
-                ));
-            }
-        }
-    }
-    Ok(())
 }
 
 type TrajectoryRenderer = fn(&RunData, u32) -> Result<Vec<u8>>;
