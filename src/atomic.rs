@@ -49,6 +49,15 @@ pub fn stage(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<Staged> {
+    stage_owned(path, |mut file| write(&mut file).map(|()| file))
+}
+
+/// [`stage`] for a writer that owns and seeks its file (LAS, whose header is completed last):
+/// `write` gets the buffered temporary file and gives it back.
+pub fn stage_owned(
+    path: &Path,
+    write: impl FnOnce(BufWriter<fs::File>) -> std::io::Result<BufWriter<fs::File>>,
+) -> Result<Staged> {
     let parent = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -61,8 +70,7 @@ pub fn stage(
         path: path.to_path_buf(),
     };
     let result = (|| {
-        let mut file = BufWriter::new(fs::File::create(&staged.temporary)?);
-        write(&mut file)?;
+        let mut file = write(BufWriter::new(fs::File::create(&staged.temporary)?))?;
         file.flush()?;
         file.get_ref().sync_all()
     })();

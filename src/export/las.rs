@@ -3,7 +3,7 @@
 //! GPS time of each point the scene time of its frame in seconds, its point source id the scene
 //! camera index, and the coordinate system described in a `talo` VLR.
 
-use std::io::Cursor;
+use std::io::{Cursor, Seek, Write};
 
 use las::point::Format;
 use las::{Builder, Color, Point, Transform, Vector, Vlr, Writer};
@@ -31,23 +31,34 @@ pub fn coordinate_system_note(data: &RunData, metric_from_gt: bool) -> String {
     )
 }
 
-/// The LAS 1.4 bytes of `points` of `data`'s run.
-pub fn run_las_bytes(
+/// Writes the LAS 1.4 file of `points` of `data`'s run to `out`.
+pub fn write_run_las<W: 'static + Write + Seek + Send + Sync>(
+    out: W,
     data: &RunData,
     points: &ExportCloud,
     metric_from_gt: bool,
-) -> std::result::Result<Vec<u8>, String> {
+) -> std::result::Result<W, String> {
     let note = coordinate_system_note(data, metric_from_gt);
-    las_bytes(points, &|frame| data.timestamp_s(frame), &note)
+    write_las(out, points, &|frame| data.timestamp_s(frame), &note)
 }
 
-/// The LAS 1.4 bytes of `points`, with GPS times `time_s(frame)` and `note` as the
-/// coordinate-system VLR.
+/// The LAS 1.4 bytes of `points` ([`write_las`] to memory).
 pub fn las_bytes(
     points: &ExportCloud,
     time_s: &dyn Fn(u32) -> Result<f64>,
     note: &str,
 ) -> std::result::Result<Vec<u8>, String> {
+    write_las(Cursor::new(Vec::new()), points, time_s, note).map(Cursor::into_inner)
+}
+
+/// Writes the LAS 1.4 file of `points` to `out`, with GPS times `time_s(frame)` and `note` as the
+/// coordinate-system VLR.
+pub fn write_las<W: 'static + Write + Seek + Send + Sync>(
+    out: W,
+    points: &ExportCloud,
+    time_s: &dyn Fn(u32) -> Result<f64>,
+    note: &str,
+) -> std::result::Result<W, String> {
     let positions = &points.cloud.positions;
     let mut min = [f64::INFINITY; 3];
     let mut max = [f64::NEG_INFINITY; 3];
@@ -94,11 +105,7 @@ pub fn las_bytes(
     let header = builder
         .into_header()
         .map_err(|e| format!("LAS: cannot make the header: {e}"))?;
-    let mut writer = Writer::new(
-        Cursor::new(Vec::with_capacity(positions.len() * 36 + 1024)),
-        header,
-    )
-    .map_err(|e| format!("LAS: {e}"))?;
+    let mut writer = Writer::new(out, header).map_err(|e| format!("LAS: {e}"))?;
     let mut times = std::collections::HashMap::new();
     for (i, p) in positions.iter().enumerate() {
         let frame = points.frame[i];
@@ -130,10 +137,9 @@ pub fn las_bytes(
             .write_point(point)
             .map_err(|e| format!("LAS: cannot write point {i}: {e}"))?;
     }
-    let cursor = writer
+    writer
         .into_inner()
-        .map_err(|e| format!("LAS: cannot finish the file: {e}"))?;
-    Ok(cursor.into_inner())
+        .map_err(|e| format!("LAS: cannot finish the file: {e}"))
 }
 
 #[cfg(test)]

@@ -17,7 +17,8 @@ pub use filter::{FrameRange, PointFilter, percentile, voxel_downsample};
 pub use las::{LAS_SCALE_M, las_bytes};
 pub use trajectory::{kitti_text, tum_text};
 
-use std::io::Write;
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use indicatif::ProgressBar;
@@ -388,8 +389,8 @@ struct Outputs {
 }
 
 impl Outputs {
-    /// Writes one output to `target`; refuses a second output bound for the same file
-    /// (`--ply X --las X`), which would overwrite the first.
+    /// Writes one output to `target`, refusing a file another output already went to
+    /// ([`Outputs::refuse_twice`]).
     fn add(
         &mut self,
         target: &Target,
@@ -399,19 +400,37 @@ impl Outputs {
             Target::Stdout => write(&mut self.stdout)
                 .map_err(|e| Error::Failed(format!("cannot render the output: {e}"))),
             Target::File(path) => {
-                let absolute =
-                    |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-                if self.files.iter().any(|f| absolute(f) == absolute(path)) {
-                    return Err(Error::input(
-                        path,
-                        "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio, --mcap)",
-                    ));
-                }
+                self.refuse_twice(path)?;
                 self.staged.push(atomic::stage(path, write)?);
                 self.files.push(path.clone());
                 Ok(())
             }
         }
+    }
+
+    /// [`Outputs::add`] of a file whose writer owns and seeks it ([`atomic::stage_owned`]).
+    fn add_owned(
+        &mut self,
+        path: &Path,
+        write: impl FnOnce(BufWriter<File>) -> std::io::Result<BufWriter<File>>,
+    ) -> Result<()> {
+        self.refuse_twice(path)?;
+        self.staged.push(atomic::stage_owned(path, write)?);
+        self.files.push(path.to_path_buf());
+        Ok(())
+    }
+
+    /// Refuses a second output bound for `path` (`--ply X --las X`), which would overwrite the
+    /// first.
+    fn refuse_twice(&self, path: &Path) -> Result<()> {
+        let absolute = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+        if self.files.iter().any(|f| absolute(f) == absolute(path)) {
+            return Err(Error::input(
+                path,
+                "two outputs would be written to this one file (expected a different path for each of --tum, --kitti, --ply, --las, --colmap, --nerfstudio, --mcap)",
+            ));
+        }
+        Ok(())
     }
 
     fn add_bytes(&mut self, target: &Target, bytes: &[u8]) -> Result<()> {
@@ -511,9 +530,10 @@ pub fn export(
         })?;
     }
     if let Some(path) = &options.las {
-        let bytes = las::run_las_bytes(&data, &points, options.metric_from_gt)
-            .map_err(|e| Error::input(path, e))?;
-        outputs.add_bytes(&Target::File(path.clone()), &bytes)?;
+        outputs.add_owned(path, |file| {
+            las::write_run_las(file, &data, &points, options.metric_from_gt)
+                .map_err(std::io::Error::other)
+        })?;
     }
     if let Some(path) = &options.mcap {
         let bytes = mcap::mcap_bytes(&data, &points, options.metric_from_gt)?;
