@@ -14,7 +14,7 @@
 //! the ground-truth world, and an identity `world` → `ground_truth` joins the two trees.
 
 use std::collections::BTreeMap;
-use std::io::Cursor;
+use std::io::{Seek, Write};
 
 use foxglove::Context;
 use foxglove::bytes::Bytes;
@@ -35,14 +35,16 @@ const GROUND_TRUTH: &str = "ground_truth";
 /// Bytes per point of `/map`: x, y, z, confidence (float32), red, green, blue, alpha (uint8).
 const POINT_STRIDE: usize = 20;
 
-/// The MCAP file of `data`'s trajectory, images and `points` (already filtered).
-pub fn mcap_bytes(data: &RunData, points: &ExportCloud, metric_from_gt: bool) -> Result<Vec<u8>> {
+/// Writes the MCAP file of `data`'s trajectory, images and `points` (already filtered) to `out`.
+pub fn write_mcap<W: Write + Seek + Send + 'static>(
+    out: W,
+    data: &RunData,
+    points: &ExportCloud,
+    metric_from_gt: bool,
+) -> Result<W> {
     let failed = |e: foxglove::FoxgloveError| Error::Failed(format!("MCAP: cannot write: {e}"));
     let context = Context::new();
-    let writer = context
-        .mcap_writer()
-        .create(Cursor::new(Vec::new()))
-        .map_err(failed)?;
+    let writer = context.mcap_writer().create(out).map_err(failed)?;
     let channel = |topic: &str| context.channel_builder(topic);
     let tf = channel("/tf").build::<FrameTransform>();
     let map = channel("/map").build::<PointCloud>();
@@ -157,8 +159,7 @@ pub fn mcap_bytes(data: &RunData, points: &ExportCloud, metric_from_gt: bool) ->
             );
         }
     }
-    let cursor = writer.close().map_err(failed)?;
-    Ok(cursor.into_inner())
+    writer.close().map_err(failed)
 }
 
 /// A scene time as an MCAP log time: nanoseconds from 1970 that Foxglove's timestamps (unsigned

@@ -536,8 +536,10 @@ pub fn export(
         })?;
     }
     if let Some(path) = &options.mcap {
-        let bytes = mcap::mcap_bytes(&data, &points, options.metric_from_gt)?;
-        outputs.add_bytes(&Target::File(path.clone()), &bytes)?;
+        outputs.add_owned(path, |file| {
+            mcap::write_mcap(file, &data, &points, options.metric_from_gt)
+                .map_err(|e| std::io::Error::other(e.to_string()))
+        })?;
     }
     if let Some(model_points) = &model_points {
         if let Some(dir) = &options.colmap {
