@@ -3,7 +3,8 @@
 //! KITTI trajectories, PLY and LAS 1.4 point clouds, a COLMAP model, a nerfstudio
 //! `transforms.json` and a Foxglove recording (MCAP). Every output is written under a temporary
 //! name and all are renamed into place only when all of them have been made, so a failing export
-//! (a missing or corrupted window file) leaves no partial output. Depends on `scene`, `run`, `window` and `geom`, and on the Foxglove SDK for MCAP.
+//! (a missing or corrupted window file) leaves no partial output. Depends on `scene`, `run`,
+//! `window` and `geom`, and on the Foxglove SDK for MCAP.
 
 mod colmap;
 pub use colmap::ColmapFormat;
