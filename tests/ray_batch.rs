@@ -143,8 +143,9 @@ fn a_manifest_runs_on_local_ray_with_retries_failures_and_skips_and_matches_the_
     let started = Instant::now();
     let killed = loop {
         if let Some((pid, worker)) = find_reconstruct(&needle) {
-            let status = Command::new("kill")
-                .args(["-9", &worker.to_string()])
+            // The shell's own `kill`: no kill program need be installed.
+            let status = Command::new("sh")
+                .args(["-c", &format!("kill -9 {worker}")])
                 .status();
             assert!(
                 status.is_ok_and(|s| s.success()),
