@@ -400,12 +400,7 @@ impl Outputs {
         match target {
             Target::Stdout => write(&mut self.stdout)
                 .map_err(|e| Error::Failed(format!("cannot render the output: {e}"))),
-            Target::File(path) => {
-                self.refuse_twice(path)?;
-                self.staged.push(atomic::stage(path, write)?);
-                self.files.push(path.clone());
-                Ok(())
-            }
+            Target::File(path) => self.add_owned(path, |mut file| write(&mut file).map(|()| file)),
         }
     }
 
