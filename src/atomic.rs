@@ -29,6 +29,11 @@ pub struct Staged {
 }
 
 impl Staged {
+    /// The path it will be put at.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Renames the staged file into place.
     pub fn commit(self) -> Result<()> {
         let renamed = fs::rename(&self.temporary, &self.path);
@@ -58,24 +63,38 @@ pub fn stage_owned(
     path: &Path,
     write: impl FnOnce(BufWriter<fs::File>) -> std::io::Result<BufWriter<fs::File>>,
 ) -> Result<Staged> {
-    let parent = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    fs::create_dir_all(parent)
-        .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
-    remove_stale_temporaries_once(parent);
-    let staged = Staged {
-        temporary: temporary_sibling(path),
-        path: path.to_path_buf(),
-    };
-    let result = (|| {
-        let mut file = write(BufWriter::new(fs::File::create(&staged.temporary)?))?;
-        file.flush()?;
-        file.get_ref().sync_all()
-    })();
-    result.map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+    let (staged, file) = Staged::create(path)?;
+    let file = write(file).map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+    staged.seal(file)?;
     Ok(staged)
+}
+
+impl Staged {
+    /// Creates `path`'s temporary sibling, with its parent folders, for the caller to write
+    /// through the file returned (as the output comes, over any length of time) and then
+    /// [`Staged::seal`].
+    pub fn create(path: &Path) -> Result<(Staged, BufWriter<fs::File>)> {
+        let parent = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        fs::create_dir_all(parent)
+            .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
+        remove_stale_temporaries_once(parent);
+        let staged = Staged {
+            temporary: temporary_sibling(path),
+            path: path.to_path_buf(),
+        };
+        let file = fs::File::create(&staged.temporary)
+            .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+        Ok((staged, BufWriter::new(file)))
+    }
+
+    /// Flushes and syncs the staged file, written through `file`.
+    pub fn seal(&self, mut file: BufWriter<fs::File>) -> Result<()> {
+        let result = file.flush().and_then(|()| file.get_ref().sync_all());
+        result.map_err(|e| Error::input(&self.path, format!("cannot write: {e}")))
+    }
 }
 
 /// Makes `path` a hard link to the file `source`, atomically (a link under a temporary name,

@@ -610,7 +610,8 @@ fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
 }
 
 /// Regression (issue 15, defect 13): `export --ply X --las X` overwrote one output with the other,
-/// and `--frames 4..2` said "the cloud spans inf m"; both are refused with what is wrong.
+/// and `--frames 4..2` said "the cloud spans inf m"; both are refused with what is wrong, as is a
+/// selection that keeps no point.
 #[test]
 fn export_refuses_one_path_for_two_outputs_and_a_selection_without_points() {
     let dir = scratch("bad-input-export-selection");
@@ -645,6 +646,9 @@ fn export_refuses_one_path_for_two_outputs_and_a_selection_without_points() {
         &["--frames", "4..2", "selects no frames"],
         &[&las, &run],
     );
+    // Found only once every window was read, after the streamed outputs were started: their
+    // temporary files go too.
+    let (ply, mcap) = (dir.join("map.ply"), dir.join("map.mcap"));
     refuses(
         &[
             "-q",
@@ -652,11 +656,15 @@ fn export_refuses_one_path_for_two_outputs_and_a_selection_without_points() {
             path(&run),
             "--las",
             path(&las),
+            "--ply",
+            path(&ply),
+            "--mcap",
+            path(&mcap),
             "--frames",
             "100..200",
         ],
         &["no points selected", "--frames"],
-        &[&las, &run],
+        &[&las, &ply, &mcap, &run],
     );
     // `--cameras ,` named no camera and was taken for "several cameras".
     let tum = dir.join("trajectory.tum");

@@ -120,68 +120,83 @@ pub fn percentile(values: &[f32], p: f64) -> f32 {
     positive[rank.min(positive.len() - 1)]
 }
 
-/// One point per occupied voxel of size `voxel_m`: the mean position, colour and confidence of its
-/// points, the frame and camera of its first point; voxels in the order of their first point.
-pub fn voxel_downsample(points: &ExportCloud, voxel_m: f64) -> ExportCloud {
-    if voxel_m.is_nan() || voxel_m <= 0.0 {
-        return points.clone();
-    }
-    struct Sum {
-        position: Vec3,
-        rgb: [u32; 3],
-        confidence: f64,
-        count: u32,
-        first: usize,
-    }
-    let mut index: HashMap<[i64; 3], usize> = HashMap::new();
-    let mut sums: Vec<Sum> = Vec::new();
-    let rgb = points.cloud.rgb.as_deref();
-    let confidence = points.cloud.confidence.as_deref();
-    for (i, p) in points.cloud.positions.iter().enumerate() {
-        let key = [
-            (p.x / voxel_m).floor() as i64,
-            (p.y / voxel_m).floor() as i64,
-            (p.z / voxel_m).floor() as i64,
-        ];
-        let k = *index.entry(key).or_insert_with(|| {
-            sums.push(Sum {
-                position: Vec3::zeros(),
-                rgb: [0; 3],
-                confidence: 0.0,
-                count: 0,
-                first: i,
-            });
-            sums.len() - 1
-        });
-        let sum = &mut sums[k];
-        sum.position += p;
-        if let Some(c) = rgb.map(|c| c[i]) {
-            for (s, v) in sum.rgb.iter_mut().zip(c) {
-                *s += v as u32;
-            }
+/// One point per occupied voxel of size `voxel_m`, taken as the points come: the mean position,
+/// colour and confidence of its points, the frame and camera of its first point; voxels in the
+/// order of their first point. Memory grows with the voxels, not with the points.
+pub struct VoxelGrid {
+    voxel_m: f64,
+    index: HashMap<[i64; 3], usize>,
+    sums: Vec<VoxelSum>,
+}
+
+struct VoxelSum {
+    position: Vec3,
+    rgb: [u32; 3],
+    confidence: f64,
+    count: u32,
+    frame: u32,
+    camera: u32,
+}
+
+impl VoxelGrid {
+    /// A grid of voxels of `voxel_m` (positive).
+    pub fn new(voxel_m: f64) -> VoxelGrid {
+        VoxelGrid {
+            voxel_m,
+            index: HashMap::new(),
+            sums: Vec::new(),
         }
-        sum.confidence += confidence.map_or(0.0, |c| c[i] as f64);
-        sum.count += 1;
     }
-    let mut out = ExportCloud::with_capacity(sums.len());
-    for sum in &sums {
-        let n = sum.count as f64;
-        let mean_rgb = sum.rgb.map(|c| ((c as f64 / n).round()) as u8);
-        out.push(
-            sum.position / n,
-            mean_rgb,
-            (sum.confidence / n) as f32,
-            points.frame[sum.first],
-            points.camera[sum.first],
-        );
+
+    pub fn add(&mut self, points: &ExportCloud) {
+        let rgb = points.cloud.rgb.as_deref();
+        let confidence = points.cloud.confidence.as_deref();
+        for (i, p) in points.cloud.positions.iter().enumerate() {
+            let key = [
+                (p.x / self.voxel_m).floor() as i64,
+                (p.y / self.voxel_m).floor() as i64,
+                (p.z / self.voxel_m).floor() as i64,
+            ];
+            let sums = &mut self.sums;
+            let k = *self.index.entry(key).or_insert_with(|| {
+                sums.push(VoxelSum {
+                    position: Vec3::zeros(),
+                    rgb: [0; 3],
+                    confidence: 0.0,
+                    count: 0,
+                    frame: points.frame[i],
+                    camera: points.camera[i],
+                });
+                sums.len() - 1
+            });
+            let sum = &mut sums[k];
+            sum.position += p;
+            if let Some(c) = rgb.map(|c| c[i]) {
+                for (s, v) in sum.rgb.iter_mut().zip(c) {
+                    *s += v as u32;
+                }
+            }
+            sum.confidence += confidence.map_or(0.0, |c| c[i] as f64);
+            sum.count += 1;
+        }
     }
-    if rgb.is_none() {
-        out.cloud.rgb = None;
+
+    /// The voxels' points.
+    pub fn finish(self) -> ExportCloud {
+        let mut out = ExportCloud::with_capacity(self.sums.len());
+        for sum in &self.sums {
+            let n = sum.count as f64;
+            let mean_rgb = sum.rgb.map(|c| ((c as f64 / n).round()) as u8);
+            out.push(
+                sum.position / n,
+                mean_rgb,
+                (sum.confidence / n) as f32,
+                sum.frame,
+                sum.camera,
+            );
+        }
+        out
     }
-    if confidence.is_none() {
-        out.cloud.confidence = None;
-    }
-    out
 }
 
 #[cfg(test)]
@@ -212,7 +227,9 @@ mod tests {
         cloud.push(Vec3::new(0.1, 0.1, 0.1), [0, 0, 0], 1.0, 0, 0);
         cloud.push(Vec3::new(0.3, 0.3, 0.3), [100, 200, 255], 3.0, 1, 1);
         cloud.push(Vec3::new(1.5, 0.1, 0.1), [9, 9, 9], 1.0, 2, 0);
-        let out = voxel_downsample(&cloud, 1.0);
+        let mut grid = VoxelGrid::new(1.0);
+        grid.add(&cloud);
+        let out = grid.finish();
         assert_eq!(out.len(), 2);
         assert!((out.cloud.positions[0] - Vec3::new(0.2, 0.2, 0.2)).norm() < 1e-12);
         assert_eq!(out.cloud.rgb.as_ref().unwrap()[0], [50, 100, 128]);
@@ -221,5 +238,21 @@ mod tests {
             (out.frame.clone(), out.camera.clone()),
             (vec![0, 2], vec![0, 0])
         );
+        // Taken in parts, as the export streams them, the points make the same voxels.
+        let mut parts = VoxelGrid::new(1.0);
+        for i in 0..cloud.len() {
+            let mut one = ExportCloud::with_capacity(1);
+            one.push(
+                cloud.cloud.positions[i],
+                cloud.cloud.rgb.as_ref().unwrap()[i],
+                cloud.cloud.confidence.as_ref().unwrap()[i],
+                cloud.frame[i],
+                cloud.camera[i],
+            );
+            parts.add(&one);
+        }
+        let parts = parts.finish();
+        assert_eq!(parts.cloud, out.cloud);
+        assert_eq!((parts.frame, parts.camera), (out.frame, out.camera));
     }
 }

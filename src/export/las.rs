@@ -1,8 +1,9 @@
 //! LAS 1.4 output with the `las` crate: point format 7 (x y z, GPS time, 16-bit RGB), millimetre
-//! precision (scale 0.001 m on every axis, offset the whole metre nearest the cloud's centre), the
+//! precision (scale 0.001 m on every axis, offset the whole metre nearest the trajectory's centre), the
 //! GPS time of each point the scene time of its frame in seconds, its point source id the scene
 //! camera index, and the coordinate system described in a `talo` VLR.
 
+use std::collections::HashMap;
 use std::io::{Cursor, Seek, Write};
 
 use las::point::Format;
@@ -10,6 +11,7 @@ use las::{Builder, Color, Point, Transform, Vector, Vlr, Writer};
 
 use super::{ExportCloud, RunData};
 use crate::error::Result;
+use crate::geom::Vec3;
 
 /// Scale of the stored integer coordinates, metres: millimetres.
 pub const LAS_SCALE_M: f64 = 0.001;
@@ -31,121 +33,162 @@ pub fn coordinate_system_note(data: &RunData, metric_from_gt: bool) -> String {
     )
 }
 
-/// Writes the LAS 1.4 file of `points` of `data`'s run to `out`.
-pub fn write_run_las<W: 'static + Write + Seek + Send + Sync>(
+/// The LAS 1.4 file of `data`'s run, written as its points come ([`LasStream`]), with its offset
+/// the whole metre nearest the centre of the reference camera's trajectory: the points are not
+/// all known when the header is written.
+pub fn run_las<W: 'static + Write + Seek + Send + Sync>(
     out: W,
     data: &RunData,
-    points: &ExportCloud,
     metric_from_gt: bool,
-) -> std::result::Result<W, String> {
+) -> std::result::Result<LasStream<W>, String> {
+    let centres: Vec<Vec3> = data
+        .camera_trajectory(data.alignment.reference_camera)
+        .iter()
+        .map(|(_, T)| T.translation)
+        .collect();
     let note = coordinate_system_note(data, metric_from_gt);
-    write_las(out, points, &|frame| data.timestamp_s(frame), &note)
+    LasStream::create(out, nearest_metre_to_centre(&centres), &note)
 }
 
-/// The LAS 1.4 bytes of `points` ([`write_las`] to memory).
+/// The LAS 1.4 bytes of `points`, with the offset the whole metre nearest their centre.
 pub fn las_bytes(
     points: &ExportCloud,
     time_s: &dyn Fn(u32) -> Result<f64>,
     note: &str,
 ) -> std::result::Result<Vec<u8>, String> {
-    write_las(Cursor::new(Vec::new()), points, time_s, note).map(Cursor::into_inner)
+    let offset = nearest_metre_to_centre(&points.cloud.positions);
+    let mut las = LasStream::create(Cursor::new(Vec::new()), offset, note)?;
+    las.add(points, time_s)?;
+    las.finish().map(Cursor::into_inner)
 }
 
-/// Writes the LAS 1.4 file of `points` to `out`, with GPS times `time_s(frame)` and `note` as the
-/// coordinate-system VLR.
-pub fn write_las<W: 'static + Write + Seek + Send + Sync>(
-    out: W,
-    points: &ExportCloud,
-    time_s: &dyn Fn(u32) -> Result<f64>,
-    note: &str,
-) -> std::result::Result<W, String> {
-    let positions = &points.cloud.positions;
+/// The whole metre nearest the centre of the bounds of `points` on each axis (0 without points).
+fn nearest_metre_to_centre(points: &[Vec3]) -> [f64; 3] {
     let mut min = [f64::INFINITY; 3];
     let mut max = [f64::NEG_INFINITY; 3];
-    for p in positions {
+    for p in points {
         for a in 0..3 {
             min[a] = min[a].min(p[a]);
             max[a] = max[a].max(p[a]);
         }
     }
-    let offset = |a: usize| {
-        if positions.is_empty() {
+    std::array::from_fn(|a| {
+        if points.is_empty() {
             0.0
         } else {
             ((min[a] + max[a]) / 2.0).round()
         }
-    };
-    let transform = |a: usize| Transform {
-        scale: LAS_SCALE_M,
-        offset: offset(a),
-    };
-    for a in 0..3 {
-        let reach = (max[a] - offset(a)).abs().max((min[a] - offset(a)).abs());
-        if reach / LAS_SCALE_M > i32::MAX as f64 {
-            return Err(format!(
-                "LAS: the cloud spans {reach} m from its centre on an axis, more than millimetre integers hold"
-            ));
-        }
+    })
+}
+
+/// A LAS 1.4 file written point by point; the `las` writer completes the header (bounds, counts)
+/// when the file is finished.
+pub struct LasStream<W: 'static + Write + Seek + Send + Sync> {
+    writer: Writer<W>,
+    offset: [f64; 3],
+    /// GPS time of each frame seen.
+    times: HashMap<u32, f64>,
+    count: usize,
+}
+
+impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
+    /// Writes the header with millimetre integers about `offset` and `note` as the
+    /// coordinate-system VLR.
+    pub fn create(out: W, offset: [f64; 3], note: &str) -> std::result::Result<Self, String> {
+        let transform = |a: usize| Transform {
+            scale: LAS_SCALE_M,
+            offset: offset[a],
+        };
+        let mut builder = Builder::from((1, 4));
+        builder.point_format = Format::new(7).map_err(|e| format!("LAS: {e}"))?;
+        builder.transforms = Vector {
+            x: transform(0),
+            y: transform(1),
+            z: transform(2),
+        };
+        builder.system_identifier = "talo export".into();
+        builder.generating_software = format!("talo {}", env!("CARGO_PKG_VERSION"));
+        builder.vlrs.push(Vlr {
+            user_id: LAS_VLR_USER_ID.into(),
+            record_id: LAS_VLR_RECORD_ID,
+            description: "coordinate system".into(),
+            data: note.as_bytes().to_vec(),
+        });
+        let header = builder
+            .into_header()
+            .map_err(|e| format!("LAS: cannot make the header: {e}"))?;
+        Ok(LasStream {
+            writer: Writer::new(out, header).map_err(|e| format!("LAS: {e}"))?,
+            offset,
+            times: HashMap::new(),
+            count: 0,
+        })
     }
-    let mut builder = Builder::from((1, 4));
-    builder.point_format = Format::new(7).map_err(|e| format!("LAS: {e}"))?;
-    builder.transforms = Vector {
-        x: transform(0),
-        y: transform(1),
-        z: transform(2),
-    };
-    builder.system_identifier = "talo export".into();
-    builder.generating_software = format!("talo {}", env!("CARGO_PKG_VERSION"));
-    builder.vlrs.push(Vlr {
-        user_id: LAS_VLR_USER_ID.into(),
-        record_id: LAS_VLR_RECORD_ID,
-        description: "coordinate system".into(),
-        data: note.as_bytes().to_vec(),
-    });
-    let header = builder
-        .into_header()
-        .map_err(|e| format!("LAS: cannot make the header: {e}"))?;
-    let mut writer = Writer::new(out, header).map_err(|e| format!("LAS: {e}"))?;
-    let mut times = std::collections::HashMap::new();
-    for (i, p) in positions.iter().enumerate() {
-        let frame = points.frame[i];
-        let time_s = match times.get(&frame) {
-            Some(&t) => t,
-            None => {
-                let t = time_s(frame).map_err(|e| e.to_string())?;
-                times.insert(frame, t);
-                t
+
+    /// Appends `points`, with GPS times `time_s(frame)`. A point farther from the offset than
+    /// millimetre integers reach is refused.
+    pub fn add(
+        &mut self,
+        points: &ExportCloud,
+        time_s: &dyn Fn(u32) -> Result<f64>,
+    ) -> std::result::Result<(), String> {
+        for (i, p) in points.cloud.positions.iter().enumerate() {
+            let index = self.count;
+            self.count += 1;
+            let reach = |a: usize| (p[a] - self.offset[a]).abs();
+            if let Some(a) = (0..3).find(|&a| {
+                let steps = reach(a) / LAS_SCALE_M;
+                steps.is_nan() || steps > i32::MAX as f64
+            }) {
+                return Err(format!(
+                    "LAS: point {index} lies {} m from the file's offset {} on axis {a}, more than millimetre integers hold",
+                    reach(a),
+                    self.offset[a]
+                ));
             }
-        };
-        let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
-        let point = Point {
-            x: p.x,
-            y: p.y,
-            z: p.z,
-            gps_time: Some(time_s),
-            color: Some(Color::new(
-                rgb[0] as u16 * 257,
-                rgb[1] as u16 * 257,
-                rgb[2] as u16 * 257,
-            )),
-            point_source_id: points.camera[i].min(u16::MAX as u32) as u16,
-            return_number: 1,
-            number_of_returns: 1,
-            ..Point::default()
-        };
-        writer
-            .write_point(point)
-            .map_err(|e| format!("LAS: cannot write point {i}: {e}"))?;
+            let frame = points.frame[i];
+            let time_s = match self.times.get(&frame) {
+                Some(&t) => t,
+                None => {
+                    let t = time_s(frame).map_err(|e| e.to_string())?;
+                    self.times.insert(frame, t);
+                    t
+                }
+            };
+            let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
+            let point = Point {
+                x: p.x,
+                y: p.y,
+                z: p.z,
+                gps_time: Some(time_s),
+                color: Some(Color::new(
+                    rgb[0] as u16 * 257,
+                    rgb[1] as u16 * 257,
+                    rgb[2] as u16 * 257,
+                )),
+                point_source_id: points.camera[i].min(u16::MAX as u32) as u16,
+                return_number: 1,
+                number_of_returns: 1,
+                ..Point::default()
+            };
+            self.writer
+                .write_point(point)
+                .map_err(|e| format!("LAS: cannot write point {index}: {e}"))?;
+        }
+        Ok(())
     }
-    writer
-        .into_inner()
-        .map_err(|e| format!("LAS: cannot finish the file: {e}"))
+
+    /// Completes the header and gives the output back.
+    pub fn finish(self) -> std::result::Result<W, String> {
+        self.writer
+            .into_inner()
+            .map_err(|e| format!("LAS: cannot finish the file: {e}"))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geom::Vec3;
 
     /// Pins the public header block of LAS 1.4 (offsets from the ASPRS LAS 1.4 R15 table 3).
     #[test]
@@ -178,6 +221,19 @@ mod tests {
             u64::from_le_bytes(bytes[247..255].try_into().unwrap()),
             2,
             "point count"
+        );
+    }
+
+    #[test]
+    fn a_point_beyond_millimetre_integers_of_the_offset_is_refused() {
+        let mut cloud = ExportCloud::with_capacity(2);
+        cloud.push(Vec3::new(1.0, 2.0, 3.0), [0; 3], 1.0, 0, 0);
+        cloud.push(Vec3::new(1.0, 3.0e6, 3.0), [0; 3], 1.0, 0, 0);
+        let mut las = LasStream::create(Cursor::new(Vec::new()), [0.0; 3], "note").unwrap();
+        let message = las.add(&cloud, &|_| Ok(0.0)).unwrap_err();
+        assert!(
+            message.contains("point 1") && message.contains("axis 1"),
+            "{message}"
         );
     }
 }

@@ -15,13 +15,14 @@
 
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
+use std::sync::Arc;
 
-use foxglove::Context;
 use foxglove::bytes::Bytes;
 use foxglove::messages::{
     CameraCalibration, CompressedImage, FrameTransform, PackedElementField, PointCloud, Pose,
     PosesInFrame, Quaternion, Timestamp, Vector3, packed_element_field::NumericType,
 };
+use foxglove::{Channel, Context, McapWriterHandle};
 
 use super::{ExportCloud, RunData};
 use crate::error::{Error, Result};
@@ -35,41 +36,114 @@ const GROUND_TRUTH: &str = "ground_truth";
 /// Bytes per point of `/map`: x, y, z, confidence (float32), red, green, blue, alpha (uint8).
 const POINT_STRIDE: usize = 20;
 
-/// Writes the MCAP file of `data`'s trajectory, images and `points` (already filtered) to `out`.
-pub fn write_mcap<W: Write + Seek + Send + 'static>(
-    out: W,
-    data: &RunData,
-    points: &ExportCloud,
+/// The MCAP file of `data`'s trajectory, images and points (already filtered), written as the
+/// points come: [`McapStream::add`] takes them in frame order, and each frame is logged once
+/// [`McapStream::log_through`] says no more of its points will come.
+pub struct McapStream<'a, W: Write + Seek + Send + 'static> {
+    data: &'a RunData,
     metric_from_gt: bool,
-) -> Result<W> {
-    let failed = |e: foxglove::FoxgloveError| Error::Failed(format!("MCAP: cannot write: {e}"));
-    let context = Context::new();
-    let writer = context.mcap_writer().create(out).map_err(failed)?;
-    let channel = |topic: &str| context.channel_builder(topic);
-    let tf = channel("/tf").build::<FrameTransform>();
-    let map = channel("/map").build::<PointCloud>();
-    let trajectory = channel("/trajectory").build::<PosesInFrame>();
-    let truth = !data.scene.unknown.T_world_from_ego;
-    let truth_trajectory =
-        truth.then(|| channel("/ground_truth/trajectory").build::<PosesInFrame>());
-    // Reference camera first (`RunData::cameras`).
-    let cameras: Vec<(&Camera, _, _, Vec<(u32, Rigid3)>)> = data
-        .cameras
-        .iter()
-        .map(|&c| {
-            let camera = &data.scene.cameras[c as usize];
-            (
-                camera,
-                channel(&format!("/{}/image", camera.name)).build::<CompressedImage>(),
-                channel(&format!("/{}/calibration", camera.name)).build::<CameraCalibration>(),
-                data.camera_trajectory(c),
-            )
+    writer: McapWriterHandle<W>,
+    tf: Channel<FrameTransform>,
+    map: Channel<PointCloud>,
+    trajectory: Channel<PosesInFrame>,
+    truth_trajectory: Option<Channel<PosesInFrame>>,
+    /// Each camera of the run (reference first) with its channels and trajectory.
+    cameras: Vec<CameraChannels<'a>>,
+    /// The index in `data.reference` of the next frame to log.
+    next: usize,
+    /// The encoded `/map` points of the frames not logged yet.
+    pending: BTreeMap<u32, Vec<u8>>,
+    poses: Vec<Pose>,
+    truth_poses: Vec<Pose>,
+    /// Keeps the channels' context alive as long as the writer.
+    _context: Arc<Context>,
+}
+
+struct CameraChannels<'a> {
+    camera: &'a Camera,
+    image: Channel<CompressedImage>,
+    calibration: Channel<CameraCalibration>,
+    trajectory: Vec<(u32, Rigid3)>,
+}
+
+fn cannot_write(e: foxglove::FoxgloveError) -> Error {
+    Error::Failed(format!("MCAP: cannot write: {e}"))
+}
+
+impl<'a, W: Write + Seek + Send + 'static> McapStream<'a, W> {
+    pub fn create(out: W, data: &'a RunData, metric_from_gt: bool) -> Result<Self> {
+        let context = Context::new();
+        let writer = context.mcap_writer().create(out).map_err(cannot_write)?;
+        let channel = |topic: &str| context.channel_builder(topic);
+        let truth = !data.scene.unknown.T_world_from_ego;
+        let cameras = data
+            .cameras
+            .iter()
+            .map(|&c| {
+                let camera = &data.scene.cameras[c as usize];
+                CameraChannels {
+                    camera,
+                    image: channel(&format!("/{}/image", camera.name)).build(),
+                    calibration: channel(&format!("/{}/calibration", camera.name)).build(),
+                    trajectory: data.camera_trajectory(c),
+                }
+            })
+            .collect();
+        Ok(McapStream {
+            data,
+            metric_from_gt,
+            writer,
+            tf: channel("/tf").build(),
+            map: channel("/map").build(),
+            trajectory: channel("/trajectory").build(),
+            truth_trajectory: truth.then(|| channel("/ground_truth/trajectory").build()),
+            cameras,
+            next: 0,
+            pending: BTreeMap::new(),
+            poses: Vec::new(),
+            truth_poses: Vec::new(),
+            _context: context,
         })
-        .collect();
-    let points_of_frame = points_by_frame(points);
-    let mut poses = Vec::new();
-    let mut truth_poses = Vec::new();
-    for (k, &(frame_index, _)) in data.reference.iter().enumerate() {
+    }
+
+    /// Adds points, to be logged with their frames.
+    pub fn add(&mut self, points: &ExportCloud) {
+        for (i, &frame) in points.frame.iter().enumerate() {
+            let data = self.pending.entry(frame).or_default();
+            let p = points.cloud.positions[i];
+            let confidence = points.cloud.confidence.as_ref().map_or(1.0, |c| c[i]);
+            for v in [p.x as f32, p.y as f32, p.z as f32, confidence] {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            let [r, g, b] = points.cloud.rgb.as_ref().map_or([255; 3], |c| c[i]);
+            data.extend_from_slice(&[r, g, b, 255]);
+        }
+    }
+
+    /// Logs every frame of the trajectory up to `frame` (inclusive) not logged yet.
+    pub fn log_through(&mut self, frame: u32) -> Result<()> {
+        while let Some(&(index, _)) = self.data.reference.get(self.next)
+            && index <= frame
+        {
+            self.log_frame()?;
+        }
+        Ok(())
+    }
+
+    /// Logs the remaining frames and closes the file.
+    pub fn finish(mut self) -> Result<W> {
+        while self.next < self.data.reference.len() {
+            self.log_frame()?;
+        }
+        self.writer.close().map_err(cannot_write)
+    }
+
+    /// Logs frame `data.reference[next]`: its transforms, images, calibrations, points and the
+    /// trajectories so far.
+    fn log_frame(&mut self) -> Result<()> {
+        let (data, k) = (self.data, self.next);
+        self.next += 1;
+        let frame_index = data.reference[k].0;
         let frame = data
             .scene
             .frames
@@ -81,11 +155,13 @@ pub fn write_mcap<W: Write + Seek + Send + 'static>(
                     data.scene.source.id
                 ))
             })?;
+        let truth = self.truth_trajectory.is_some();
         let log_time = log_time_ns(&data.scene.source.id, frame.timestamp_ns)?;
         let stamp = Some(timestamp(log_time));
-        for (camera, image, calibration, trajectory) in &cameras {
-            let (_, T_world_from_camera) = trajectory[k];
-            tf.log_with_time(
+        for (c, channels) in self.cameras.iter().enumerate() {
+            let camera = channels.camera;
+            let (_, T_world_from_camera) = channels.trajectory[k];
+            self.tf.log_with_time(
                 &frame_transform(stamp, WORLD, &camera.name, &T_world_from_camera),
                 log_time,
             );
@@ -100,12 +176,12 @@ pub fn write_mcap<W: Write + Seek + Send + 'static>(
                 let T_world_from_camera =
                     frame.T_world_from_ego_at(sample) * camera.T_ego_from_camera();
                 let child = format!("{GROUND_TRUTH}/{}", camera.name);
-                tf.log_with_time(
+                self.tf.log_with_time(
                     &frame_transform(sample_stamp, GROUND_TRUTH, &child, &T_world_from_camera),
                     log_time,
                 );
-                if camera.name == cameras[0].0.name {
-                    truth_poses.push(pose(&T_world_from_camera));
+                if c == 0 {
+                    self.truth_poses.push(pose(&T_world_from_camera));
                 }
             }
             let path = data.scene_dir.join(&sample.image);
@@ -114,7 +190,7 @@ pub fn write_mcap<W: Write + Seek + Send + 'static>(
                 Some(e) if e.eq_ignore_ascii_case("png") => "png",
                 _ => "jpeg",
             };
-            image.log_with_time(
+            channels.image.log_with_time(
                 &CompressedImage {
                     timestamp: sample_stamp,
                     frame_id: camera.name.clone(),
@@ -123,43 +199,44 @@ pub fn write_mcap<W: Write + Seek + Send + 'static>(
                 },
                 log_time,
             );
-            calibration.log_with_time(&camera_calibration(camera, sample_stamp), log_time);
+            channels
+                .calibration
+                .log_with_time(&camera_calibration(camera, sample_stamp), log_time);
         }
-        if truth && metric_from_gt {
-            tf.log_with_time(
+        if truth && self.metric_from_gt {
+            self.tf.log_with_time(
                 &frame_transform(stamp, WORLD, GROUND_TRUTH, &Rigid3::identity()),
                 log_time,
             );
         }
-        map.log_with_time(
-            &point_cloud(
-                points,
-                points_of_frame.get(&frame_index).map_or(&[], Vec::as_slice),
-                stamp,
-            ),
-            log_time,
-        );
-        poses.push(pose(&cameras[0].3[k].1));
-        trajectory.log_with_time(
+        // The points of frames before this one that the trajectory does not have are dropped
+        // with this frame's.
+        let later = self.pending.split_off(&(frame_index + 1));
+        let mut done = std::mem::replace(&mut self.pending, later);
+        let points = done.remove(&frame_index).unwrap_or_default();
+        self.map
+            .log_with_time(&point_cloud(points, stamp), log_time);
+        self.poses.push(pose(&self.cameras[0].trajectory[k].1));
+        self.trajectory.log_with_time(
             &PosesInFrame {
                 timestamp: stamp,
                 frame_id: WORLD.into(),
-                poses: poses.clone(),
+                poses: self.poses.clone(),
             },
             log_time,
         );
-        if let Some(channel) = &truth_trajectory {
+        if let Some(channel) = &self.truth_trajectory {
             channel.log_with_time(
                 &PosesInFrame {
                     timestamp: stamp,
                     frame_id: GROUND_TRUTH.into(),
-                    poses: truth_poses.clone(),
+                    poses: self.truth_poses.clone(),
                 },
                 log_time,
             );
         }
+        Ok(())
     }
-    writer.close().map_err(failed)
 }
 
 /// A scene time as an MCAP log time: nanoseconds from 1970 that Foxglove's timestamps (unsigned
@@ -241,35 +318,13 @@ fn camera_calibration(camera: &Camera, timestamp: Option<Timestamp>) -> CameraCa
     }
 }
 
-/// The indices of the points of each frame, in the cloud's order.
-fn points_by_frame(points: &ExportCloud) -> BTreeMap<u32, Vec<usize>> {
-    let mut by_frame: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-    for (i, &frame) in points.frame.iter().enumerate() {
-        by_frame.entry(frame).or_default().push(i);
-    }
-    by_frame
-}
-
-fn point_cloud(
-    points: &ExportCloud,
-    indices: &[usize],
-    timestamp: Option<Timestamp>,
-) -> PointCloud {
+/// A `/map` message of `data`, points encoded as [`McapStream::add`] encodes them.
+fn point_cloud(data: Vec<u8>, timestamp: Option<Timestamp>) -> PointCloud {
     let field = |name: &str, offset: u32, numeric: NumericType| PackedElementField {
         name: name.into(),
         offset,
         r#type: numeric as i32,
     };
-    let mut data = Vec::with_capacity(indices.len() * POINT_STRIDE);
-    for &i in indices {
-        let p = points.cloud.positions[i];
-        let confidence = points.cloud.confidence.as_ref().map_or(1.0, |c| c[i]);
-        for v in [p.x as f32, p.y as f32, p.z as f32, confidence] {
-            data.extend_from_slice(&v.to_le_bytes());
-        }
-        let [r, g, b] = points.cloud.rgb.as_ref().map_or([255; 3], |c| c[i]);
-        data.extend_from_slice(&[r, g, b, 255]);
-    }
     PointCloud {
         timestamp,
         frame_id: WORLD.into(),

@@ -14,8 +14,9 @@ mod mcap;
 mod nerfstudio;
 mod trajectory;
 
-pub use filter::{FrameRange, PointFilter, percentile, voxel_downsample};
-pub use las::{LAS_SCALE_M, las_bytes};
+pub use filter::{FrameRange, PointFilter, VoxelGrid, percentile};
+pub use las::{LAS_SCALE_M, LasStream, las_bytes};
+pub use mcap::McapStream;
 pub use trajectory::{kitti_text, tum_text};
 
 use std::fs::File;
@@ -27,7 +28,7 @@ use indicatif::ProgressBar;
 use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Sim3, Vec3, align_poses};
-use crate::run::ply::{PlyOptions, PointCloud, write_ply_with};
+use crate::run::ply::{PlyLayout, PlyStream, PlyVertex, PointCloud};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
@@ -159,7 +160,8 @@ impl ExportCloud {
     }
 }
 
-/// Everything an export is made from: the run's scene, its reference trajectory and its points.
+/// What an export is made from besides the points: the run's scene, alignment and reference
+/// trajectory.
 pub struct RunData {
     pub scene: Scene,
     /// The scene folder (absolute, from `run.json`).
@@ -169,10 +171,9 @@ pub struct RunData {
     pub alignment: Alignment,
     /// `(scene frame index, T_world_from_reference_camera)` in frame order.
     pub reference: Vec<(u32, Rigid3)>,
-    /// The filtered points (before `--voxel`).
-    pub points: ExportCloud,
     /// `--metric-from-gt`: the similarity from the run's world to the ground-truth world, applied
-    /// to `points` already and to the trajectories by [`RunData::camera_trajectory`].
+    /// to the trajectories by [`RunData::camera_trajectory`] and to the points by
+    /// [`for_each_window_points`].
     pub T_gt_from_world: Option<Sim3>,
 }
 
@@ -216,9 +217,9 @@ impl RunData {
     }
 }
 
-/// Reads a run folder and re-derives its trajectory and its points, keeping the points `filter`
-/// admits (all but `voxel_m`, which the point outputs apply).
-pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) -> Result<RunData> {
+/// Reads a run folder and re-derives its reference trajectory from the windows' poses (their
+/// pointmaps are not decoded).
+pub fn open_run(run_dir: &Path) -> Result<RunData> {
     let manifest = RunManifest::read(run_dir)?;
     let alignment = Alignment::read(run_dir)?;
     let mut scene = validate_scene(&manifest.scene_dir)?;
@@ -243,27 +244,57 @@ pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) ->
                 })
         })
         .collect::<Result<Vec<_>>>()?;
-    let keep_camera = filter.camera_indices(&scene, &cameras)?;
     let mut reference = Vec::new();
-    let mut points = ExportCloud::with_capacity(0);
-    progress.set_length(alignment.windows.len() as u64);
     for (k, window) in alignment.windows.iter().enumerate() {
-        let prediction = alignment.read_window(run_dir, k)?;
-        let mut window = window.clone();
+        let poses = alignment.read_window_poses(run_dir, k)?;
+        for s in (0..poses.len()).filter(|&s| {
+            window.owned_frames.contains(&poses.frame[s])
+                && poses.camera[s] == alignment.reference_camera
+        }) {
+            reference.push((
+                poses.frame[s],
+                alignment.T_world_from_reference(window, &poses, s),
+            ));
+        }
+    }
+    reference.sort_by_key(|(frame, _)| *frame);
+    Ok(RunData {
+        scene,
+        scene_dir: manifest.scene_dir.clone(),
+        cameras,
+        alignment,
+        reference,
+        T_gt_from_world: None,
+    })
+}
+
+/// Re-derives the run's points window by window and hands `each` those `filter` admits (all but
+/// `voxel_m`, which the point outputs apply), in the ground-truth world after
+/// `--metric-from-gt`, with the last frame the window owns: no later window has points of it or
+/// of an earlier frame. One window's points are held at a time.
+pub fn for_each_window_points(
+    run_dir: &Path,
+    data: &RunData,
+    filter: &PointFilter,
+    progress: &ProgressBar,
+    mut each: impl FnMut(ExportCloud, u32) -> Result<()> + Send,
+) -> Result<()> {
+    let alignment = &data.alignment;
+    let keep_camera = filter.camera_indices(&data.scene, &data.cameras)?;
+    progress.set_length(alignment.windows.len() as u64);
+    // Each window is read while the previous one is warped and written.
+    let load = |k| alignment.read_window(run_dir, k);
+    crate::run::for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
+        let mut window = alignment.windows[k].clone();
         if let Some(p) = filter.min_conf_percentile {
             window.confidence_threshold = percentile(&prediction.conf, p);
         }
         let pixels = prediction.height * prediction.width;
-        for s in
-            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
-        {
+        let mut points = ExportCloud::with_capacity(0);
+        let owned =
+            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]));
+        for s in owned.clone() {
             let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
-            if camera == alignment.reference_camera {
-                reference.push((
-                    frame,
-                    alignment.T_world_from_reference(&window, &prediction, s),
-                ));
-            }
             if !filter.frames.contains(frame) || !keep_camera.contains(&camera) {
                 continue;
             }
@@ -285,26 +316,18 @@ pub fn load_run(run_dir: &Path, filter: &PointFilter, progress: &ProgressBar) ->
                 let rgb = prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
                     [rgb[3 * j], rgb[3 * j + 1], rgb[3 * j + 2]]
                 });
-                points.push(
-                    Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64),
-                    rgb,
-                    prediction.conf[j],
-                    frame,
-                    camera,
-                );
+                let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                let position = data
+                    .T_gt_from_world
+                    .as_ref()
+                    .map_or(position, |sim| sim.transform_point(&position));
+                points.push(position, rgb, prediction.conf[j], frame, camera);
             }
         }
+        let last_frame = owned.map(|s| prediction.frame[s]).max().unwrap_or(0);
+        each(points, last_frame)?;
         progress.inc(1);
-    }
-    reference.sort_by_key(|(frame, _)| *frame);
-    Ok(RunData {
-        scene,
-        scene_dir: manifest.scene_dir.clone(),
-        cameras,
-        alignment,
-        reference,
-        points,
-        T_gt_from_world: None,
+        Ok(())
     })
 }
 
@@ -372,14 +395,6 @@ pub fn similarity_to_ground_truth(data: &RunData) -> Result<Sim3> {
         })
 }
 
-/// Applies `T_gt_from_world` to the points and records it for the trajectories.
-fn apply_similarity(data: &mut RunData, T_gt_from_world: &Sim3) {
-    for p in &mut data.points.cloud.positions {
-        *p = T_gt_from_world.transform_point(p);
-    }
-    data.T_gt_from_world = Some(*T_gt_from_world);
-}
-
 /// The outputs made so far: files staged under their temporary names (put in place together by
 /// [`Outputs::commit`], removed if the export fails before), bytes bound for stdout.
 #[derive(Default)]
@@ -391,7 +406,7 @@ struct Outputs {
 
 impl Outputs {
     /// Writes one output to `target`, refusing a file another output already went to
-    /// ([`Outputs::refuse_twice`]).
+    /// ([`Outputs::claim`]).
     fn add(
         &mut self,
         target: &Target,
@@ -400,19 +415,27 @@ impl Outputs {
         match target {
             Target::Stdout => write(&mut self.stdout)
                 .map_err(|e| Error::Failed(format!("cannot render the output: {e}"))),
-            Target::File(path) => self.add_owned(path, |mut file| write(&mut file).map(|()| file)),
+            Target::File(path) => {
+                self.claim(path)?;
+                self.stage(path, write)
+            }
         }
     }
 
-    /// [`Outputs::add`] of a file whose writer owns and seeks it ([`atomic::stage_owned`]).
-    fn add_owned(
+    /// Records `path` as an output's, refusing a second output bound for it.
+    fn claim(&mut self, path: &Path) -> Result<()> {
+        self.refuse_twice(path)?;
+        self.files.push(path.to_path_buf());
+        Ok(())
+    }
+
+    /// Stages the output of a claimed `path`.
+    fn stage(
         &mut self,
         path: &Path,
-        write: impl FnOnce(BufWriter<File>) -> std::io::Result<BufWriter<File>>,
+        write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
     ) -> Result<()> {
-        self.refuse_twice(path)?;
-        self.staged.push(atomic::stage_owned(path, write)?);
-        self.files.push(path.to_path_buf());
+        self.staged.push(atomic::stage(path, write)?);
         Ok(())
     }
 
@@ -444,20 +467,203 @@ impl Outputs {
     }
 }
 
+/// The point outputs of an export as they are made: PLY, LAS and MCAP take the points window by
+/// window as they come (or, with `--voxel`, the voxel grid's points at the end), and the voxel
+/// grids of `--voxel` and of the COLMAP and nerfstudio clouds gather them.
+struct PointOutputs<'a> {
+    ply: Option<(Target, PlyStream)>,
+    las: Option<(atomic::Staged, LasStream<BufWriter<File>>)>,
+    mcap: Option<(atomic::Staged, McapStream<'a, BufWriter<File>>)>,
+    /// `--voxel`: the points of the point outputs, gathered before they are written.
+    voxels: Option<VoxelGrid>,
+    /// COLMAP's and nerfstudio's cloud, when it is not `voxels`'.
+    model: Option<VoxelGrid>,
+    /// Points the filters kept.
+    selected: usize,
+    /// The scene's frame times, for LAS.
+    data: &'a RunData,
+}
+
+impl<'a> PointOutputs<'a> {
+    /// Starts the point outputs `options` ask for (claiming their files in `outputs`, in the
+    /// order they are listed).
+    fn create(
+        data: &'a RunData,
+        options: &ExportOptions,
+        point_outputs: bool,
+        outputs: &mut Outputs,
+    ) -> Result<PointOutputs<'a>> {
+        let ply = match &options.ply {
+            None => None,
+            Some(target) => {
+                let layout = PlyLayout {
+                    ascii: options.ply_ascii,
+                    rgb: true,
+                    confidence: true,
+                    indices: options.ply_indices,
+                };
+                let stream = match target {
+                    Target::File(path) => {
+                        outputs.claim(path)?;
+                        PlyStream::beside(path, layout)?
+                    }
+                    Target::Stdout => PlyStream::in_memory(layout),
+                };
+                Some((target.clone(), stream))
+            }
+        };
+        let las = match &options.las {
+            None => None,
+            Some(path) => {
+                outputs.claim(path)?;
+                let (staged, file) = atomic::Staged::create(path)?;
+                let stream = las::run_las(file, data, options.metric_from_gt)
+                    .map_err(|why| Error::input(path, why))?;
+                Some((staged, stream))
+            }
+        };
+        let mcap = match &options.mcap {
+            None => None,
+            Some(path) => {
+                outputs.claim(path)?;
+                let (staged, file) = atomic::Staged::create(path)?;
+                Some((
+                    staged,
+                    McapStream::create(file, data, options.metric_from_gt)?,
+                ))
+            }
+        };
+        let voxel_m = options.filter.voxel_m;
+        let points_voxel = voxel_m.filter(|_| point_outputs);
+        let model_voxel = (options.colmap.is_some() || options.nerfstudio.is_some())
+            .then(|| voxel_m.unwrap_or(options.model_voxel_m));
+        let shared = points_voxel.is_some() && points_voxel == model_voxel;
+        Ok(PointOutputs {
+            ply,
+            las,
+            mcap,
+            voxels: points_voxel.map(VoxelGrid::new),
+            model: model_voxel.filter(|_| !shared).map(VoxelGrid::new),
+            selected: 0,
+            data,
+        })
+    }
+
+    /// Takes one window's points, whose frames end at `last_frame`.
+    fn add(&mut self, batch: ExportCloud, last_frame: u32) -> Result<()> {
+        self.selected += batch.len();
+        if let Some(model) = &mut self.model {
+            model.add(&batch);
+        }
+        match &mut self.voxels {
+            Some(voxels) => voxels.add(&batch),
+            None => {
+                self.write(&batch)?;
+                if let Some((_, mcap)) = &mut self.mcap {
+                    mcap.log_through(last_frame)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes `points` to the PLY, LAS and MCAP outputs.
+    fn write(&mut self, points: &ExportCloud) -> Result<()> {
+        if let Some((_, ply)) = &mut self.ply {
+            let cloud = &points.cloud;
+            ply.extend((0..points.len()).map(|i| {
+                let p = cloud.positions[i];
+                PlyVertex {
+                    position: [p.x, p.y, p.z],
+                    rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
+                    confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
+                    frame: points.frame[i],
+                    camera: points.camera[i],
+                }
+            }))?;
+        }
+        if let Some((staged, las)) = &mut self.las {
+            let data = self.data;
+            las.add(points, &|frame| data.timestamp_s(frame))
+                .map_err(|why| Error::input(staged.path(), why))?;
+        }
+        if let Some((_, mcap)) = &mut self.mcap {
+            mcap.add(points);
+        }
+        Ok(())
+    }
+
+    /// Completes the outputs and stages them (COLMAP and nerfstudio too) in `outputs`; the number
+    /// of points written.
+    fn finish(
+        mut self,
+        run_dir: &Path,
+        data: &RunData,
+        options: &ExportOptions,
+        outputs: &mut Outputs,
+    ) -> Result<usize> {
+        let point_outputs = self.ply.is_some() || self.las.is_some() || self.mcap.is_some();
+        if point_outputs && self.selected == 0 {
+            return Err(Error::Input(format!(
+                "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's points (expected a selection with points for --ply, --las or --mcap)",
+                run_dir.display(),
+            )));
+        }
+        let voxelised = self.voxels.take().map(VoxelGrid::finish);
+        if let Some(voxelised) = &voxelised {
+            self.write(voxelised)?;
+        }
+        let written = voxelised.as_ref().map_or(self.selected, ExportCloud::len);
+        if let Some((target, ply)) = self.ply {
+            let write = |out: &mut dyn Write| ply.write_to(out).map_err(std::io::Error::other);
+            match &target {
+                Target::Stdout => outputs.add(&target, write)?,
+                Target::File(path) => outputs.stage(path, write)?,
+            }
+        }
+        if let Some((staged, las)) = self.las {
+            let file = las
+                .finish()
+                .map_err(|why| Error::input(staged.path(), why))?;
+            staged.seal(file)?;
+            outputs.staged.push(staged);
+        }
+        if let Some((staged, mcap)) = self.mcap {
+            staged.seal(mcap.finish()?)?;
+            outputs.staged.push(staged);
+        }
+        let model = self.model.map(VoxelGrid::finish);
+        if let Some(model_points) = model.as_ref().or(voxelised.as_ref()) {
+            if let Some(dir) = &options.colmap {
+                for (name, bytes) in colmap::colmap_files(data, model_points, options.colmap_format)
+                {
+                    outputs.add_bytes(&Target::File(dir.join(name)), &bytes)?;
+                }
+            }
+            if let Some(dir) = &options.nerfstudio {
+                for (name, bytes) in nerfstudio::nerfstudio_files(data, model_points)? {
+                    outputs.add_bytes(&Target::File(dir.join(name)), &bytes)?;
+                }
+            }
+        }
+        Ok(written)
+    }
+}
+
 /// Exports `run_dir` as `options` say. Nothing is written unless every output could be made.
 pub fn export(
     run_dir: &Path,
     options: &ExportOptions,
     progress: &ProgressBar,
 ) -> Result<ExportSummary> {
-    let mut data = load_run(run_dir, &options.filter, progress)?;
+    let mut data = open_run(run_dir)?;
     let mut summary = ExportSummary {
         poses: data.reference.len(),
         ..ExportSummary::default()
     };
     if options.metric_from_gt {
         let similarity = similarity_to_ground_truth(&data)?;
-        apply_similarity(&mut data, &similarity);
+        data.T_gt_from_world = Some(similarity);
         summary.metric_from_gt = Some(similarity);
     }
     let mut outputs = Outputs::default();
@@ -492,62 +698,18 @@ pub fn export(
             }
         }
     }
-    let voxel_m = options.filter.voxel_m;
-    // COLMAP's and nerfstudio's voxelised cloud first, so that the points can then be moved, not
-    // copied, into the point outputs.
-    let model_points = (options.colmap.is_some() || options.nerfstudio.is_some())
-        .then(|| voxel_downsample(&data.points, voxel_m.unwrap_or(options.model_voxel_m)));
-    let needs_points = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
-    let selected = data.points.len();
-    let points = match (needs_points, voxel_m) {
-        (false, _) => ExportCloud::default(),
-        (true, Some(v)) => voxel_downsample(&data.points, v),
-        (true, None) => std::mem::take(&mut data.points),
-    };
-    if needs_points {
-        if points.is_empty() {
-            return Err(Error::Input(format!(
-                "{}: no points selected: the filters (--frames, --cameras, --max-depth, --min-conf) keep none of the run's {} points (expected a selection with points for --ply, --las or --mcap)",
-                run_dir.display(),
-                selected
-            )));
-        }
-        summary.points = points.len();
-    }
-    if let Some(target) = &options.ply {
-        let ply_options = PlyOptions {
-            ascii: options.ply_ascii,
-            frame: options.ply_indices.then_some(points.frame.as_slice()),
-            camera: options.ply_indices.then_some(points.camera.as_slice()),
-        };
-        outputs.add(target, |w| {
-            write_ply_with(w, &points.cloud, &ply_options)
-                .map_err(|e| std::io::Error::other(e.to_string()))
-        })?;
-    }
-    if let Some(path) = &options.las {
-        outputs.add_owned(path, |file| {
-            las::write_run_las(file, &data, &points, options.metric_from_gt)
-                .map_err(std::io::Error::other)
-        })?;
-    }
-    if let Some(path) = &options.mcap {
-        outputs.add_owned(path, |file| {
-            mcap::write_mcap(file, &data, &points, options.metric_from_gt)
-                .map_err(|e| std::io::Error::other(e.to_string()))
-        })?;
-    }
-    if let Some(model_points) = &model_points {
-        if let Some(dir) = &options.colmap {
-            for (name, bytes) in colmap::colmap_files(&data, model_points, options.colmap_format) {
-                outputs.add_bytes(&Target::File(dir.join(name)), &bytes)?;
-            }
-        }
-        if let Some(dir) = &options.nerfstudio {
-            for (name, bytes) in nerfstudio::nerfstudio_files(&data, model_points)? {
-                outputs.add_bytes(&Target::File(dir.join(name)), &bytes)?;
-            }
-        }
+    let point_outputs = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
+    let model_outputs = options.colmap.is_some() || options.nerfstudio.is_some();
+    if point_outputs || model_outputs {
+        let mut points = PointOutputs::create(&data, options, point_outputs, &mut outputs)?;
+        for_each_window_points(
+            run_dir,
+            &data,
+            &options.filter,
+            progress,
+            |batch, last_frame| points.add(batch, last_frame),
+        )?;
+        summary.points = points.finish(run_dir, &data, options, &mut outputs)?;
     }
     outputs.commit(&mut summary)?;
     Ok(summary)

@@ -15,7 +15,7 @@ use crate::geom::{
     Mat3, Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, chordal_mean, decompose_projection,
     is_rotation,
 };
-use crate::window::{WindowPrediction, decode_prediction, window_file_name};
+use crate::window::{WindowPrediction, decode_poses, decode_prediction, window_file_name};
 
 /// The alignment state's file name inside a run folder.
 pub const ALIGNMENT: &str = "alignment.json";
@@ -122,6 +122,19 @@ impl Alignment {
     /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
     /// the alignment state was made from (a different size or hash), naming both files.
     pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
+        let (path, bytes) = self.window_bytes(run_dir, k)?;
+        decode_prediction(&path, &bytes)
+    }
+
+    /// [`Alignment::read_window`] of the images and poses alone ([`decode_poses`]): what the
+    /// trajectories are made from.
+    pub fn read_window_poses(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
+        let (path, bytes) = self.window_bytes(run_dir, k)?;
+        decode_poses(&path, &bytes)
+    }
+
+    /// The bytes of window `k`'s file, checked against the size and hash the alignment recorded.
+    fn window_bytes(&self, run_dir: &Path, k: usize) -> Result<(PathBuf, Vec<u8>)> {
         let path = window_path(run_dir, k);
         let bytes =
             std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
@@ -141,7 +154,7 @@ impl Alignment {
                 ),
             ));
         }
-        decode_prediction(&path, &bytes)
+        Ok((path, bytes))
     }
 
     /// Whether every number is one talo can have written, the field and the reason if not: the

@@ -11,8 +11,9 @@ use indicatif::ProgressBar;
 
 use super::Alignment;
 use super::cache::for_each_prefetched;
-use super::ply::PlyMapWriter;
+use super::ply::{PlyLayout, PlyStream, PlyVertex};
 use super::tum::{TumPose, timestamp_s_from_ns, write_tum};
+use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::Rigid3;
 use crate::scene::Scene;
@@ -77,7 +78,8 @@ pub fn write_outputs(
     load: impl FnMut(usize) -> Result<WindowPrediction>,
     progress: &ProgressBar,
 ) -> Result<()> {
-    let mut map = PlyMapWriter::create(&run_dir.join("map.ply"))?;
+    let map_path = run_dir.join("map.ply");
+    let mut map = PlyStream::beside(&map_path, PlyLayout::MAP)?;
     let mut reference: Vec<(u32, Rigid3)> = Vec::new();
     for_each_fused_image(alignment, load, progress, |image| {
         let (prediction, s) = (image.prediction, image.image);
@@ -99,7 +101,12 @@ pub fn write_outputs(
                     let rgb = prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
                         [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]
                     });
-                    ([p[0], p[1], p[2]], rgb, prediction.conf[i])
+                    PlyVertex {
+                        position: [p[0] as f64, p[1] as f64, p[2] as f64],
+                        rgb,
+                        confidence: prediction.conf[i],
+                        ..PlyVertex::default()
+                    }
                 }),
         )
     })?;
@@ -132,5 +139,7 @@ pub fn write_outputs(
             &trajectory(alignment.rig_transform(camera))?,
         )?;
     }
-    map.finish()
+    atomic::write_file(&map_path, |out| {
+        map.write_to(out).map_err(std::io::Error::other)
+    })
 }

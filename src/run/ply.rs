@@ -61,19 +61,19 @@ pub struct PlyOptions<'a> {
     pub camera: Option<&'a [u32]>,
 }
 
-/// One vertex as ply-rs-bw sees it, for both reading and writing.
+/// One vertex, as [`PlyStream`] takes it and ply-rs-bw reads and writes it.
 #[derive(Clone, Copy, Debug, Default)]
-struct Vertex {
-    position: [f64; 3],
-    rgb: [u8; 3],
-    confidence: f32,
-    frame: u32,
-    camera: u32,
+pub struct PlyVertex {
+    pub position: [f64; 3],
+    pub rgb: [u8; 3],
+    pub confidence: f32,
+    pub frame: u32,
+    pub camera: u32,
 }
 
-impl PropertyAccess for Vertex {
+impl PropertyAccess for PlyVertex {
     fn new() -> Self {
-        Vertex::default()
+        PlyVertex::default()
     }
 
     fn set_float(&mut self, name: &str, value: f32) -> ply_rs_bw::ply::PropertyAccessResult {
@@ -153,76 +153,73 @@ pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOpti
             "PLY: a cloud of {n} points has colours or confidences for a different number of points"
         )));
     }
-    let properties = Properties {
+    let layout = PlyLayout {
+        ascii: options.ascii,
         rgb: cloud.rgb.is_some(),
         confidence: cloud.confidence.is_some(),
-        frame: options.frame.is_some(),
-        camera: options.camera.is_some(),
+        indices: options.frame.is_some() || options.camera.is_some(),
     };
-    let (header, vertex) = header(n, properties, options.ascii);
-    let writer = Writer::<Vertex>::new();
-    let mut out = out;
-    writer
-        .write_header(&mut out, &header)
-        .map_err(cannot_write)?;
-    for (i, position) in cloud.positions.iter().enumerate() {
-        let element = Vertex {
-            position: [position.x, position.y, position.z],
-            rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
-            confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
-            frame: options.frame.map_or(0, |c| c[i]),
-            camera: options.camera.map_or(0, |c| c[i]),
-        };
-        if options.ascii {
-            writer
-                .write_ascii_element(&mut out, &element, &vertex)
-                .map_err(cannot_write)?;
-        } else {
-            writer
-                .write_little_endian_element(&mut out, &element, &vertex)
-                .map_err(cannot_write)?;
-        }
-    }
-    Ok(())
+    let mut stream = PlyStream::in_memory(layout);
+    stream.extend(cloud.positions.iter().enumerate().map(|(i, p)| PlyVertex {
+        position: [p.x, p.y, p.z],
+        rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
+        confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
+        frame: options.frame.map_or(0, |c| c[i]),
+        camera: options.camera.map_or(0, |c| c[i]),
+    }))?;
+    stream.write_to(out)
 }
 
 fn cannot_write(e: std::io::Error) -> Error {
     Error::Failed(format!("PLY: cannot write: {e}"))
 }
 
-/// Which optional vertex properties a PLY file has, after `x y z`.
-#[derive(Clone, Copy)]
-struct Properties {
-    rgb: bool,
-    confidence: bool,
-    frame: bool,
-    camera: bool,
+/// The encoding and the vertex properties of a PLY file talo writes: `x y z` float, then
+/// `red green blue` uchar, `confidence` float and `frame camera` uint where present.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlyLayout {
+    /// ASCII instead of binary little-endian.
+    pub ascii: bool,
+    pub rgb: bool,
+    pub confidence: bool,
+    /// The `frame` and `camera` uint properties.
+    pub indices: bool,
 }
 
-/// The header of a PLY file of `n` vertices with `properties`, and its vertex element.
-fn header(n: usize, properties: Properties, ascii: bool) -> (Header, ElementDef) {
+impl PlyLayout {
+    /// A run's `map.ply`: binary, with colours and confidences.
+    pub const MAP: PlyLayout = PlyLayout {
+        ascii: false,
+        rgb: true,
+        confidence: true,
+        indices: false,
+    };
+}
+
+/// The header of a PLY file of `n` vertices in `layout`, and its vertex element.
+fn header(n: usize, layout: PlyLayout) -> (Header, ElementDef) {
     let mut vertex = ElementDef::new("vertex".to_string());
     vertex.count = n;
     for axis in ["x", "y", "z"] {
         vertex.properties.add(scalar(axis, ScalarType::Float));
     }
-    if properties.rgb {
+    if layout.rgb {
         for channel in ["red", "green", "blue"] {
             vertex.properties.add(scalar(channel, ScalarType::UChar));
         }
     }
-    if properties.confidence {
+    if layout.confidence {
         vertex
             .properties
             .add(scalar("confidence", ScalarType::Float));
     }
-    for (name, present) in [("frame", properties.frame), ("camera", properties.camera)] {
-        if present {
+    if layout.indices {
+        for name in ["frame", "camera"] {
             vertex.properties.add(scalar(name, ScalarType::UInt));
         }
     }
     let mut header = Header::new();
-    header.encoding = if ascii {
+    header.encoding = if layout.ascii {
         Encoding::Ascii
     } else {
         Encoding::BinaryLittleEndian
@@ -234,83 +231,134 @@ fn header(n: usize, properties: Properties, ascii: bool) -> (Header, ElementDef)
     (header, vertex)
 }
 
-/// A run's map (binary little-endian PLY: `x y z` float, `red green blue` uchar, `confidence`
-/// float, the bytes [`write_ply`] writes for such a cloud) written image by image, so that it is
-/// never held whole: the vertices go to a temporary file beside `path` as they come, and
-/// [`PlyMapWriter::finish`] writes `path` atomically, the header with the final count followed by
-/// them. Dropped unfinished, it removes its temporary file.
-pub struct PlyMapWriter {
-    path: std::path::PathBuf,
-    vertices_path: std::path::PathBuf,
-    vertices: std::io::BufWriter<std::fs::File>,
+/// A PLY file written as its points come, so that a map is never held whole: the vertices go to a
+/// temporary file (or, for output bound for stdout, to memory) as they are added, and
+/// [`PlyStream::write_to`] writes the header with the final count followed by them. Dropped, it
+/// removes its temporary file.
+pub struct PlyStream {
+    layout: PlyLayout,
+    vertices: Vertices,
     count: usize,
     buffer: Vec<u8>,
 }
 
-/// Bytes of one vertex of a run's map.
-const MAP_VERTEX_BYTES: usize = 3 * 4 + 3 + 4;
+/// Where a [`PlyStream`] keeps its encoded vertices.
+enum Vertices {
+    File {
+        path: std::path::PathBuf,
+        writer: std::io::BufWriter<std::fs::File>,
+    },
+    Memory(Vec<u8>),
+}
 
-impl PlyMapWriter {
-    pub fn create(path: &Path) -> Result<PlyMapWriter> {
+impl PlyStream {
+    /// A stream whose vertices wait in a temporary file beside `path` (the file it will become).
+    pub fn beside(path: &Path, layout: PlyLayout) -> Result<PlyStream> {
         let vertices_path = atomic::temporary_sibling(&path.with_extension("vertices"));
         let file = std::fs::File::create(&vertices_path)
             .map_err(|e| Error::input(&vertices_path, format!("cannot create: {e}")))?;
-        Ok(PlyMapWriter {
-            path: path.to_path_buf(),
-            vertices_path,
-            vertices: std::io::BufWriter::with_capacity(1 << 20, file),
+        Ok(PlyStream::new(
+            layout,
+            Vertices::File {
+                path: vertices_path,
+                writer: std::io::BufWriter::with_capacity(1 << 20, file),
+            },
+        ))
+    }
+
+    /// A stream whose vertices wait in memory.
+    pub fn in_memory(layout: PlyLayout) -> PlyStream {
+        PlyStream::new(layout, Vertices::Memory(Vec::new()))
+    }
+
+    fn new(layout: PlyLayout, vertices: Vertices) -> PlyStream {
+        PlyStream {
+            layout,
+            vertices,
             count: 0,
             buffer: Vec::new(),
-        })
-    }
-
-    /// Appends the points `(position, colour, confidence)`.
-    pub fn extend(
-        &mut self,
-        points: impl ExactSizeIterator<Item = ([f32; 3], [u8; 3], f32)>,
-    ) -> Result<()> {
-        self.buffer.clear();
-        self.buffer.reserve(points.len() * MAP_VERTEX_BYTES);
-        for (position, rgb, confidence) in points {
-            for x in position {
-                self.buffer.extend_from_slice(&x.to_le_bytes());
-            }
-            self.buffer.extend_from_slice(&rgb);
-            self.buffer.extend_from_slice(&confidence.to_le_bytes());
-            self.count += 1;
         }
-        self.vertices
-            .write_all(&self.buffer)
-            .map_err(|e| Error::input(&self.vertices_path, format!("cannot write: {e}")))
     }
 
-    /// Writes `path`: the header, then the vertices.
-    pub fn finish(mut self) -> Result<()> {
-        let properties = Properties {
-            rgb: true,
-            confidence: true,
-            frame: false,
-            camera: false,
-        };
-        let (header, _) = header(self.count, properties, false);
-        let mut header_bytes = Vec::new();
-        Writer::<Vertex>::new()
-            .write_header(&mut header_bytes, &header)
+    /// Vertices added so far.
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// Appends `points` (the properties the layout lacks are ignored).
+    pub fn extend(&mut self, points: impl Iterator<Item = PlyVertex>) -> Result<()> {
+        self.buffer.clear();
+        let layout = self.layout;
+        if layout.ascii {
+            let (_, element) = header(0, layout);
+            let writer = Writer::<PlyVertex>::new();
+            for point in points {
+                writer
+                    .write_ascii_element(&mut self.buffer, &point, &element)
+                    .map_err(cannot_write)?;
+                self.count += 1;
+            }
+        } else {
+            for point in points {
+                for x in point.position {
+                    self.buffer.extend_from_slice(&(x as f32).to_le_bytes());
+                }
+                if layout.rgb {
+                    self.buffer.extend_from_slice(&point.rgb);
+                }
+                if layout.confidence {
+                    self.buffer
+                        .extend_from_slice(&point.confidence.to_le_bytes());
+                }
+                if layout.indices {
+                    self.buffer.extend_from_slice(&point.frame.to_le_bytes());
+                    self.buffer.extend_from_slice(&point.camera.to_le_bytes());
+                }
+                self.count += 1;
+            }
+        }
+        match &mut self.vertices {
+            Vertices::File { path, writer } => writer
+                .write_all(&self.buffer)
+                .map_err(|e| Error::input(path, format!("cannot write: {e}"))),
+            Vertices::Memory(bytes) => {
+                bytes.extend_from_slice(&self.buffer);
+                Ok(())
+            }
+        }
+    }
+
+    /// Writes the file to `out`: the header, then the vertices.
+    pub fn write_to(mut self, out: &mut dyn Write) -> Result<()> {
+        let (header, _) = header(self.count, self.layout);
+        let mut out = out;
+        Writer::<PlyVertex>::new()
+            .write_header(&mut out, &header)
             .map_err(cannot_write)?;
-        self.vertices
-            .flush()
-            .map_err(|e| Error::input(&self.vertices_path, format!("cannot write: {e}")))?;
-        atomic::write_file(&self.path, |out| {
-            out.write_all(&header_bytes)?;
-            std::io::copy(&mut std::fs::File::open(&self.vertices_path)?, out)?;
-            Ok(())
-        })
+        match &mut self.vertices {
+            Vertices::File { path, writer } => {
+                writer
+                    .flush()
+                    .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+                let mut file = std::fs::File::open(&*path)
+                    .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+                std::io::copy(&mut file, &mut out).map_err(cannot_write)?;
+            }
+            Vertices::Memory(bytes) => out.write_all(bytes).map_err(cannot_write)?,
+        }
+        Ok(())
     }
 }
 
-impl Drop for PlyMapWriter {
+impl Drop for PlyStream {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.vertices_path);
+        if let Vertices::File { path, .. } = &self.vertices {
+            let _ = std::fs::remove_file(path);
+        }
     }
 }
 
@@ -329,7 +377,7 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
     let not_ply = |e: ply_rs_bw::parser::ParseError| {
         Error::input(path, format!("not a readable PLY file: {e}"))
     };
-    let parser = Parser::<Vertex>::new();
+    let parser = Parser::<PlyVertex>::new();
     let header = parser.read_header(&mut reader).map_err(not_ply)?;
     let Some(vertex) = header.elements.get("vertex") else {
         return Err(Error::input(path, "the PLY file has no `vertex` element"));
@@ -452,6 +500,74 @@ mod tests {
         let plain = PointCloud::from_positions(cloud.positions.clone());
         write_ply(&path, &plain).unwrap();
         assert_eq!(read_ply(&path).unwrap(), plain);
+    }
+
+    fn vertices() -> Vec<PlyVertex> {
+        (0..50)
+            .map(|i| PlyVertex {
+                position: [i as f64 * 0.5, -(i as f64) * 0.25, 1.0 + i as f64 / 8.0],
+                rgb: [i as u8, 255 - i as u8, 7],
+                confidence: i as f32 / 50.0,
+                frame: i / 7,
+                camera: i % 5,
+            })
+            .collect()
+    }
+
+    /// Every layout's binary vertices are those ply-rs-bw's own writer encodes, and a stream
+    /// through a temporary file writes the bytes of one in memory, then removes its file.
+    #[test]
+    fn streamed_vertices_equal_ply_rs_and_leave_no_temporary() {
+        let dir = scratch("stream");
+        let path = dir.join("cloud.ply");
+        for (ascii, rgb, confidence, indices) in [
+            (false, true, true, false),
+            (false, false, false, false),
+            (false, true, true, true),
+            (false, false, true, true),
+            (true, true, true, true),
+        ] {
+            let layout = PlyLayout {
+                ascii,
+                rgb,
+                confidence,
+                indices,
+            };
+            let mut memory = PlyStream::in_memory(layout);
+            memory.extend(vertices().into_iter()).unwrap();
+            let mut expected = Vec::new();
+            let (header, element) = header(50, layout);
+            let writer = Writer::<PlyVertex>::new();
+            writer.write_header(&mut expected, &header).unwrap();
+            for v in vertices() {
+                if ascii {
+                    writer
+                        .write_ascii_element(&mut expected, &v, &element)
+                        .unwrap();
+                } else {
+                    writer
+                        .write_little_endian_element(&mut expected, &v, &element)
+                        .unwrap();
+                }
+            }
+            let mut from_memory = Vec::new();
+            memory.write_to(&mut from_memory).unwrap();
+            assert!(from_memory == expected, "{layout:?}");
+
+            let mut filed = PlyStream::beside(&path, layout).unwrap();
+            for half in vertices().chunks(25) {
+                filed.extend(half.iter().copied()).unwrap();
+            }
+            assert_eq!(
+                std::fs::read_dir(&dir).unwrap().count(),
+                1,
+                "the vertices wait in a file"
+            );
+            let mut from_file = Vec::new();
+            filed.write_to(&mut from_file).unwrap();
+            assert!(from_file == expected, "{layout:?}");
+            assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "{layout:?}");
+        }
     }
 
     #[test]

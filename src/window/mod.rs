@@ -7,7 +7,7 @@ mod schedule;
 mod truth;
 
 pub use npz::{
-    ARRAYS, ROTATION_TOLERANCE, decode_prediction, read_prediction, window_file_name,
+    ARRAYS, ROTATION_TOLERANCE, decode_poses, decode_prediction, read_prediction, window_file_name,
     write_prediction,
 };
 pub use schedule::{

@@ -61,11 +61,51 @@ pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
 
 /// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
 pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
-    let mut archive = ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    let mut archive = open_archive(path, bytes)?;
+    let images = decode_images(path, &mut archive)?;
+    decode_pixels(path, &mut archive, images)
+}
+
+/// The window's images and poses without its pixels: the prediction at no resolution
+/// (`height = width = 0`, no points, confidences or colours), checked as [`decode_prediction`]
+/// checks them. What the trajectories need, without decoding the pointmaps.
+pub fn decode_poses(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
+    let Images {
+        frame,
+        camera,
+        K,
+        T_window_from_camera,
+    } = decode_images(path, &mut open_archive(path, bytes)?)?;
+    Ok(WindowPrediction {
+        frame,
+        camera,
+        K,
+        T_window_from_camera,
+        height: 0,
+        width: 0,
+        points: Vec::new(),
+        conf: Vec::new(),
+        rgb: None,
+    })
+}
+
+fn open_archive<'a>(path: &Path, bytes: &'a [u8]) -> Result<Archive<'a>> {
+    ZipArchive::new(Cursor::new(bytes))
+        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))
+}
+
+/// The per-image arrays of a window file.
+struct Images {
+    frame: Vec<u32>,
+    camera: Vec<u32>,
+    K: Vec<Mat3>,
+    T_window_from_camera: Vec<Rigid3>,
+}
+
+fn decode_images(path: &Path, archive: &mut Archive<'_>) -> Result<Images> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
 
-    let (shape, frame) = read_ints(&mut archive, "frame").map_err(|why| bad("frame", why))?;
+    let (shape, frame) = read_ints(archive, "frame").map_err(|why| bad("frame", why))?;
     let s = match shape[..] {
         [s] if s > 0 => s,
         _ => {
@@ -75,12 +115,12 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
             ));
         }
     };
-    let (shape, camera) = read_ints(&mut archive, "camera").map_err(|why| bad("camera", why))?;
+    let (shape, camera) = read_ints(archive, "camera").map_err(|why| bad("camera", why))?;
     expect_shape("camera", &shape, &[s]).map_err(|why| bad("camera", why))?;
     let frame = to_u32(&frame).map_err(|why| bad("frame", why))?;
     let camera = to_u32(&camera).map_err(|why| bad("camera", why))?;
 
-    let (shape, k) = read_f64(&mut archive, "K").map_err(|why| bad("K", why))?;
+    let (shape, k) = read_f64(archive, "K").map_err(|why| bad("K", why))?;
     expect_shape("K", &shape, &[s, 3, 3]).map_err(|why| bad("K", why))?;
     let K = (0..s)
         .map(|i| {
@@ -91,7 +131,7 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
         .collect::<Result<Vec<_>>>()?;
 
     let name = "T_window_from_camera";
-    let (shape, t) = read_f64(&mut archive, name).map_err(|why| bad(name, why))?;
+    let (shape, t) = read_f64(archive, name).map_err(|why| bad(name, why))?;
     expect_shape(name, &shape, &[s, 4, 4]).map_err(|why| bad(name, why))?;
     let T_window_from_camera = (0..s)
         .map(|i| {
@@ -100,8 +140,22 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
             Ok(Rigid3::from_matrix(&m))
         })
         .collect::<Result<Vec<_>>>()?;
+    Ok(Images {
+        frame,
+        camera,
+        K,
+        T_window_from_camera,
+    })
+}
 
-    let (shape, mut points) = read_f32(&mut archive, "points").map_err(|why| bad("points", why))?;
+fn decode_pixels(
+    path: &Path,
+    archive: &mut Archive<'_>,
+    images: Images,
+) -> Result<WindowPrediction> {
+    let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
+    let s = images.frame.len();
+    let (shape, mut points) = read_f32(archive, "points").map_err(|why| bad("points", why))?;
     let (height, width) = match shape[..] {
         [n, h, w, 3] if n == s && h > 0 && w > 0 => (h, w),
         _ => {
@@ -111,7 +165,7 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
             ));
         }
     };
-    let (shape, conf) = read_f32(&mut archive, "conf").map_err(|why| bad("conf", why))?;
+    let (shape, conf) = read_f32(archive, "conf").map_err(|why| bad("conf", why))?;
     expect_shape("conf", &shape, &[s, height, width]).map_err(|why| bad("conf", why))?;
     if let Some(i) = conf.iter().position(|c| !(c.is_finite() && *c >= 0.0)) {
         return Err(bad(
@@ -141,13 +195,19 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
     }
 
     let rgb = if archive.file_names().any(|n| n == "rgb.npy") {
-        let (shape, rgb) = read_u8(&mut archive, "rgb").map_err(|why| bad("rgb", why))?;
+        let (shape, rgb) = read_u8(archive, "rgb").map_err(|why| bad("rgb", why))?;
         expect_shape("rgb", &shape, &[s, height, width, 3]).map_err(|why| bad("rgb", why))?;
         Some(rgb)
     } else {
         None
     };
 
+    let Images {
+        frame,
+        camera,
+        K,
+        T_window_from_camera,
+    } = images;
     Ok(WindowPrediction {
         frame,
         camera,
@@ -534,6 +594,16 @@ mod tests {
         prediction.rgb = None;
         write_prediction(&path, &prediction).unwrap();
         assert_eq!(read_prediction(&path).unwrap().rgb, None);
+        // The poses alone: the same images and poses, no pixels.
+        let poses = decode_poses(&path, &std::fs::read(&path).unwrap()).unwrap();
+        let no_pixels = WindowPrediction {
+            height: 0,
+            width: 0,
+            points: Vec::new(),
+            conf: Vec::new(),
+            ..prediction
+        };
+        assert_eq!(poses, no_pixels);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
