@@ -4,13 +4,11 @@
 //! propagated control point gets no new one. Each new point is observed in both windows at the
 //! same pixel of the shared image.
 
-use std::collections::HashSet;
-
 use rayon::prelude::*;
 
 use super::placed::{Overlap, Placed};
 use super::propagation::Observation;
-use crate::geom::{Vec3, VoxelGrid};
+use crate::geom::{CellMap, CellSet, Vec3, VoxelGrid};
 
 /// The control-point cell `δ = max(fraction · r, minimum)`, r the 0.9-quantile distance of the
 /// overlap's confident points from their mean (fixed at the first overlap).
@@ -33,7 +31,10 @@ pub fn control_cell(
 }
 
 /// New control points for the overlap of `previous` and `window`, as their two observations
-/// `[in previous, in window]`, skipping voxels that hold a point of `occupied`.
+/// `[in previous, in window]`, skipping voxels that hold a point of `occupied`; in the order of
+/// their voxels. The candidates are not gathered: each image pair keeps the best candidate of
+/// each voxel it reaches, and the pairs' choices are merged (the voxels are few, the candidates
+/// hundreds of thousands).
 pub fn generate(
     previous: &Placed,
     window: &Placed,
@@ -41,33 +42,59 @@ pub fn generate(
     cell: f64,
     occupied: &[Vec3],
 ) -> Vec<[Observation; 2]> {
-    let candidates = overlap_points(previous, window, overlap);
-    let Some(origin) = candidates.iter().map(|(p, ..)| *p).reduce(|a, b| a.inf(&b)) else {
+    let candidates = |&(a, b): &(usize, usize)| {
+        previous
+            .confident_with(a, window, b)
+            .map(move |pixel| previous.point_in_world(a, pixel))
+    };
+    let Some(origin) = overlap
+        .pairs
+        .par_iter()
+        .filter_map(|pair| candidates(pair).reduce(|a, b| a.inf(&b)))
+        .reduce_with(|a, b| a.inf(&b))
+    else {
         return Vec::new();
     };
     let grid = VoxelGrid { origin, cell };
-    let taken: HashSet<[i64; 3]> = occupied.iter().map(|p| grid.index(p)).collect();
-    let mut keyed: Vec<([i64; 3], f64, usize)> = candidates
+    let taken: CellSet = occupied.iter().map(|p| grid.index(p)).collect();
+    // The candidate nearest each voxel's centre; ties go to the earlier pair, then pixel.
+    let best = overlap
+        .pairs
         .par_iter()
         .enumerate()
-        .map(|(i, (p, ..))| {
-            let voxel = grid.index(p);
-            (voxel, (p - grid.centre(voxel)).norm_squared(), i)
+        .map(|(q, &(a, b))| {
+            let mut best = BestPerVoxel::default();
+            for pixel in previous.confident_with(a, window, b) {
+                let p = previous.point_in_world(a, pixel);
+                let voxel = grid.index(&p);
+                if !taken.contains(&voxel) {
+                    keep_better(
+                        &mut best,
+                        voxel,
+                        ((p - grid.centre(voxel)).norm_squared(), q, pixel),
+                    );
+                }
+            }
+            best
         })
-        .filter(|(voxel, ..)| !taken.contains(voxel))
-        .collect();
-    keyed.par_sort_unstable_by(|x, y| x.0.cmp(&y.0).then(x.1.total_cmp(&y.1)).then(x.2.cmp(&y.2)));
-    keyed.dedup_by_key(|entry| entry.0);
-    keyed
+        .reduce(BestPerVoxel::default, |mut all, some| {
+            for (voxel, candidate) in some {
+                keep_better(&mut all, voxel, candidate);
+            }
+            all
+        });
+    let mut chosen: Vec<([i64; 3], Candidate)> = best.into_iter().collect();
+    chosen.sort_unstable_by_key(|(voxel, _)| *voxel);
+    chosen
         .into_iter()
-        .map(|(_, _, i)| {
-            let (position, a, b, pixel) = candidates[i];
+        .map(|(_, (_, q, pixel))| {
+            let (a, b) = overlap.pairs[q];
             [
                 Observation {
                     window: previous.index as u32,
                     image: a as u16,
                     pixel: pixel as u32,
-                    position,
+                    position: previous.point_in_world(a, pixel),
                 },
                 Observation {
                     window: window.index as u32,
@@ -78,6 +105,26 @@ pub fn generate(
             ]
         })
         .collect()
+}
+
+/// A candidate control point: its squared distance from its voxel's centre, the index of its
+/// image pair in the overlap, its pixel.
+type Candidate = (f64, usize, usize);
+
+type BestPerVoxel = CellMap<Candidate>;
+
+/// Keeps `candidate` for `voxel` if it is nearer the centre than the one kept (or as near and
+/// earlier).
+fn keep_better(best: &mut BestPerVoxel, voxel: [i64; 3], candidate: Candidate) {
+    let order =
+        |x: &Candidate, y: &Candidate| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2));
+    best.entry(voxel)
+        .and_modify(|kept| {
+            if order(&candidate, kept).is_lt() {
+                *kept = candidate;
+            }
+        })
+        .or_insert(candidate);
 }
 
 /// The confident points of the shared images (confident in both windows), in the world as the
@@ -118,7 +165,7 @@ mod tests {
             .reduce(|a, b| a.inf(&b))
             .unwrap();
         let grid = VoxelGrid { origin, cell };
-        let voxels: HashSet<[i64; 3]> = points
+        let voxels: std::collections::HashSet<[i64; 3]> = points
             .iter()
             .map(|[o, _]| grid.index(&o.position))
             .collect();
@@ -127,7 +174,7 @@ mod tests {
             voxels.len(),
             all.iter()
                 .map(|(p, ..)| grid.index(p))
-                .collect::<HashSet<_>>()
+                .collect::<std::collections::HashSet<_>>()
                 .len(),
             "every occupied voxel"
         );

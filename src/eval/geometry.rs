@@ -14,13 +14,11 @@
 //! range of the trajectory ([`TrajectoryRange`]), so that regions no camera reconstructs do not
 //! decide a comparison.
 
-use std::collections::{HashMap, HashSet};
-
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::geom::{KdTree, Vec3, VoxelGrid};
+use crate::geom::{CellMap, CellSet, KdTree, Vec3, VoxelGrid};
 
 /// The paper's clamp of per-point distances, metres.
 pub const DEFAULT_MAX_DIST_M: f64 = 10.0;
@@ -209,7 +207,7 @@ pub struct DistanceSummary {
 pub struct ClampedReference {
     tree: KdTree,
     grid: VoxelGrid,
-    occupied: HashSet<[i64; 3]>,
+    occupied: CellSet,
     max_dist_m: f64,
 }
 
@@ -399,7 +397,7 @@ pub fn voxel_downsample(points: &[Vec3], voxel_m: f64) -> Vec<Vec3> {
         origin: Vec3::zeros(),
         cell: voxel_m,
     };
-    let mut cells: HashMap<[i64; 3], (Vec3, usize)> = HashMap::new();
+    let mut cells: CellMap<(Vec3, usize)> = CellMap::default();
     for p in points {
         let cell = cells.entry(grid.index(p)).or_insert((Vec3::zeros(), 0));
         cell.0 += p;

@@ -2,12 +2,11 @@
 //! confidence percentile, and the voxel grid (one point per voxel, position, colour and confidence
 //! averaged).
 
-use std::collections::HashMap;
 use std::str::FromStr;
 
 use super::{CameraSelection, ExportCloud};
 use crate::error::{Error, Result};
-use crate::geom::Vec3;
+use crate::geom::{CellMap, Vec3};
 use crate::scene::Scene;
 
 /// A half-open range of scene frame indices, `A..B` (`A..`, `..B` and `..` leave an end open).
@@ -125,7 +124,7 @@ pub fn percentile(values: &[f32], p: f64) -> f32 {
 /// order of their first point. Memory grows with the voxels, not with the points.
 pub struct VoxelGrid {
     voxel_m: f64,
-    index: HashMap<[i64; 3], usize>,
+    index: CellMap<usize>,
     sums: Vec<VoxelSum>,
 }
 
@@ -143,7 +142,7 @@ impl VoxelGrid {
     pub fn new(voxel_m: f64) -> VoxelGrid {
         VoxelGrid {
             voxel_m,
-            index: HashMap::new(),
+            index: CellMap::default(),
             sums: Vec::new(),
         }
     }

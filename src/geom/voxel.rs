@@ -1,6 +1,52 @@
-//! Voxel-grid indexing: a regular grid of cubic cells of edge `cell` with its corner at `origin`.
+//! Voxel-grid indexing: a regular grid of cubic cells of edge `cell` with its corner at `origin`,
+//! and the hash maps and sets keyed by cell index.
+
+use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasherDefault, Hasher};
 
 use super::Vec3;
+
+/// A map keyed by cell index, hashed by [`CellHasher`].
+pub type CellMap<V> = HashMap<[i64; 3], V, BuildHasherDefault<CellHasher>>;
+/// A set of cell indices, hashed by [`CellHasher`].
+pub type CellSet = HashSet<[i64; 3], BuildHasherDefault<CellHasher>>;
+
+/// A multiply-and-rotate hash of integer words, several times cheaper than the standard library's
+/// SipHash, which is made to resist keys chosen by an attacker. Cell indices are computed from the
+/// points, not chosen, and hashing them was most of the time of the control-point and voxel steps.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct CellHasher(u64);
+
+impl CellHasher {
+    /// An odd constant with its bits well spread (2^64 divided by the golden ratio).
+    const K: u64 = 0x9e37_79b9_7f4a_7c15;
+
+    fn add(&mut self, word: u64) {
+        self.0 = (self.0.rotate_left(5) ^ word).wrapping_mul(Self::K);
+    }
+}
+
+impl Hasher for CellHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.add(u64::from_le_bytes(word));
+        }
+    }
+
+    fn write_i64(&mut self, x: i64) {
+        self.add(x as u64);
+    }
+
+    fn write_usize(&mut self, x: usize) {
+        self.add(x as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
 
 /// A regular grid of cubic cells; cell `[i, j, k]` spans `origin + [i, j, k]·cell` to
 /// `origin + [i+1, j+1, k+1]·cell`.
@@ -41,5 +87,23 @@ mod tests {
         }
         assert_eq!(grid.index(&Vec3::new(-1.0, 0.5, 2.0)), [0, 0, 0]);
         assert_eq!(grid.index(&Vec3::new(-1.01, 0.5, 2.0)), [-1, 0, 0]);
+    }
+
+    /// The cells of a block hash to distinct values, spread over both the high bits (hashbrown's
+    /// tags) and the low bits (its buckets).
+    #[test]
+    fn neighbouring_cells_hash_apart() {
+        use std::hash::BuildHasher;
+        let build = BuildHasherDefault::<CellHasher>::default();
+        let hashes: Vec<u64> = (-16..16)
+            .flat_map(|i| (-16..16).flat_map(move |j| (-16..16).map(move |k| [i, j, k])))
+            .map(|cell: [i64; 3]| build.hash_one(cell))
+            .collect();
+        let distinct: HashSet<u64> = hashes.iter().copied().collect();
+        assert_eq!(distinct.len(), hashes.len());
+        let low: HashSet<u64> = hashes.iter().map(|h| h & 0xfff).collect();
+        let high: HashSet<u64> = hashes.iter().map(|h| h >> 57).collect();
+        assert!(low.len() > 3500, "{} of 4096 low values", low.len());
+        assert_eq!(high.len(), 128);
     }
 }
