@@ -56,8 +56,8 @@ pub fn generate(
         return Vec::new();
     };
     let grid = VoxelGrid { origin, cell };
-    let taken: CellSet = occupied.iter().map(|p| grid.index(p)).collect();
-    // The candidate nearest each voxel's centre; ties go to the earlier pair, then pixel.
+    // The candidate nearest each voxel's centre; ties go to the earlier pair, then pixel. The
+    // voxels of propagated points are dropped at the end (they are few, the candidates many).
     let best = overlap
         .pairs
         .par_iter()
@@ -67,13 +67,11 @@ pub fn generate(
             for pixel in previous.confident_with(a, window, b) {
                 let p = previous.point_in_world(a, pixel);
                 let voxel = grid.index(&p);
-                if !taken.contains(&voxel) {
-                    keep_better(
-                        &mut best,
-                        voxel,
-                        ((p - grid.centre(voxel)).norm_squared(), q, pixel),
-                    );
-                }
+                keep_better(
+                    &mut best,
+                    voxel,
+                    ((p - grid.centre(voxel)).norm_squared(), q, pixel),
+                );
             }
             best
         })
@@ -83,7 +81,11 @@ pub fn generate(
             }
             all
         });
-    let mut chosen: Vec<([i64; 3], Candidate)> = best.into_iter().collect();
+    let taken: CellSet = occupied.iter().map(|p| grid.index(p)).collect();
+    let mut chosen: Vec<([i64; 3], Candidate)> = best
+        .into_iter()
+        .filter(|(voxel, _)| !taken.contains(voxel))
+        .collect();
     chosen.sort_unstable_by_key(|(voxel, _)| *voxel);
     chosen
         .into_iter()
