@@ -15,8 +15,7 @@ mod nerfstudio;
 mod trajectory;
 
 pub use filter::{FrameRange, PointFilter, VoxelGrid, percentile};
-pub use las::{LAS_SCALE_M, LasStream, las_bytes};
-pub use mcap::McapStream;
+pub use las::{LAS_SCALE_M, las_bytes};
 pub use trajectory::{kitti_text, tum_text};
 
 use std::fs::File;
@@ -28,7 +27,7 @@ use indicatif::ProgressBar;
 use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Sim3, Vec3, align_poses};
-use crate::run::ply::{PlyLayout, PlyStream, PlyVertex, PointCloud};
+use crate::run::ply::{PlyLayout, PlyStream, PointCloud, ply_vertices};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
@@ -472,15 +471,14 @@ impl Outputs {
 /// grids of `--voxel` and of the COLMAP and nerfstudio clouds gather them.
 struct PointOutputs<'a> {
     ply: Option<(Target, PlyStream)>,
-    las: Option<(atomic::Staged, LasStream<BufWriter<File>>)>,
-    mcap: Option<(atomic::Staged, McapStream<'a, BufWriter<File>>)>,
+    las: Option<(atomic::Staged, las::LasStream<BufWriter<File>>)>,
+    mcap: Option<(atomic::Staged, mcap::McapStream<'a, BufWriter<File>>)>,
     /// `--voxel`: the points of the point outputs, gathered before they are written.
     voxels: Option<VoxelGrid>,
     /// COLMAP's and nerfstudio's cloud, when it is not `voxels`'.
     model: Option<VoxelGrid>,
     /// Points the filters kept.
     selected: usize,
-    /// The scene's frame times, for LAS.
     data: &'a RunData,
 }
 
@@ -529,7 +527,7 @@ impl<'a> PointOutputs<'a> {
                 let (staged, file) = atomic::Staged::create(path)?;
                 Some((
                     staged,
-                    McapStream::create(file, data, options.metric_from_gt)?,
+                    mcap::McapStream::create(file, data, options.metric_from_gt)?,
                 ))
             }
         };
@@ -570,17 +568,11 @@ impl<'a> PointOutputs<'a> {
     /// Writes `points` to the PLY, LAS and MCAP outputs.
     fn write(&mut self, points: &ExportCloud) -> Result<()> {
         if let Some((_, ply)) = &mut self.ply {
-            let cloud = &points.cloud;
-            ply.extend((0..points.len()).map(|i| {
-                let p = cloud.positions[i];
-                PlyVertex {
-                    position: [p.x, p.y, p.z],
-                    rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
-                    confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
-                    frame: points.frame[i],
-                    camera: points.camera[i],
-                }
-            }))?;
+            ply.extend(ply_vertices(
+                &points.cloud,
+                Some(&points.frame),
+                Some(&points.camera),
+            ))?;
         }
         if let Some((staged, las)) = &mut self.las {
             let data = self.data;
@@ -598,10 +590,10 @@ impl<'a> PointOutputs<'a> {
     fn finish(
         mut self,
         run_dir: &Path,
-        data: &RunData,
         options: &ExportOptions,
         outputs: &mut Outputs,
     ) -> Result<usize> {
+        let data = self.data;
         let point_outputs = self.ply.is_some() || self.las.is_some() || self.mcap.is_some();
         if point_outputs && self.selected == 0 {
             return Err(Error::Input(format!(
@@ -709,7 +701,7 @@ pub fn export(
             progress,
             |batch, last_frame| points.add(batch, last_frame),
         )?;
-        summary.points = points.finish(run_dir, &data, options, &mut outputs)?;
+        summary.points = points.finish(run_dir, options, &mut outputs)?;
     }
     outputs.commit(&mut summary)?;
     Ok(summary)

@@ -160,14 +160,28 @@ pub fn write_ply_with(out: &mut dyn Write, cloud: &PointCloud, options: &PlyOpti
         indices: options.frame.is_some() || options.camera.is_some(),
     };
     let mut stream = PlyStream::in_memory(layout);
-    stream.extend(cloud.positions.iter().enumerate().map(|(i, p)| PlyVertex {
-        position: [p.x, p.y, p.z],
-        rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
-        confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
-        frame: options.frame.map_or(0, |c| c[i]),
-        camera: options.camera.map_or(0, |c| c[i]),
-    }))?;
+    stream.extend(ply_vertices(cloud, options.frame, options.camera))?;
     stream.write_to(out)
+}
+
+/// The vertices of `cloud`, with the frame and camera index of each point where given (0 where
+/// not, and for what the cloud lacks).
+pub fn ply_vertices<'a>(
+    cloud: &'a PointCloud,
+    frame: Option<&'a [u32]>,
+    camera: Option<&'a [u32]>,
+) -> impl Iterator<Item = PlyVertex> + 'a {
+    cloud
+        .positions
+        .iter()
+        .enumerate()
+        .map(move |(i, p)| PlyVertex {
+            position: [p.x, p.y, p.z],
+            rgb: cloud.rgb.as_ref().map_or([0; 3], |c| c[i]),
+            confidence: cloud.confidence.as_ref().map_or(0.0, |c| c[i]),
+            frame: frame.map_or(0, |c| c[i]),
+            camera: camera.map_or(0, |c| c[i]),
+        })
 }
 
 fn cannot_write(e: std::io::Error) -> Error {
@@ -278,15 +292,6 @@ impl PlyStream {
             count: 0,
             buffer: Vec::new(),
         }
-    }
-
-    /// Vertices added so far.
-    pub fn len(&self) -> usize {
-        self.count
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.count == 0
     }
 
     /// Appends `points` (the properties the layout lacks are ignored).
