@@ -597,6 +597,21 @@ fn window_files_that_disagree_with_the_alignment_state_are_refused_by_export() {
             &words,
             &[&tum, &run],
         );
+        // With a point output the poses are read unchecked first; the points' pass refuses.
+        let ply = dir.join(format!("{name}.ply"));
+        refuses(
+            &[
+                "-q",
+                "export",
+                path(&run),
+                "--tum",
+                path(&tum),
+                "--ply",
+                path(&ply),
+            ],
+            &words,
+            &[&tum, &ply, &run],
+        );
     }
     // The untouched run exports.
     let out = talo(&[

@@ -217,8 +217,10 @@ impl RunData {
 }
 
 /// Reads a run folder and re-derives its reference trajectory from the windows' poses (their
-/// pointmaps are not decoded).
-pub fn open_run(run_dir: &Path) -> Result<RunData> {
+/// pointmaps are not decoded). With `points_follow` (the caller reads every window with
+/// [`for_each_window_points`] before it writes anything, which checks each file against the
+/// alignment) only the windows' per-image arrays are read.
+pub fn open_run(run_dir: &Path, points_follow: bool) -> Result<RunData> {
     let manifest = RunManifest::read(run_dir)?;
     let alignment = Alignment::read(run_dir)?;
     let mut scene = validate_scene(&manifest.scene_dir)?;
@@ -245,7 +247,7 @@ pub fn open_run(run_dir: &Path) -> Result<RunData> {
         .collect::<Result<Vec<_>>>()?;
     let mut reference = Vec::new();
     for (k, window) in alignment.windows.iter().enumerate() {
-        let poses = alignment.read_window_poses(run_dir, k)?;
+        let poses = alignment.read_window_poses(run_dir, k, !points_follow)?;
         for s in (0..poses.len()).filter(|&s| {
             window.owned_frames.contains(&poses.frame[s])
                 && poses.camera[s] == alignment.reference_camera
@@ -648,7 +650,9 @@ pub fn export(
     options: &ExportOptions,
     progress: &ProgressBar,
 ) -> Result<ExportSummary> {
-    let mut data = open_run(run_dir)?;
+    let point_outputs = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
+    let model_outputs = options.colmap.is_some() || options.nerfstudio.is_some();
+    let mut data = open_run(run_dir, point_outputs || model_outputs)?;
     let mut summary = ExportSummary {
         poses: data.reference.len(),
         ..ExportSummary::default()
@@ -690,8 +694,6 @@ pub fn export(
             }
         }
     }
-    let point_outputs = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
-    let model_outputs = options.colmap.is_some() || options.nerfstudio.is_some();
     if point_outputs || model_outputs {
         let mut points = PointOutputs::create(&data, options, point_outputs, &mut outputs)?;
         for_each_window_points(

@@ -15,7 +15,9 @@ use crate::geom::{
     Mat3, Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, chordal_mean, decompose_projection,
     is_rotation,
 };
-use crate::window::{WindowPrediction, decode_poses, decode_prediction, window_file_name};
+use crate::window::{
+    WindowPrediction, decode_poses, decode_prediction, read_poses, window_file_name,
+};
 
 /// The alignment state's file name inside a run folder.
 pub const ALIGNMENT: &str = "alignment.json";
@@ -127,8 +129,18 @@ impl Alignment {
     }
 
     /// [`Alignment::read_window`] of the images and poses alone ([`decode_poses`]): what the
-    /// trajectories are made from.
-    pub fn read_window_poses(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
+    /// trajectories are made from. Unless `checked`, only the file's per-image arrays are read
+    /// and the file is not checked against the alignment: for a caller that reads every window
+    /// with [`Alignment::read_window`] afterwards (which checks it) before it writes anything.
+    pub fn read_window_poses(
+        &self,
+        run_dir: &Path,
+        k: usize,
+        checked: bool,
+    ) -> Result<WindowPrediction> {
+        if !checked {
+            return read_poses(&window_path(run_dir, k));
+        }
         let (path, bytes) = self.window_bytes(run_dir, k)?;
         decode_poses(&path, &bytes)
     }

@@ -3,7 +3,7 @@
 //! `rgb`, written with `npyz` (stored, uncompressed, as `numpy.savez` does) and read back with every
 //! shape, dtype and value checked, so that predictions made elsewhere can be imported safely.
 
-use std::io::{Cursor, Read, Write};
+use std::io::{Cursor, Read, Seek, Write};
 use std::path::Path;
 
 use npyz::WriterBuilder as _;
@@ -70,13 +70,30 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
 /// (`height = width = 0`, no points, confidences or colours), checked as [`decode_prediction`]
 /// checks them. What the trajectories need, without decoding the pointmaps.
 pub fn decode_poses(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
+    Ok(without_pixels(decode_images(
+        path,
+        &mut open_archive(path, bytes)?,
+    )?))
+}
+
+/// [`decode_poses`] of the file `path`, reading only its per-image arrays (a few kilobytes), not
+/// the whole file.
+pub fn read_poses(path: &Path) -> Result<WindowPrediction> {
+    let file =
+        std::fs::File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    let mut archive = ZipArchive::new(std::io::BufReader::new(file))
+        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    Ok(without_pixels(decode_images(path, &mut archive)?))
+}
+
+fn without_pixels(images: Images) -> WindowPrediction {
     let Images {
         frame,
         camera,
         K,
         T_window_from_camera,
-    } = decode_images(path, &mut open_archive(path, bytes)?)?;
-    Ok(WindowPrediction {
+    } = images;
+    WindowPrediction {
         frame,
         camera,
         K,
@@ -86,10 +103,10 @@ pub fn decode_poses(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
         points: Vec::new(),
         conf: Vec::new(),
         rgb: None,
-    })
+    }
 }
 
-fn open_archive<'a>(path: &Path, bytes: &'a [u8]) -> Result<Archive<'a>> {
+fn open_archive<'a>(path: &Path, bytes: &'a [u8]) -> Result<ZipArchive<Cursor<&'a [u8]>>> {
     ZipArchive::new(Cursor::new(bytes))
         .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))
 }
@@ -102,7 +119,7 @@ struct Images {
     T_window_from_camera: Vec<Rigid3>,
 }
 
-fn decode_images(path: &Path, archive: &mut Archive<'_>) -> Result<Images> {
+fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Result<Images> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
 
     let (shape, frame) = read_ints(archive, "frame").map_err(|why| bad("frame", why))?;
@@ -150,7 +167,7 @@ fn decode_images(path: &Path, archive: &mut Archive<'_>) -> Result<Images> {
 
 fn decode_pixels(
     path: &Path,
-    archive: &mut Archive<'_>,
+    archive: &mut ZipArchive<impl Read + Seek>,
     images: Images,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
@@ -318,13 +335,10 @@ macro_rules! element {
 element!(i8 => "|i1", i16 => "<i2", i32 => "<i4", i64 => "<i8", u8 => "|u1", u16 => "<u2",
     u32 => "<u4", u64 => "<u8", f32 => "<f4", f64 => "<f8");
 
-/// A window file being read: its bytes as a zip archive.
-type Archive<'a> = ZipArchive<Cursor<&'a [u8]>>;
-
 /// The `.npy` bytes of array `name`, parsed to a header; a missing array or an unreadable one is
 /// a message for the caller to attach the file and array name to.
 fn open_array(
-    archive: &mut Archive<'_>,
+    archive: &mut ZipArchive<impl Read + Seek>,
     name: &str,
 ) -> std::result::Result<NpyFile<Cursor<Vec<u8>>>, String> {
     let mut entry = archive
@@ -414,7 +428,7 @@ fn wrong_type(npy: &NpyFile<Cursor<Vec<u8>>>, expected: &str) -> String {
     format!("dtype {} (expected {expected})", npy.dtype().descr())
 }
 
-fn read_ints(archive: &mut Archive<'_>, name: &str) -> Array<i64> {
+fn read_ints(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<i64> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     let data: Vec<i64> = match type_of(&npy) {
@@ -434,7 +448,7 @@ fn read_ints(archive: &mut Archive<'_>, name: &str) -> Array<i64> {
     Ok((shape, data))
 }
 
-fn read_f64(archive: &mut Archive<'_>, name: &str) -> Array<f64> {
+fn read_f64(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<f64> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     let data = match type_of(&npy) {
@@ -445,7 +459,7 @@ fn read_f64(archive: &mut Archive<'_>, name: &str) -> Array<f64> {
     Ok((shape, data))
 }
 
-fn read_f32(archive: &mut Archive<'_>, name: &str) -> Array<f32> {
+fn read_f32(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<f32> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     let data = match type_of(&npy) {
@@ -456,7 +470,7 @@ fn read_f32(archive: &mut Archive<'_>, name: &str) -> Array<f32> {
     Ok((shape, data))
 }
 
-fn read_u8(archive: &mut Archive<'_>, name: &str) -> Array<u8> {
+fn read_u8(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<u8> {
     let npy = open_array(archive, name)?;
     let shape = dims(&npy);
     match type_of(&npy) {
@@ -596,6 +610,7 @@ mod tests {
         assert_eq!(read_prediction(&path).unwrap().rgb, None);
         // The poses alone: the same images and poses, no pixels.
         let poses = decode_poses(&path, &std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!(read_poses(&path).unwrap(), poses);
         let no_pixels = WindowPrediction {
             height: 0,
             width: 0,
