@@ -1,7 +1,8 @@
 //! LAS 1.4 output with the `las` crate: point format 7 (x y z, GPS time, 16-bit RGB), millimetre
-//! precision (scale 0.001 m on every axis, offset the whole metre nearest the trajectory's centre), the
-//! GPS time of each point the scene time of its frame in seconds, its point source id the scene
-//! camera index, and the coordinate system described in a `talo` VLR.
+//! precision (scale 0.001 m on every axis; an export's offset the whole metre nearest the centre
+//! of its trajectory), the GPS time of each point the scene time of its frame in seconds, its
+//! point source id the scene camera index, and the coordinate system described in a `talo` VLR.
+//! Points are written as they come; the `las` writer completes the header (bounds, counts) last.
 
 use std::collections::HashMap;
 use std::io::{Cursor, Seek, Write};
