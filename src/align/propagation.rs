@@ -58,6 +58,36 @@ impl ControlPool {
         })
     }
 
+    /// The newest window any track observed in `window` is observed in (`None` when it has no
+    /// track).
+    pub fn newest_window_seen_from(&self, window: usize) -> Option<usize> {
+        let tracks = self.by_window.get(window).map_or(&[][..], Vec::as_slice);
+        tracks
+            .iter()
+            .filter_map(|&t| self.tracks[t as usize].observations.last())
+            .map(|o| o.window as usize)
+            .max()
+    }
+
+    /// Forgets submap `window` once it is final and every earlier one was retired: the
+    /// observations of its tracks seen in no later window (those tracks' earlier windows are
+    /// retired too) and its list of tracks. The tracks keep their ids.
+    pub fn retire(&mut self, window: usize) {
+        let Some(tracks) = self.by_window.get_mut(window).map(std::mem::take) else {
+            return;
+        };
+        for t in tracks {
+            let track = &mut self.tracks[t as usize];
+            if track
+                .observations
+                .last()
+                .is_some_and(|o| o.window as usize <= window)
+            {
+                track.observations = Vec::new();
+            }
+        }
+    }
+
     fn record(&mut self, track: u32, observation: Observation, step: usize) {
         let t = &mut self.tracks[track as usize];
         let position = t
@@ -217,6 +247,45 @@ mod tests {
             windows[k].T_world_from_window = windows[k - 1].T_world_from_window * H;
         }
         windows
+    }
+
+    fn observation(window: u32, pixel: u32) -> Observation {
+        Observation {
+            window,
+            image: 0,
+            pixel,
+            position: Vec3::new(pixel as f64, window as f64, 1.0),
+        }
+    }
+
+    /// Retiring a submap forgets its list and the tracks seen in no later window, and nothing
+    /// else: a track also seen later keeps every observation for the submaps still to be fitted.
+    #[test]
+    fn retiring_a_submap_forgets_only_the_tracks_that_end_in_it() {
+        let mut pool = ControlPool::default();
+        let ended = pool.add_tracks(vec![[observation(0, 1), observation(1, 1)]], 1)[0];
+        let going_on = pool.add_tracks(vec![[observation(1, 2), observation(2, 2)]], 2)[0];
+        pool.record(going_on, observation(3, 2), 3);
+        assert_eq!(pool.newest_window_seen_from(0), Some(1));
+        assert_eq!(pool.newest_window_seen_from(1), Some(3));
+        assert_eq!(pool.newest_window_seen_from(7), None);
+        pool.retire(0);
+        assert_eq!(
+            pool.tracks[ended as usize].observations.len(),
+            2,
+            "ends in window 1"
+        );
+        pool.retire(1);
+        assert!(pool.tracks[ended as usize].observations.is_empty());
+        assert_eq!(pool.tracks[going_on as usize].observations.len(), 3);
+        assert_eq!(
+            pool.observations_in(1).count(),
+            0,
+            "window 1's list is gone"
+        );
+        assert_eq!(pool.observations_in(2).count(), 1);
+        assert_eq!(pool.observations_in(3).count(), 1);
+        assert_eq!(pool.newest_window_seen_from(1), None);
     }
 
     #[test]

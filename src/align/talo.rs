@@ -1,7 +1,8 @@
 //! The TALO pipeline (paper §3): for each window in turn, registration → scale → control points →
 //! propagation, then aggregation → smoothing → TPS for the submaps the schedule refits. The
 //! control-point pool and the per-window records are the state; only the last two windows'
-//! pointmaps are kept in memory.
+//! pointmaps are kept in memory, and a submap's control points only until it is final (no track
+//! of it alive any more), when its last fit is made and the tracks that end in it are forgotten.
 
 use std::collections::{HashSet, VecDeque};
 use std::time::Instant;
@@ -84,7 +85,9 @@ pub fn align_talo(
     let mut windows: Vec<WindowAlignment> = Vec::new();
     let mut poses: Vec<WindowPoses> = Vec::new();
     let mut stats = AlignStats::default();
-    let mut fitted_at: Vec<Option<usize>> = Vec::new();
+    let mut fitted: Vec<Fitted> = Vec::new();
+    // Submaps below this one are final: fitted for the last time, their tracks forgotten.
+    let mut retired = 0;
     progress.set_length(count as u64);
 
     // Each window is read while the previous one is worked on.
@@ -168,7 +171,7 @@ pub fn align_talo(
             file: None,
         });
         poses.push(image_poses(&window.prediction));
-        fitted_at.push(None);
+        fitted.push(Fitted::default());
         on_window(Placement::new(
             &windows[k],
             &stats.windows[k],
@@ -178,7 +181,7 @@ pub fn align_talo(
 
         let due = match config.tps_at {
             TpsSchedule::Online => k.saturating_sub(2)..k + 1,
-            TpsSchedule::Every(n) if (k + 1) % n == 0 => 0..k + 1,
+            TpsSchedule::Every(n) if (k + 1) % n == 0 => retired..k + 1,
             _ => 0..0,
         };
         for submap in due {
@@ -188,9 +191,27 @@ pub fn align_talo(
                 &pool,
                 config,
                 &mut windows,
-                &mut fitted_at,
+                &mut fitted,
                 &mut stats,
             );
+        }
+        // A submap two or more windows back whose tracks are all dead gets no new control points
+        // and none of its own moves again: its last fit is final, made now rather than at the end,
+        // and the tracks seen in no later submap are forgotten, so that the pool stays bounded.
+        while retired + 2 <= k && pool.newest_window_seen_from(retired).is_none_or(|w| w < k) {
+            if config.tps_at != TpsSchedule::Never && stale(&pool, retired, &fitted[retired]) {
+                refit(
+                    retired,
+                    k,
+                    &pool,
+                    config,
+                    &mut windows,
+                    &mut fitted,
+                    &mut stats,
+                );
+            }
+            pool.retire(retired);
+            retired += 1;
         }
         recent.push_back(window);
         if recent.len() > 2 {
@@ -201,24 +222,20 @@ pub fn align_talo(
     })?;
 
     if config.tps_at != TpsSchedule::Never {
-        for submap in 0..count {
-            let changed = pool
-                .observations_in(submap)
-                .map(|(t, _)| pool.tracks[t as usize].changed_at)
-                .max();
-            if fitted_at[submap].is_none_or(|at| changed.is_some_and(|c| c > at)) {
+        for submap in retired..count {
+            if stale(&pool, submap, &fitted[submap]) {
                 refit(
                     submap,
                     count,
                     &pool,
                     config,
                     &mut windows,
-                    &mut fitted_at,
+                    &mut fitted,
                     &mut stats,
                 );
             }
         }
-        let fallbacks = fallbacks(&pool, &windows, config);
+        let fallbacks = fallbacks(&windows, &fitted);
         stats.tps_fallbacks = fallbacks.len();
         stats.warnings.extend(fallbacks);
     }
@@ -235,6 +252,24 @@ pub fn align_talo(
     Ok(Outcome { alignment, stats })
 }
 
+/// When a submap was last fitted, and why that fit failed if it did.
+#[derive(Default)]
+struct Fitted {
+    after_window: Option<usize>,
+    error: Option<String>,
+}
+
+/// Whether `submap` was never fitted or one of its tracks changed since its last fit.
+fn stale(pool: &ControlPool, submap: usize, fitted: &Fitted) -> bool {
+    let changed = pool
+        .observations_in(submap)
+        .map(|(t, _)| pool.tracks[t as usize].changed_at)
+        .max();
+    fitted
+        .after_window
+        .is_none_or(|at| changed.is_some_and(|c| c > at))
+}
+
 /// Aggregation (§3.5) → smoothing → TPS (eq. 6–7) for one submap; a failed fit leaves the submap
 /// with its registration alone.
 fn refit(
@@ -243,13 +278,17 @@ fn refit(
     pool: &ControlPool,
     config: &TaloConfig,
     windows: &mut [WindowAlignment],
-    fitted_at: &mut [Option<usize>],
+    fitted: &mut [Fitted],
     stats: &mut AlignStats,
 ) {
     let started = Instant::now();
     let control = submap_control(pool, submap, config);
-    windows[submap].tps = fit_submap(&control, config).ok();
-    fitted_at[submap] = Some(after_window);
+    let fit = fit_submap(&control, config);
+    fitted[submap] = Fitted {
+        after_window: Some(after_window),
+        error: fit.as_ref().err().map(|e| e.to_string()),
+    };
+    windows[submap].tps = fit.ok();
     stats.refits.push(TpsRefit {
         after_window,
         submap,
@@ -258,15 +297,12 @@ fn refit(
     });
 }
 
-/// The reason each submap without a deformation has none.
-fn fallbacks(pool: &ControlPool, windows: &[WindowAlignment], config: &TaloConfig) -> Vec<String> {
+/// The reason each submap without a deformation has none (its last fit's error).
+fn fallbacks(windows: &[WindowAlignment], fitted: &[Fitted]) -> Vec<String> {
     (0..windows.len())
         .filter(|&s| windows[s].tps.is_none())
         .map(|s| {
-            let control = submap_control(pool, s, config);
-            let reason = fit_submap(&control, config)
-                .err()
-                .map_or("no fit".to_string(), |e| e.to_string());
+            let reason = fitted[s].error.as_deref().unwrap_or("no fit");
             format!("window {s}: {reason}; registration alone")
         })
         .collect()
