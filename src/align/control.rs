@@ -42,15 +42,14 @@ pub fn generate(
     cell: f64,
     occupied: &[Vec3],
 ) -> Vec<[Observation; 2]> {
-    let candidates = |&(a, b): &(usize, usize)| {
-        previous
-            .confident_with(a, window, b)
-            .map(move |pixel| previous.point_in_world(a, pixel))
-    };
     let Some(origin) = overlap
         .pairs
         .par_iter()
-        .filter_map(|pair| candidates(pair).reduce(|a, b| a.inf(&b)))
+        .filter_map(|&pair| {
+            pair_points(previous, window, pair)
+                .map(|(_, p)| p)
+                .reduce(|a, b| a.inf(&b))
+        })
         .reduce_with(|a, b| a.inf(&b))
     else {
         return Vec::new();
@@ -62,10 +61,9 @@ pub fn generate(
         .pairs
         .par_iter()
         .enumerate()
-        .map(|(q, &(a, b))| {
+        .map(|(q, &pair)| {
             let mut best = BestPerVoxel::default();
-            for pixel in previous.confident_with(a, window, b) {
-                let p = previous.point_in_world(a, pixel);
+            for (pixel, p) in pair_points(previous, window, pair) {
                 let voxel = grid.index(&p);
                 keep_better(
                     &mut best,
@@ -140,11 +138,21 @@ fn overlap_points(
         .pairs
         .par_iter()
         .flat_map_iter(|&(a, b)| {
-            previous
-                .confident_with(a, window, b)
-                .map(move |pixel| (previous.point_in_world(a, pixel), a, b, pixel))
+            pair_points(previous, window, (a, b)).map(move |(pixel, p)| (p, a, b, pixel))
         })
         .collect()
+}
+
+/// The pixels of one shared image `(a, b)` confident in both windows, with their points in the
+/// world as the earlier window predicts them.
+fn pair_points<'a>(
+    previous: &'a Placed,
+    window: &'a Placed,
+    (a, b): (usize, usize),
+) -> impl Iterator<Item = (usize, Vec3)> + 'a {
+    previous
+        .confident_with(a, window, b)
+        .map(move |pixel| (pixel, previous.point_in_world(a, pixel)))
 }
 
 #[cfg(test)]
