@@ -167,7 +167,7 @@ fn outputs_are_read_by_evo_and_plyfile_and_the_baselines_write_the_same_folder()
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(talo_run.join("run.json")).unwrap()).unwrap();
     assert_eq!(manifest["alignment"]["method"], "talo");
-    assert_eq!(manifest["alignment"]["settings"]["tps_at"], "online");
+    assert_eq!(manifest["alignment"]["settings"]["tps_at"], "final");
     assert!(
         manifest["alignment"]["stats"]["refits"]
             .as_array()

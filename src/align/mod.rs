@@ -76,14 +76,23 @@ impl Placement<'_> {
 /// Called with each window as soon as it is placed; an error stops the alignment.
 pub type OnWindow<'a> = dyn FnMut(Placement<'_>) -> crate::error::Result<()> + Send + 'a;
 
-/// When the TPS deformations are (re)fitted from the control points gathered so far.
+/// When the TPS deformations are (re)fitted from the control points gathered so far. Every
+/// schedule but `Never` gives the same deformations: a fit depends only on the submap's control
+/// points, and each submap is fitted again whenever they changed since its last fit, at the latest
+/// once they are final. The schedules differ in the intermediate fits, which nothing talo writes
+/// shows; they are for a consumer that wants the map corrected as it grows (paper §3.5,
+/// "proactive" correction).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TpsSchedule {
-    /// After every window, for the submaps whose control points changed (the default).
+    /// Each submap once, as soon as its control points are final (no track of it alive two or
+    /// more windows later), during the run; the rest after the last window (the default). The
+    /// authors' released code fits every submap once at the end, which gives the same fits.
+    Final,
+    /// After every window, the three newest submaps, and each once more when final if its
+    /// control points changed since.
     Online,
-    /// Once, after the last window (the authors' released code).
-    End,
-    /// After every N windows, and after the last.
+    /// After every N windows, every submap not yet final, and each once more when final if its
+    /// control points changed since.
     Every(usize),
     /// Never: registration alone (for comparison).
     Never,
@@ -94,7 +103,8 @@ impl std::str::FromStr for TpsSchedule {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "online" => Ok(TpsSchedule::Online),
-            "end" => Ok(TpsSchedule::End),
+            // `end`, this schedule's name before submaps were fitted as soon as final.
+            "final" | "end" => Ok(TpsSchedule::Final),
             "never" => Ok(TpsSchedule::Never),
             _ => match s
                 .strip_prefix("every:")
@@ -102,7 +112,7 @@ impl std::str::FromStr for TpsSchedule {
             {
                 Some(n) if n > 0 => Ok(TpsSchedule::Every(n)),
                 _ => Err(format!(
-                    "{s:?} is not online, end, never or every:N with N ≥ 1"
+                    "{s:?} is not final, online, every:N with N ≥ 1, or never"
                 )),
             },
         }
@@ -113,7 +123,7 @@ impl std::fmt::Display for TpsSchedule {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             TpsSchedule::Online => f.write_str("online"),
-            TpsSchedule::End => f.write_str("end"),
+            TpsSchedule::Final => f.write_str("final"),
             TpsSchedule::Every(n) => write!(f, "every:{n}"),
             TpsSchedule::Never => f.write_str("never"),
         }
@@ -189,7 +199,7 @@ impl Default for TaloConfig {
             mad_threshold: 3.5,
             smoothing_neighbours: 32,
             tps_lambda: 1e-3,
-            tps_at: TpsSchedule::Online,
+            tps_at: TpsSchedule::Final,
             tps_centres: Some(512),
             tps_lattice_cells: 1.0,
             rig_averaging: true,
@@ -204,9 +214,10 @@ mod tests {
 
     #[test]
     fn schedules_parse_and_print_back() {
-        for text in ["online", "end", "never", "every:3"] {
+        for text in ["final", "online", "never", "every:3"] {
             assert_eq!(text.parse::<TpsSchedule>().unwrap().to_string(), text);
         }
+        assert_eq!("end".parse::<TpsSchedule>(), Ok(TpsSchedule::Final));
         assert!("every:0".parse::<TpsSchedule>().is_err());
         assert!("sometimes".parse::<TpsSchedule>().is_err());
     }

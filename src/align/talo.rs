@@ -361,7 +361,6 @@ pub(super) fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
 mod tests {
     use super::super::testing::{Drive, T_world_from_camera, window};
     use super::*;
-    use crate::geom::Rigid3;
 
     fn chain(scales: &[f64]) -> Vec<WindowPrediction> {
         scales
@@ -415,32 +414,57 @@ mod tests {
         assert!(outcome.stats.windows[2..].iter().all(|w| w.propagated > 0));
     }
 
+    fn align_with(windows: &[WindowPrediction], tps_at: TpsSchedule) -> Outcome {
+        align_talo(
+            windows.len(),
+            |k| Ok(windows[k].clone()),
+            0,
+            &TaloConfig {
+                tps_at,
+                ..TaloConfig::default()
+            },
+            &ProgressBar::hidden(),
+            &mut |_| Ok(()),
+        )
+        .unwrap()
+    }
+
     #[test]
-    fn never_keeps_registration_alone_and_end_fits_once() {
+    fn never_keeps_registration_alone_and_final_fits_once() {
         let windows = chain(&[1.0, 1.0, 1.0]);
-        let run = |tps_at| {
-            align_talo(
-                3,
-                |k| Ok(windows[k].clone()),
-                0,
-                &TaloConfig {
-                    tps_at,
-                    ..TaloConfig::default()
-                },
-                &ProgressBar::hidden(),
-                &mut |_| Ok(()),
-            )
-            .unwrap()
-        };
-        let never = run(TpsSchedule::Never);
+        let never = align_with(&windows, TpsSchedule::Never);
         assert!(never.alignment.windows.iter().all(|w| w.tps.is_none()));
         assert!(never.stats.refits.is_empty() && never.stats.warnings.is_empty());
-        let end = run(TpsSchedule::End);
-        assert_eq!(end.stats.refits.len(), 3);
-        assert!(end.stats.refits.iter().all(|r| r.after_window == 3));
-        let online = run(TpsSchedule::Online);
+        let last = align_with(&windows, TpsSchedule::Final);
+        assert_eq!(last.stats.refits.len(), 3);
+        assert!(last.stats.refits.iter().all(|r| r.after_window == 3));
+        let online = align_with(&windows, TpsSchedule::Online);
         assert!(online.stats.refits.len() > 3);
-        let _ = Rigid3::identity();
+    }
+
+    #[test]
+    fn every_schedule_gives_the_same_deformations() {
+        // Windows with pose noise, so that the submaps disagree and the splines bend.
+        let windows: Vec<WindowPrediction> = [1.0, 1.1, 0.9, 1.2, 1.0, 0.95, 1.05]
+            .iter()
+            .enumerate()
+            .map(|(k, &s)| window(2 * k as u32..2 * k as u32 + 4, s, 0.02))
+            .collect();
+        let last = align_with(&windows, TpsSchedule::Final);
+        let fits = |outcome: &Outcome| -> Vec<Option<crate::geom::ThinPlateSpline>> {
+            outcome
+                .alignment
+                .windows
+                .iter()
+                .map(|w| w.tps.clone())
+                .collect()
+        };
+        assert!(fits(&last).iter().all(Option::is_some));
+        for schedule in [TpsSchedule::Online, TpsSchedule::Every(2)] {
+            let other = align_with(&windows, schedule);
+            assert!(other.stats.refits.len() > last.stats.refits.len());
+            assert_eq!(fits(&other), fits(&last), "{schedule}");
+        }
     }
 
     /// Aligns four windows of `drive` (frames 0–3, 2–5, …), with `edit` applied to each window's

@@ -181,9 +181,10 @@ struct AlignArgs {
     /// averaged) or reference (the reference camera's, as in the paper).
     #[arg(long, value_enum, value_name = "WHICH", default_value = "all-images")]
     registration: talo::align::Registration,
-    /// TALO: when to fit the TPS deformations: online (after every window), end, every:N, or never
-    /// (registration alone).
-    #[arg(long, value_name = "WHEN", default_value = "online")]
+    /// TALO: when to fit the TPS deformations: final (each submap once, as soon as its control
+    /// points are final), online (also the three newest after every window), every:N, or never
+    /// (registration alone). All but never give the same map.
+    #[arg(long, value_name = "WHEN", default_value = "final")]
     tps_at: talo::align::TpsSchedule,
     /// TALO: TPS kernel centres per submap, fitted in least squares to all its control points; 0 =
     /// the exact solve with a centre at every control point.
