@@ -3,6 +3,7 @@
 //! `rgb`, written with `npyz` (stored, uncompressed, as `numpy.savez` does) and read back with every
 //! shape, dtype and value checked, so that predictions made elsewhere can be imported safely.
 
+use std::borrow::Cow;
 use std::io::{Cursor, Read, Seek, Write};
 use std::path::Path;
 
@@ -63,7 +64,7 @@ pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
 pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     let mut archive = open_archive(path, bytes)?;
     let images = decode_images(path, &mut archive)?;
-    decode_pixels(path, &mut archive, images)
+    decode_pixels(path, &mut archive, bytes, images)
 }
 
 /// The window's images and poses without its pixels: the prediction at no resolution
@@ -122,7 +123,7 @@ struct Images {
 fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Result<Images> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
 
-    let (shape, frame) = read_ints(archive, "frame").map_err(|why| bad("frame", why))?;
+    let (shape, frame) = read_ints(archive, None, "frame").map_err(|why| bad("frame", why))?;
     let s = match shape[..] {
         [s] if s > 0 => s,
         _ => {
@@ -132,12 +133,12 @@ fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Res
             ));
         }
     };
-    let (shape, camera) = read_ints(archive, "camera").map_err(|why| bad("camera", why))?;
+    let (shape, camera) = read_ints(archive, None, "camera").map_err(|why| bad("camera", why))?;
     expect_shape("camera", &shape, &[s]).map_err(|why| bad("camera", why))?;
     let frame = to_u32(&frame).map_err(|why| bad("frame", why))?;
     let camera = to_u32(&camera).map_err(|why| bad("camera", why))?;
 
-    let (shape, k) = read_f64(archive, "K").map_err(|why| bad("K", why))?;
+    let (shape, k) = read_f64(archive, None, "K").map_err(|why| bad("K", why))?;
     expect_shape("K", &shape, &[s, 3, 3]).map_err(|why| bad("K", why))?;
     let K = (0..s)
         .map(|i| {
@@ -148,7 +149,7 @@ fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Res
         .collect::<Result<Vec<_>>>()?;
 
     let name = "T_window_from_camera";
-    let (shape, t) = read_f64(archive, name).map_err(|why| bad(name, why))?;
+    let (shape, t) = read_f64(archive, None, name).map_err(|why| bad(name, why))?;
     expect_shape(name, &shape, &[s, 4, 4]).map_err(|why| bad(name, why))?;
     let T_window_from_camera = (0..s)
         .map(|i| {
@@ -165,14 +166,17 @@ fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Res
     })
 }
 
+/// The pixel arrays of the archive read from `file` (its bytes), checked against `images`.
 fn decode_pixels(
     path: &Path,
     archive: &mut ZipArchive<impl Read + Seek>,
+    file: &[u8],
     images: Images,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
     let s = images.frame.len();
-    let (shape, mut points) = read_f32(archive, "points").map_err(|why| bad("points", why))?;
+    let (shape, mut points) =
+        read_f32(archive, Some(file), "points").map_err(|why| bad("points", why))?;
     let (height, width) = match shape[..] {
         [n, h, w, 3] if n == s && h > 0 && w > 0 => (h, w),
         _ => {
@@ -182,7 +186,7 @@ fn decode_pixels(
             ));
         }
     };
-    let (shape, conf) = read_f32(archive, "conf").map_err(|why| bad("conf", why))?;
+    let (shape, conf) = read_f32(archive, Some(file), "conf").map_err(|why| bad("conf", why))?;
     expect_shape("conf", &shape, &[s, height, width]).map_err(|why| bad("conf", why))?;
     if let Some(i) = conf.iter().position(|c| !(c.is_finite() && *c >= 0.0)) {
         return Err(bad(
@@ -212,7 +216,7 @@ fn decode_pixels(
     }
 
     let rgb = if archive.file_names().any(|n| n == "rgb.npy") {
-        let (shape, rgb) = read_u8(archive, "rgb").map_err(|why| bad("rgb", why))?;
+        let (shape, rgb) = read_u8(archive, Some(file), "rgb").map_err(|why| bad("rgb", why))?;
         expect_shape("rgb", &shape, &[s, height, width, 3]).map_err(|why| bad("rgb", why))?;
         Some(rgb)
     } else {
@@ -335,21 +339,51 @@ macro_rules! element {
 element!(i8 => "|i1", i16 => "<i2", i32 => "<i4", i64 => "<i8", u8 => "|u1", u16 => "<u2",
     u32 => "<u4", u64 => "<u8", f32 => "<f4", f64 => "<f8");
 
+/// An `.npy` array of a window file: its header parsed, its bytes borrowed from the file where it
+/// is stored uncompressed in memory, else copied out of the archive.
+type Npy<'a> = NpyFile<Cursor<Cow<'a, [u8]>>>;
+
 /// The `.npy` bytes of array `name`, parsed to a header; a missing array or an unreadable one is
-/// a message for the caller to attach the file and array name to.
-fn open_array(
+/// a message for the caller to attach the file and array name to. `file` is the archive's bytes
+/// when it is read from memory: an array stored in it uncompressed (as talo and `numpy.savez`
+/// write them) is then parsed in place, its CRC-32 checked as the zip reader checks it, instead
+/// of being copied.
+fn open_array<'a>(
     archive: &mut ZipArchive<impl Read + Seek>,
+    file: Option<&'a [u8]>,
     name: &str,
-) -> std::result::Result<NpyFile<Cursor<Vec<u8>>>, String> {
+) -> std::result::Result<Npy<'a>, String> {
     let mut entry = archive
         .by_name(&npyz::npz::file_name_from_array_name(name))
         .map_err(|_| {
             "missing (expected it in every window file, see schemas/predictions.md)".to_string()
         })?;
-    let mut bytes = Vec::with_capacity(entry.size() as usize);
-    entry
-        .read_to_end(&mut bytes)
-        .map_err(|e| format!("cannot read: {e}"))?;
+    let stored = match file {
+        Some(file) if entry.compression() == CompressionMethod::Stored => {
+            let start = entry.data_start() as usize;
+            let data = start
+                .checked_add(entry.size() as usize)
+                .and_then(|end| file.get(start..end))
+                .ok_or("cannot read: its data runs past the end of the file")?;
+            if crc32fast::hash(data) != entry.crc32() {
+                return Err(
+                    "cannot read: its CRC-32 does not match its data (a damaged file)".into(),
+                );
+            }
+            Some(data)
+        }
+        _ => None,
+    };
+    let bytes = match stored {
+        Some(data) => Cow::Borrowed(data),
+        None => {
+            let mut bytes = Vec::with_capacity(entry.size() as usize);
+            entry
+                .read_to_end(&mut bytes)
+                .map_err(|e| format!("cannot read: {e}"))?;
+            Cow::Owned(bytes)
+        }
+    };
     let npy = NpyFile::new(Cursor::new(bytes)).map_err(|e| format!("not a .npy array: {e}"))?;
     if npy.uses_pickled_array() {
         return Err("holds Python objects (expected a plain numeric array)".into());
@@ -357,18 +391,18 @@ fn open_array(
     Ok(npy)
 }
 
-fn type_of(npy: &NpyFile<Cursor<Vec<u8>>>) -> Option<(TypeChar, u64)> {
+fn type_of(npy: &Npy<'_>) -> Option<(TypeChar, u64)> {
     match npy.dtype() {
         DType::Plain(t) => Some((t.type_char(), t.size_field())),
         _ => None,
     }
 }
 
-fn dims(npy: &NpyFile<Cursor<Vec<u8>>>) -> Vec<usize> {
+fn dims(npy: &Npy<'_>) -> Vec<usize> {
     npy.shape().iter().map(|&d| d as usize).collect()
 }
 
-fn values<T: Element>(npy: NpyFile<Cursor<Vec<u8>>>) -> std::result::Result<Vec<T>, String> {
+fn values<T: Element>(npy: Npy<'_>) -> std::result::Result<Vec<T>, String> {
     let shape = dims(&npy);
     let fortran = npy.order() == Order::Fortran;
     let little = match npy.dtype() {
@@ -424,12 +458,16 @@ fn c_order<T: Copy>(data: Vec<T>, shape: &[usize]) -> Vec<T> {
 
 type Array<T> = std::result::Result<(Vec<usize>, Vec<T>), String>;
 
-fn wrong_type(npy: &NpyFile<Cursor<Vec<u8>>>, expected: &str) -> String {
+fn wrong_type(npy: &Npy<'_>, expected: &str) -> String {
     format!("dtype {} (expected {expected})", npy.dtype().descr())
 }
 
-fn read_ints(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<i64> {
-    let npy = open_array(archive, name)?;
+fn read_ints(
+    archive: &mut ZipArchive<impl Read + Seek>,
+    file: Option<&[u8]>,
+    name: &str,
+) -> Array<i64> {
+    let npy = open_array(archive, file, name)?;
     let shape = dims(&npy);
     let data: Vec<i64> = match type_of(&npy) {
         Some((TypeChar::Int, 1)) => values::<i8>(npy)?.into_iter().map(i64::from).collect(),
@@ -448,8 +486,12 @@ fn read_ints(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<i6
     Ok((shape, data))
 }
 
-fn read_f64(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<f64> {
-    let npy = open_array(archive, name)?;
+fn read_f64(
+    archive: &mut ZipArchive<impl Read + Seek>,
+    file: Option<&[u8]>,
+    name: &str,
+) -> Array<f64> {
+    let npy = open_array(archive, file, name)?;
     let shape = dims(&npy);
     let data = match type_of(&npy) {
         Some((TypeChar::Float, 8)) => values::<f64>(npy)?,
@@ -459,8 +501,12 @@ fn read_f64(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<f64
     Ok((shape, data))
 }
 
-fn read_f32(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<f32> {
-    let npy = open_array(archive, name)?;
+fn read_f32(
+    archive: &mut ZipArchive<impl Read + Seek>,
+    file: Option<&[u8]>,
+    name: &str,
+) -> Array<f32> {
+    let npy = open_array(archive, file, name)?;
     let shape = dims(&npy);
     let data = match type_of(&npy) {
         Some((TypeChar::Float, 4)) => values::<f32>(npy)?,
@@ -470,8 +516,12 @@ fn read_f32(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<f32
     Ok((shape, data))
 }
 
-fn read_u8(archive: &mut ZipArchive<impl Read + Seek>, name: &str) -> Array<u8> {
-    let npy = open_array(archive, name)?;
+fn read_u8(
+    archive: &mut ZipArchive<impl Read + Seek>,
+    file: Option<&[u8]>,
+    name: &str,
+) -> Array<u8> {
+    let npy = open_array(archive, file, name)?;
     let shape = dims(&npy);
     match type_of(&npy) {
         Some((TypeChar::Uint, 1)) => Ok((shape, values::<u8>(npy)?)),
@@ -620,6 +670,23 @@ mod tests {
         };
         assert_eq!(poses, no_pixels);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_damaged_array_is_refused_by_its_checksum() {
+        let prediction = example(2, 3, 5);
+        let mut bytes = encode(&prediction).unwrap();
+        let path = Path::new("w00000.npz");
+        assert_eq!(decode_prediction(path, &bytes).unwrap(), prediction);
+        // Points are 0.25 apart from -7: the value 0.5 (the 31st) exists in the file once.
+        let value = 0.5f32.to_le_bytes();
+        let at = bytes.windows(4).position(|w| w == value).unwrap();
+        bytes[at + 3] ^= 0x01;
+        let error = decode_prediction(path, &bytes).unwrap_err().to_string();
+        assert!(
+            error.contains("array `points`") && error.contains("CRC-32"),
+            "{error}"
+        );
     }
 
     #[test]
