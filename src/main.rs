@@ -3,5 +3,25 @@
 mod cli;
 
 fn main() -> std::process::ExitCode {
+    keep_freed_memory();
     cli::main()
 }
+
+/// Lets glibc's allocator reuse the memory talo frees instead of handing it back to the kernel.
+/// By default glibc maps every block above a threshold (at most 32 MB) afresh and returns freed
+/// memory at the top of its heap, so each window's pointmaps (tens of MB, one set per window)
+/// were faulted in and zeroed page by page again: on this project's machines that was a quarter
+/// of a re-alignment's time (BENCHMARKS.md). Peak memory is what it was within a few percent.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory() {
+    const LIMIT: libc::c_int = 1 << 30;
+    // SAFETY: mallopt only sets two thresholds of the allocator, before any other thread exists;
+    // a value it refuses leaves that threshold as it was.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, LIMIT);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, LIMIT);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory() {}
