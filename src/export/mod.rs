@@ -294,12 +294,16 @@ pub fn for_each_window_points(
         let mut points = ExportCloud::with_capacity(0);
         let owned =
             (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]));
-        for s in owned.clone() {
+        let images: Vec<usize> = owned
+            .clone()
+            .filter(|&s| {
+                filter.frames.contains(prediction.frame[s])
+                    && keep_camera.contains(&prediction.camera[s])
+            })
+            .collect();
+        let warped = window.world_points_of(&prediction, &images, alignment.lattice_spacing);
+        for (s, (world, kept)) in images.into_iter().zip(warped) {
             let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
-            if !filter.frames.contains(frame) || !keep_camera.contains(&camera) {
-                continue;
-            }
-            let (world, kept) = window.world_points(&prediction, s, alignment.lattice_spacing);
             let T_camera_from_window = prediction.T_window_from_camera[s].inverse();
             let offset = s * pixels;
             for (p, &i) in world.chunks_exact(3).zip(&kept) {
@@ -609,10 +613,11 @@ impl<'a> PointOutputs<'a> {
         }
         let written = voxelised.as_ref().map_or(self.selected, ExportCloud::len);
         if let Some((target, ply)) = self.ply {
-            let write = |out: &mut dyn Write| ply.write_to(out).map_err(std::io::Error::other);
             match &target {
-                Target::Stdout => outputs.add(&target, write)?,
-                Target::File(path) => outputs.stage(path, write)?,
+                Target::Stdout => outputs.add(&target, |out: &mut dyn Write| {
+                    ply.write_to(out).map_err(std::io::Error::other)
+                })?,
+                Target::File(path) => outputs.staged.push(ply.stage(path)?),
             }
         }
         if let Some((staged, las)) = self.las {

@@ -215,20 +215,17 @@ impl ThinPlateSpline {
                 (kernel.apply(&x) - x).map(|v| v as f32).into()
             })
             .collect();
+        let corners: [usize; 8] = std::array::from_fn(|corner| lattice.index([0; 3], corner));
         points.par_chunks_exact_mut(3).for_each(|p| {
             let (base, fraction) = lattice.locate(p);
+            let first = lattice.index(base, 0);
+            // Each axis's weights of the cell's lower and upper corner.
+            let along: [[f64; 2]; 3] = std::array::from_fn(|a| [1.0 - fraction[a], fraction[a]]);
             let mut moved = [0f32; 3];
-            for corner in 0..8 {
-                let weight: f64 = (0..3)
-                    .map(|a| {
-                        if corner >> a & 1 == 1 {
-                            fraction[a]
-                        } else {
-                            1.0 - fraction[a]
-                        }
-                    })
-                    .product();
-                let d = displacement[lattice.index(base, corner)];
+            for (corner, offset) in corners.iter().enumerate() {
+                let weight =
+                    along[0][corner & 1] * along[1][corner >> 1 & 1] * along[2][corner >> 2];
+                let d = displacement[first + offset];
                 for k in 0..3 {
                     moved[k] += weight as f32 * d[k];
                 }
@@ -396,7 +393,8 @@ impl Lattice {
         let mut fraction = [0f64; 3];
         for a in 0..3 {
             let t = (p[a] as f64 - self.origin[a]) / self.spacing;
-            let cell = (t.floor().max(0.0) as usize).min(self.counts[a] - 2);
+            // The conversion truncates and saturates: the floor of t, 0 below 0 (and for NaN).
+            let cell = (t as usize).min(self.counts[a] - 2);
             base[a] = cell;
             fraction[a] = (t - cell as f64).clamp(0.0, 1.0);
         }

@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use twox_hash::XxHash3_64;
 
@@ -352,6 +353,20 @@ impl WindowAlignment {
             None => {}
         }
         (points, kept)
+    }
+
+    /// [`Self::world_points`] of each of `images`, in their order, the images worked on in
+    /// parallel.
+    pub fn world_points_of(
+        &self,
+        prediction: &WindowPrediction,
+        images: &[usize],
+        lattice_spacing: f64,
+    ) -> Vec<(Vec<f32>, Vec<u32>)> {
+        images
+            .par_iter()
+            .map(|&s| self.world_points(prediction, s, lattice_spacing))
+            .collect()
     }
 }
 

@@ -13,7 +13,6 @@ use super::Alignment;
 use super::cache::for_each_prefetched;
 use super::ply::{PlyLayout, PlyStream, PlyVertex};
 use super::tum::{TumPose, timestamp_s_from_ns, write_tum};
-use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::Rigid3;
 use crate::scene::Scene;
@@ -49,10 +48,11 @@ pub fn for_each_fused_image(
     // Each window is read while the previous one is warped.
     for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
         let window = &alignment.windows[k];
-        for s in
-            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
-        {
-            let (points, pixels) = window.world_points(&prediction, s, alignment.lattice_spacing);
+        let owned: Vec<usize> = (0..prediction.len())
+            .filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
+            .collect();
+        let warped = window.world_points_of(&prediction, &owned, alignment.lattice_spacing);
+        for (s, (points, pixels)) in owned.into_iter().zip(warped) {
             each(FusedImage {
                 window: k,
                 prediction: &prediction,
@@ -139,7 +139,5 @@ pub fn write_outputs(
             &trajectory(alignment.rig_transform(camera))?,
         )?;
     }
-    atomic::write_file(&map_path, |out| {
-        map.write_to(out).map_err(std::io::Error::other)
-    })
+    map.stage(&map_path)?.commit()
 }

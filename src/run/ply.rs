@@ -339,24 +339,56 @@ impl PlyStream {
 
     /// Writes the file to `out`: the header, then the vertices.
     pub fn write_to(mut self, out: &mut dyn Write) -> Result<()> {
-        let (header, _) = header(self.count, self.layout);
-        let mut out = out;
-        Writer::<PlyVertex>::new()
-            .write_header(&mut out, &header)
-            .map_err(cannot_write)?;
+        self.write_header(out)?;
         match &mut self.vertices {
             Vertices::File { path, writer } => {
-                writer
-                    .flush()
-                    .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
-                let mut file = std::fs::File::open(&*path)
-                    .map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
-                std::io::copy(&mut file, &mut out).map_err(cannot_write)?;
+                let mut file = finished(path, writer)?;
+                std::io::copy(&mut file, out).map_err(cannot_write)?;
             }
             Vertices::Memory(bytes) => out.write_all(bytes).map_err(cannot_write)?,
         }
         Ok(())
     }
+
+    /// The file `path`, staged (complete under its temporary name, not yet in place): the
+    /// header, then the vertices, which the kernel copies from their temporary file
+    /// (`copy_file_range` on Linux) rather than passing them through this process.
+    pub fn stage(mut self, path: &Path) -> Result<atomic::Staged> {
+        let (staged, mut out) = atomic::Staged::create(path)?;
+        self.write_header(&mut out)?;
+        match &mut self.vertices {
+            Vertices::File {
+                path: vertices,
+                writer,
+            } => {
+                let mut file = finished(vertices, writer)?;
+                std::io::copy(&mut file, &mut out)
+                    .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+            }
+            Vertices::Memory(bytes) => out
+                .write_all(bytes)
+                .map_err(|e| Error::input(path, format!("cannot write: {e}")))?,
+        }
+        staged.seal(out)?;
+        Ok(staged)
+    }
+
+    fn write_header(&self, mut out: &mut dyn Write) -> Result<()> {
+        let (header, _) = header(self.count, self.layout);
+        Writer::<PlyVertex>::new()
+            .write_header(&mut out, &header)
+            .map_err(cannot_write)?;
+        Ok(())
+    }
+}
+
+/// The temporary file of a stream's vertices at `path`, written through `writer`, flushed and
+/// opened for reading from its start.
+fn finished(path: &Path, writer: &mut std::io::BufWriter<std::fs::File>) -> Result<std::fs::File> {
+    writer
+        .flush()
+        .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+    std::fs::File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))
 }
 
 impl Drop for PlyStream {
