@@ -182,8 +182,14 @@ fn run(cli: Cli) -> talo::Result<()> {
         Command::Ingest(Ingest::Video(args)) => ingest_video::run(args, quiet)?,
         Command::Ingest(Ingest::Mcap(args)) => ingest_mcap::run(args, quiet)?,
         Command::Eval(args) => eval::run(args, quiet)?,
-        Command::Export(args) => export::run(args, quiet)?,
-        Command::Reconstruct(args) => reconstruct::run(args, quiet)?,
+        Command::Export(args) => {
+            crate::keep_freed_memory();
+            export::run(args, quiet)?
+        }
+        Command::Reconstruct(args) => {
+            crate::keep_freed_memory();
+            reconstruct::run(args, quiet)?
+        }
     }
     Ok(())
 }
