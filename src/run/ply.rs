@@ -537,6 +537,7 @@ mod tests {
         let plain = PointCloud::from_positions(cloud.positions.clone());
         write_ply(&path, &plain).unwrap();
         assert_eq!(read_ply(&path).unwrap(), plain);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     fn vertices() -> Vec<PlyVertex> {
@@ -552,7 +553,8 @@ mod tests {
     }
 
     /// Every layout's binary vertices are those ply-rs-bw's own writer encodes, and a stream
-    /// through a temporary file writes the bytes of one in memory, then removes its file.
+    /// through a temporary file writes the bytes of one in memory, to a writer or staged as a
+    /// file, then removes its temporary file.
     #[test]
     fn streamed_vertices_equal_ply_rs_and_leave_no_temporary() {
         let dir = scratch("stream");
@@ -604,7 +606,15 @@ mod tests {
             filed.write_to(&mut from_file).unwrap();
             assert!(from_file == expected, "{layout:?}");
             assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "{layout:?}");
+
+            let mut staged = PlyStream::beside(&path, layout).unwrap();
+            staged.extend(vertices().into_iter()).unwrap();
+            staged.stage(&path).unwrap().commit().unwrap();
+            assert!(std::fs::read(&path).unwrap() == expected, "{layout:?}");
+            std::fs::remove_file(&path).unwrap();
+            assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "{layout:?}");
         }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -648,6 +658,7 @@ mod tests {
             vec![Vec3::new(1.5, 2.0, 3.0), Vec3::new(-4.0, 50.0, 1e-6)]
         );
         assert!(cloud.rgb.is_none() && cloud.confidence.is_none());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -677,5 +688,6 @@ mod tests {
                 .to_string()
                 .contains("broken.ply")
         );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
