@@ -511,7 +511,12 @@ impl<'a> PointOutputs<'a> {
                         outputs.claim(path)?;
                         PlyStream::beside(path, layout)?
                     }
-                    Target::Stdout => PlyStream::in_memory(layout),
+                    // The vertices wait in the system's temporary folder, so that a map bound
+                    // for a pipe is not held in memory either.
+                    Target::Stdout => PlyStream::beside(
+                        &std::env::temp_dir().join("talo-export-stdout.ply"),
+                        layout,
+                    )?,
                 };
                 Some((target.clone(), stream))
             }
