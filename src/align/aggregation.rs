@@ -14,6 +14,8 @@
 //! `p̄ − p` against the displacements of its Q nearest control points in the submap, and drops the
 //! points that disagree with their neighbourhood.
 
+use rayon::prelude::*;
+
 use crate::geom::{Neighbour, Vec3};
 
 /// The canonical position of a control point from its observed positions; `pooled` is the MAD that
@@ -70,7 +72,7 @@ pub fn consistent_among(
 ) -> Vec<bool> {
     let displacement: Vec<Vec3> = sources.iter().zip(targets).map(|(p, q)| q - p).collect();
     neighbourhoods
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(i, neighbourhood)| {
             let around: Vec<Vec3> = neighbourhood

@@ -3,6 +3,8 @@
 //! `p̄_j − p_j` of its Q nearest control points, `w_ij ∝ exp(−d_ij² / 2σ²)`, σ the median
 //! distance to the Q-th neighbour.
 
+use rayon::prelude::*;
+
 use crate::geom::{Neighbour, Vec3};
 
 /// Smoothed targets for `sources` (the submap's observations) moving to `targets` (canonical),
@@ -23,7 +25,7 @@ pub fn smooth_among(
     let half = farthest.len() / 2;
     let sigma = *farthest.select_nth_unstable_by(half, f64::total_cmp).1;
     sources
-        .iter()
+        .par_iter()
         .zip(neighbourhoods)
         .map(|(p, neighbourhood)| {
             let weight = |d: f64| {
