@@ -10,9 +10,9 @@ fn main() -> std::process::ExitCode {
 /// for the commands that read the windows one after another (`reconstruct`, `export`). By default
 /// glibc maps every block above a threshold (at most 32 MB) afresh and returns freed memory at
 /// the top of its heap, so each window's pointmaps (tens of MB, one set per window) were faulted
-/// in and zeroed page by page again: on this project's machines that was a quarter of a
-/// re-alignment's time (BENCHMARKS.md), and peak memory is no higher. `eval`, which grows large
-/// buffers once, keeps the defaults: with the memory kept, its peak rose from 1.4 to 2.1 GB.
+/// in and zeroed page by page again: on this project's machines that was a third of a
+/// re-alignment's time (BENCHMARKS.md), for about 30 MB more peak memory. `eval`, which grows
+/// large buffers once, keeps the defaults: with the memory kept, its peak rose from 1.4 to 2.1 GB.
 /// Call it before any other thread exists.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn keep_freed_memory() {
