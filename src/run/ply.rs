@@ -337,9 +337,13 @@ impl PlyStream {
         }
     }
 
-    /// Writes the file to `out`: the header, then the vertices.
-    pub fn write_to(mut self, out: &mut dyn Write) -> Result<()> {
-        self.write_header(out)?;
+    /// Writes the file to `out`: the header, then the vertices. From their temporary file into a
+    /// file's writer, the kernel copies them (`copy_file_range` on Linux) rather than this process.
+    pub fn write_to<W: Write + ?Sized>(mut self, out: &mut W) -> Result<()> {
+        let (header, _) = header(self.count, self.layout);
+        Writer::<PlyVertex>::new()
+            .write_header(&mut &mut *out, &header)
+            .map_err(cannot_write)?;
         match &mut self.vertices {
             Vertices::File { path, writer } => {
                 let mut file = finished(path, writer)?;
@@ -350,35 +354,13 @@ impl PlyStream {
         Ok(())
     }
 
-    /// The file `path`, staged (complete under its temporary name, not yet in place): the
-    /// header, then the vertices, which the kernel copies from their temporary file
-    /// (`copy_file_range` on Linux) rather than passing them through this process.
-    pub fn stage(mut self, path: &Path) -> Result<atomic::Staged> {
+    /// The file `path`, staged: complete under its temporary name, not yet in place.
+    pub fn stage(self, path: &Path) -> Result<atomic::Staged> {
         let (staged, mut out) = atomic::Staged::create(path)?;
-        self.write_header(&mut out)?;
-        match &mut self.vertices {
-            Vertices::File {
-                path: vertices,
-                writer,
-            } => {
-                let mut file = finished(vertices, writer)?;
-                std::io::copy(&mut file, &mut out)
-                    .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
-            }
-            Vertices::Memory(bytes) => out
-                .write_all(bytes)
-                .map_err(|e| Error::input(path, format!("cannot write: {e}")))?,
-        }
+        self.write_to(&mut out)
+            .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
         staged.seal(out)?;
         Ok(staged)
-    }
-
-    fn write_header(&self, mut out: &mut dyn Write) -> Result<()> {
-        let (header, _) = header(self.count, self.layout);
-        Writer::<PlyVertex>::new()
-            .write_header(&mut out, &header)
-            .map_err(cannot_write)?;
-        Ok(())
     }
 }
 
