@@ -142,16 +142,40 @@ impl Placed {
     }
 }
 
-/// The value at `percentile` (0–100) of the non-zero confidences (0 when there are none).
+/// The value at `percentile` (0–100, nearest rank) of the positive confidences (0 when there are
+/// none): the threshold a window's pixels are trusted above, and `export --min-conf`'s.
+///
+/// Found without sorting or copying them all: positive f32 values order as their bit patterns do,
+/// so a count of the values by their 16 high bits gives the group holding the rank, and only that
+/// group (a 1/128 range of values) is searched.
 pub fn confidence_threshold(conf: &[f32], percentile: f64) -> f32 {
-    let mut positive: Vec<f32> = conf.iter().copied().filter(|c| *c > 0.0).collect();
-    if positive.is_empty() {
+    let group = |c: f32| (c.to_bits() >> 16) as usize;
+    let mut counts = vec![0usize; 1 << 16];
+    for &c in conf.iter().filter(|c| **c > 0.0) {
+        counts[group(c)] += 1;
+    }
+    let total: usize = counts.iter().sum();
+    if total == 0 {
         return 0.0;
     }
-    let last = positive.len() - 1;
-    let rank = (((percentile / 100.0) * last as f64).round() as usize).min(last);
-    let (_, value, _) = positive.select_nth_unstable_by(rank, f32::total_cmp);
-    *value
+    let last = total - 1;
+    let rank = (((percentile.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
+    let (mut below, mut wanted) = (0, 0);
+    for (g, &n) in counts.iter().enumerate() {
+        if below + n > rank {
+            wanted = g;
+            break;
+        }
+        below += n;
+    }
+    let mut inside: Vec<f32> = conf
+        .iter()
+        .copied()
+        .filter(|&c| c > 0.0 && group(c) == wanted)
+        .collect();
+    *inside
+        .select_nth_unstable_by(rank - below, f32::total_cmp)
+        .1
 }
 
 /// The images two consecutive windows share: `(image in the earlier, image in the later)`.
@@ -189,6 +213,51 @@ impl Overlap {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The threshold by sorting every positive value.
+    fn sorted_percentile(values: &[f32], p: f64) -> f32 {
+        let mut positive: Vec<f32> = values.iter().copied().filter(|&v| v > 0.0).collect();
+        if positive.is_empty() {
+            return 0.0;
+        }
+        positive.sort_unstable_by(f32::total_cmp);
+        let rank = ((p.clamp(0.0, 100.0) / 100.0) * (positive.len() - 1) as f64).round() as usize;
+        positive[rank.min(positive.len() - 1)]
+    }
+
+    #[test]
+    fn threshold_equals_the_sorted_nearest_rank() {
+        // VGGT-like confidences (≥ 1, long-tailed), sigmoid-like ones in (0, 1), repeated values,
+        // subnormal and huge ones, zeros for the sky.
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let vggt: Vec<f32> = (0..20000)
+            .map(|i| {
+                if i % 9 == 0 {
+                    0.0
+                } else {
+                    (1.0 + 40.0 * next().powi(4)) as f32
+                }
+            })
+            .collect();
+        let sigmoid: Vec<f32> = (0..5000).map(|_| next() as f32).collect();
+        let repeated: Vec<f32> = (0..999).map(|i| [0.0, 2.0, 2.0, 3.5][i % 4]).collect();
+        let extremes = vec![f32::from_bits(1), 1e-30, 0.5, 1.0, 3e38, f32::MAX, 0.0];
+        for values in [vggt, sigmoid, repeated, extremes] {
+            for p in [0.0, 0.1, 25.0, 50.0, 60.0, 99.9, 100.0, 150.0] {
+                assert_eq!(
+                    confidence_threshold(&values, p).to_bits(),
+                    sorted_percentile(&values, p).to_bits(),
+                    "p = {p}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn threshold_is_the_percentile_of_positive_confidences() {

@@ -108,17 +108,6 @@ pub fn named_cameras(scene: &Scene, cameras: &[u32], names: &[String]) -> Result
         .collect()
 }
 
-/// The `p`-th percentile (0–100, nearest rank) of the positive values of `values`; 0 if none.
-pub fn percentile(values: &[f32], p: f64) -> f32 {
-    let mut positive: Vec<f32> = values.iter().copied().filter(|&v| v > 0.0).collect();
-    if positive.is_empty() {
-        return 0.0;
-    }
-    positive.sort_unstable_by(f32::total_cmp);
-    let rank = ((p.clamp(0.0, 100.0) / 100.0) * (positive.len() - 1) as f64).round() as usize;
-    positive[rank.min(positive.len() - 1)]
-}
-
 /// One point per occupied voxel of size `voxel_m`, taken as the points come: the mean position,
 /// colour and confidence of its points, the frame and camera of its first point; voxels in the
 /// order of their first point. Memory grows with the voxels, not with the points.
@@ -209,15 +198,6 @@ mod tests {
         assert!("..".parse::<FrameRange>().unwrap().contains(1_000_000));
         assert!("3..".parse::<FrameRange>().unwrap().contains(3));
         assert!("x..2".parse::<FrameRange>().is_err() && "7".parse::<FrameRange>().is_err());
-    }
-
-    #[test]
-    fn percentile_takes_the_nearest_rank_of_positive_values() {
-        let values = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
-        assert_eq!(percentile(&values, 0.0), 1.0);
-        assert_eq!(percentile(&values, 100.0), 5.0);
-        assert_eq!(percentile(&values, 50.0), 3.0);
-        assert_eq!(percentile(&[0.0], 50.0), 0.0);
     }
 
     #[test]

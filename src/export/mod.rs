@@ -14,7 +14,7 @@ mod mcap;
 mod nerfstudio;
 mod trajectory;
 
-pub use filter::{FrameRange, PointFilter, VoxelGrid, percentile};
+pub use filter::{FrameRange, PointFilter, VoxelGrid};
 pub use las::{LAS_SCALE_M, las_bytes};
 pub use trajectory::{kitti_text, tum_text};
 
@@ -288,7 +288,7 @@ pub fn for_each_window_points(
     crate::run::for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
         let mut window = alignment.windows[k].clone();
         if let Some(p) = filter.min_conf_percentile {
-            window.confidence_threshold = percentile(&prediction.conf, p);
+            window.confidence_threshold = crate::align::confidence_threshold(&prediction.conf, p);
         }
         let pixels = prediction.height * prediction.width;
         let mut points = ExportCloud::with_capacity(0);
