@@ -188,7 +188,11 @@ fn decode_pixels(
     };
     let (shape, conf) = read_f32(archive, Some(file), "conf").map_err(|why| bad("conf", why))?;
     expect_shape("conf", &shape, &[s, height, width]).map_err(|why| bad("conf", why))?;
-    if let Some(i) = conf.iter().position(|c| !(c.is_finite() && *c >= 0.0)) {
+    // Branch-free passes that vectorise; the pixel at fault is searched only when there is one.
+    let admissible = |c: &f32| (*c >= 0.0) & (*c < f32::INFINITY);
+    if !all_of(&conf, admissible)
+        && let Some(i) = conf.iter().position(|c| !admissible(c))
+    {
         return Err(bad(
             "conf",
             format!(
@@ -198,21 +202,23 @@ fn decode_pixels(
             ),
         ));
     }
-    for (i, c) in conf.iter().enumerate() {
-        let point = &mut points[3 * i..3 * i + 3];
-        if point.iter().all(|x| x.is_finite()) {
-            continue;
+    if !all_of(&points, |x| x.abs() < f32::INFINITY) {
+        for (i, c) in conf.iter().enumerate() {
+            let point = &mut points[3 * i..3 * i + 3];
+            if point.iter().all(|x| x.is_finite()) {
+                continue;
+            }
+            if *c > 0.0 {
+                return Err(bad(
+                    "points",
+                    format!(
+                        "non-finite point {point:?} at {} with confidence {c} (expected finite points wherever conf > 0)",
+                        pixel(i, height, width)
+                    ),
+                ));
+            }
+            point.fill(0.0);
         }
-        if *c > 0.0 {
-            return Err(bad(
-                "points",
-                format!(
-                    "non-finite point {point:?} at {} with confidence {c} (expected finite points wherever conf > 0)",
-                    pixel(i, height, width)
-                ),
-            ));
-        }
-        point.fill(0.0);
     }
 
     let rgb = if archive.file_names().any(|n| n == "rgb.npy") {
@@ -567,6 +573,13 @@ fn to_u32(values: &[i64]) -> std::result::Result<Vec<u32>, String> {
         .collect()
 }
 
+/// Whether `test` holds for every value, tested without branching (so that it vectorises).
+fn all_of(values: &[f32], test: impl Fn(&f32) -> bool) -> bool {
+    values
+        .chunks(4096)
+        .all(|chunk| chunk.iter().fold(true, |all, v| all & test(v)))
+}
+
 fn pixel(i: usize, height: usize, width: usize) -> String {
     let (s, rest) = (i / (height * width), i % (height * width));
     format!("image {s}, row {}, column {}", rest / width, rest % width)
@@ -687,6 +700,37 @@ mod tests {
             error.contains("array `points`") && error.contains("CRC-32"),
             "{error}"
         );
+    }
+
+    #[test]
+    fn bad_values_are_refused_at_their_pixel_and_unused_non_finite_points_zeroed() {
+        let path = Path::new("w00000.npz");
+        let decode = |prediction: &WindowPrediction| {
+            decode_prediction(path, &encode(prediction).unwrap()).map_err(|e| e.to_string())
+        };
+        // Image 1, row 2, column 4 of 2 images of 3×5 pixels.
+        let at = 15 + 2 * 5 + 4;
+        for bad in [-0.5, f32::NAN, f32::INFINITY] {
+            let mut prediction = example(2, 3, 5);
+            prediction.conf[at] = bad;
+            let error = decode(&prediction).unwrap_err();
+            assert!(
+                error.contains("array `conf`") && error.contains("image 1, row 2, column 4"),
+                "{bad}: {error}"
+            );
+        }
+        let mut prediction = example(2, 3, 5);
+        prediction.points[3 * at + 1] = f32::NEG_INFINITY;
+        let error = decode(&prediction).unwrap_err();
+        assert!(
+            error.contains("array `points`") && error.contains("image 1, row 2, column 4"),
+            "{error}"
+        );
+        prediction.conf[at] = 0.0;
+        let decoded = decode(&prediction).unwrap();
+        assert_eq!(decoded.points[3 * at..3 * at + 3], [0.0; 3]);
+        prediction.points[3 * at..3 * at + 3].fill(0.0);
+        assert_eq!(decoded, prediction, "every other value as written");
     }
 
     #[test]
