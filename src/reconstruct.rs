@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use indicatif::ProgressBar;
 
 use crate::align::{
-    OnWindow, Outcome, Placement, Sim3Config, Sl4Config, TaloConfig, align_sim3, align_sl4,
+    Event, OnEvent, Outcome, Placement, Sim3Config, Sl4Config, TaloConfig, align_sim3, align_sl4,
     align_talo,
 };
 use crate::error::{Error, Result};
@@ -19,8 +19,8 @@ use crate::model::onnx::OnnxSettings;
 use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
-    AlignmentRecord, CacheKey, ModelRecord, RunManifest, ScheduleRecord, Timings, WINDOWS_DIR,
-    WindowCache, WindowFile, WindowRecord, write_outputs,
+    AlignmentRecord, CacheKey, ModelRecord, RunManifest, RunOutputs, ScheduleRecord, Timings,
+    WINDOWS_DIR, WindowCache, WindowFile, WindowRecord,
 };
 use crate::scene::{Scene, validate_scene};
 use crate::window::{self, ScaleKind, Schedule, ScheduleOptions, Window, WindowPrediction};
@@ -215,6 +215,7 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
 
     let aligning = Instant::now();
     let mut streamer = Streamer::new(options.stream);
+    let mut outputs = RunOutputs::new(&options.run_dir)?;
     let (outcome, mut alignment) = align(
         &options.align,
         schedule.windows.len(),
@@ -222,7 +223,11 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         schedule.cameras[0],
         predictions.model.scale.is_metric(),
         progress,
-        &mut |placed| streamer.emit(&scene, schedule.cameras[0], &placed),
+        &mut |event| {
+            take(event, &mut outputs, |placed| {
+                streamer.emit(&scene, schedule.cameras[0], placed)
+            })
+        },
     )?;
     streamer.finish(&mut alignment);
     let timings = Timings {
@@ -239,8 +244,28 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         predictions,
         outcome,
         alignment,
+        outputs,
     };
-    finish(options, run, timings, started, progress)
+    finish(options, run, timings, started)
+}
+
+/// Hands an alignment event to the outputs, and a placed window to `emit` (the `--stream` line).
+fn take(
+    event: Event<'_>,
+    outputs: &mut RunOutputs,
+    emit: impl FnOnce(&Placement<'_>) -> Result<()>,
+) -> Result<()> {
+    match event {
+        Event::Placed(placed) => {
+            outputs.place(placed.stats.window, &placed.unapplied, placed.prediction)?;
+            emit(&placed)
+        }
+        Event::Final {
+            window,
+            tps,
+            lattice_spacing,
+        } => outputs.write_final(window, tps, lattice_spacing),
+    }
 }
 
 /// How long `--follow` waits before reading a growing scene's manifest again.
@@ -283,6 +308,7 @@ fn follow_stages(
     let mut predictions_s = 0.0;
     let aligning = Instant::now();
     let mut streamer = Streamer::new(options.stream);
+    let mut outputs = RunOutputs::new(&options.run_dir)?;
     let load = |k: usize| -> Result<WindowPrediction> {
         let needed = ((k + 1) * new).min(until_frames.unwrap_or(usize::MAX));
         let (scene, schedule) = loop {
@@ -317,7 +343,11 @@ fn follow_stages(
         reference_camera,
         predictor.record.scale.is_metric(),
         progress,
-        &mut |placed| streamer.emit(&latest_scene(&latest).0, reference_camera, &placed),
+        &mut |event| {
+            take(event, &mut outputs, |placed| {
+                streamer.emit(&latest_scene(&latest).0, reference_camera, placed)
+            })
+        },
     )?;
     streamer.finish(&mut alignment);
     let (scene, schedule) = latest.into_inner().unwrap_or_else(|e| e.into_inner());
@@ -335,8 +365,9 @@ fn follow_stages(
         predictions,
         outcome,
         alignment,
+        outputs,
     };
-    finish(options, run, timings, started, progress)
+    finish(options, run, timings, started)
 }
 
 fn latest_scene(latest: &Mutex<(Scene, Schedule)>) -> std::sync::MutexGuard<'_, (Scene, Schedule)> {
@@ -392,6 +423,8 @@ struct Aligned {
     predictions: Predictions,
     outcome: Outcome,
     alignment: AlignmentRecord,
+    /// The map written so far (all of it: every window is final).
+    outputs: RunOutputs,
 }
 
 /// Writes the run folder's outputs, then the alignment state and `run.json`, last: a folder
@@ -401,7 +434,6 @@ fn finish(
     run: Aligned,
     timings: Timings,
     started: Instant,
-    progress: &ProgressBar,
 ) -> Result<RunManifest> {
     let Aligned {
         scene_dir,
@@ -410,6 +442,7 @@ fn finish(
         predictions,
         mut outcome,
         alignment,
+        outputs,
     } = run;
     let writing = Instant::now();
     for (window, file) in outcome
@@ -420,14 +453,7 @@ fn finish(
     {
         window.file = Some(file);
     }
-    write_outputs(
-        &options.run_dir,
-        &scene,
-        &schedule.cameras,
-        &outcome.alignment,
-        |k| predictions.load(&schedule.windows[k]),
-        progress,
-    )?;
+    outputs.finish(&scene, &schedule.cameras, &outcome.alignment)?;
     outcome.alignment.write(&options.run_dir)?;
     let manifest = RunManifest {
         tool: format!("talo {}", env!("CARGO_PKG_VERSION")),
@@ -541,7 +567,7 @@ fn align(
     reference_camera: u32,
     metric: bool,
     progress: &ProgressBar,
-    on_window: &mut OnWindow<'_>,
+    on_event: &mut OnEvent<'_>,
 ) -> Result<(Outcome, AlignmentRecord)> {
     fn settings(config: &impl serde::Serialize) -> serde_json::Value {
         serde_json::to_value(config).unwrap_or_default()
@@ -553,7 +579,7 @@ fn align(
                 ..config.clone()
             };
             (
-                align_talo(count, load, reference_camera, &config, progress, on_window)?,
+                align_talo(count, load, reference_camera, &config, progress, on_event)?,
                 "talo",
                 settings(&config),
             )
@@ -564,13 +590,13 @@ fn align(
                 ..config.clone()
             };
             (
-                align_sim3(count, load, reference_camera, &config, progress, on_window)?,
+                align_sim3(count, load, reference_camera, &config, progress, on_event)?,
                 "sim3",
                 settings(&config),
             )
         }
         AlignMethod::Sl4(config) => (
-            align_sl4(count, load, reference_camera, config, progress, on_window)?,
+            align_sl4(count, load, reference_camera, config, progress, on_event)?,
             "sl4",
             settings(config),
         ),

@@ -28,18 +28,23 @@ pub use talo::{AlignStats, Outcome, TpsRefit, WindowStats, align_talo};
 
 use serde::{Deserialize, Serialize};
 
-use crate::geom::Rigid3;
+use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::run::WindowAlignment;
 use crate::window::WindowPrediction;
 
 /// A window as soon as the alignment has placed it (before the TPS refits, which move points,
 /// not poses, and before rig averaging, which needs every window): what `reconstruct --stream`
-/// prints.
+/// prints, and what the map is made of.
 pub struct Placement<'a> {
     pub alignment: &'a WindowAlignment,
     pub stats: &'a WindowStats,
     /// `(frame, camera, T_world_from_camera)` of every image of the frames the window owns.
     pub images: Vec<(u32, u32, Rigid3)>,
+    /// The window's prediction as the alignment works on it (TALO's at the window's scale).
+    pub prediction: &'a WindowPrediction,
+    /// [`Self::alignment`] as it applies to [`Self::prediction`]: its scale divided by the scale
+    /// the prediction already has.
+    pub unapplied: WindowAlignment,
 }
 
 impl Placement<'_> {
@@ -49,7 +54,7 @@ impl Placement<'_> {
     fn new<'a>(
         alignment: &'a WindowAlignment,
         stats: &'a WindowStats,
-        prediction: &WindowPrediction,
+        prediction: &'a WindowPrediction,
         applied_scale: f64,
     ) -> Placement<'a> {
         let unapplied = WindowAlignment {
@@ -70,12 +75,28 @@ impl Placement<'_> {
             alignment,
             stats,
             images,
+            prediction,
+            unapplied,
         }
     }
 }
 
-/// Called with each window as soon as it is placed; an error stops the alignment.
-pub type OnWindow<'a> = dyn FnMut(Placement<'_>) -> crate::error::Result<()> + Send + 'a;
+/// What the alignment reports as it goes.
+pub enum Event<'a> {
+    /// A window, as soon as it is placed.
+    Placed(Placement<'a>),
+    /// Window `window`, placed earlier, whose points nothing moves any more: its deformation
+    /// (none for registration alone and the baselines) is final, applied through a lattice of
+    /// spacing `lattice_spacing` (0: exactly). Windows become final in order.
+    Final {
+        window: usize,
+        tps: Option<&'a ThinPlateSpline>,
+        lattice_spacing: f64,
+    },
+}
+
+/// Called with each [`Event`]; an error stops the alignment.
+pub type OnEvent<'a> = dyn FnMut(Event<'_>) -> crate::error::Result<()> + Send + 'a;
 
 /// When the TPS deformations are (re)fitted from the control points gathered so far. Every
 /// schedule but `Never` gives the same deformations: a fit depends only on the submap's control

@@ -10,7 +10,7 @@ use indicatif::ProgressBar;
 use super::placed::{Overlap, Placed};
 use super::rig::rig_cameras;
 use super::talo::{AlignStats, Outcome, WindowStats, image_poses, owned_frames};
-use super::{OnWindow, Placement};
+use super::{Event, OnEvent, Placement};
 use crate::error::Result;
 use crate::geom::{Mat4, Vec3};
 use crate::run::{Alignment, WindowAlignment};
@@ -57,7 +57,7 @@ pub fn align_pairwise(
     confidence_percentile: f64,
     rig_averaging: bool,
     progress: &ProgressBar,
-    on_window: &mut OnWindow<'_>,
+    on_event: &mut OnEvent<'_>,
     mut estimate: impl FnMut(&Placed, &Placed, &Overlap) -> std::result::Result<PairEstimate, String>,
 ) -> Result<Outcome> {
     let mut previous: Option<Placed> = None;
@@ -109,12 +109,18 @@ pub fn align_pairwise(
             T.translation *= scale;
         }
         poses.push(scaled);
-        on_window(Placement::new(
+        on_event(Event::Placed(Placement::new(
             &windows[k],
             &stats.windows[k],
             &window.prediction,
             1.0,
-        ))?;
+        )))?;
+        // Nothing moves a window once the baseline has placed it.
+        on_event(Event::Final {
+            window: k,
+            tps: None,
+            lattice_spacing: 0.0,
+        })?;
         M_world_from_previous = M_world_from_window;
         previous = Some(window);
         progress.inc(1);

@@ -6,7 +6,7 @@
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use super::OnWindow;
+use super::OnEvent;
 use super::pairwise::{PairEstimate, align_pairwise, correspondences};
 use super::talo::Outcome;
 use crate::error::Result;
@@ -46,7 +46,7 @@ pub fn align_sim3(
     reference_camera: u32,
     config: &Sim3Config,
     progress: &ProgressBar,
-    on_window: &mut OnWindow<'_>,
+    on_event: &mut OnEvent<'_>,
 ) -> Result<Outcome> {
     align_pairwise(
         "sim3",
@@ -56,7 +56,7 @@ pub fn align_sim3(
         config.confidence_percentile,
         config.rig_averaging,
         progress,
-        on_window,
+        on_event,
         |previous, window, overlap| {
             let (in_previous, in_window, weights) = correspondences(previous, window, overlap);
             let delta = config.huber_delta * previous.normalisation();

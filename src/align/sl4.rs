@@ -13,7 +13,7 @@ use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::OnWindow;
+use super::OnEvent;
 use super::pairwise::{PairEstimate, align_pairwise, correspondences};
 use super::talo::Outcome;
 use crate::error::Result;
@@ -58,7 +58,7 @@ pub fn align_sl4(
     reference_camera: u32,
     config: &Sl4Config,
     progress: &ProgressBar,
-    on_window: &mut OnWindow<'_>,
+    on_event: &mut OnEvent<'_>,
 ) -> Result<Outcome> {
     let mut pair = 0u64;
     align_pairwise(
@@ -69,7 +69,7 @@ pub fn align_sl4(
         config.confidence_percentile,
         config.rig_averaging,
         progress,
-        on_window,
+        on_event,
         |previous, window, overlap| {
             pair += 1;
             let (in_previous, in_window, _) = correspondences(previous, window, overlap);

@@ -17,7 +17,7 @@ use super::propagation::ControlPool;
 use super::registration::register;
 use super::rig::{WindowPoses, rig_cameras};
 use super::scale::{ScaleEstimate, estimate_scale};
-use super::{OnWindow, Placement, TaloConfig, TpsSchedule};
+use super::{Event, OnEvent, Placement, TaloConfig, TpsSchedule};
 use crate::error::Result;
 use crate::run::{Alignment, WindowAlignment, for_each_prefetched};
 use crate::window::WindowPrediction;
@@ -76,7 +76,7 @@ pub fn align_talo(
     reference_camera: u32,
     config: &TaloConfig,
     progress: &ProgressBar,
-    on_window: &mut OnWindow<'_>,
+    on_event: &mut OnEvent<'_>,
 ) -> Result<Outcome> {
     let mut pool = ControlPool::default();
     let mut recent: VecDeque<Placed> = VecDeque::new();
@@ -172,12 +172,12 @@ pub fn align_talo(
         });
         poses.push(image_poses(&window.prediction));
         fitted.push(Fitted::default());
-        on_window(Placement::new(
+        on_event(Event::Placed(Placement::new(
             &windows[k],
             &stats.windows[k],
             &window.prediction,
             window.scale,
-        ))?;
+        )))?;
 
         let due = match config.tps_at {
             TpsSchedule::Online => k.saturating_sub(2)..k + 1,
@@ -211,6 +211,11 @@ pub fn align_talo(
                 );
             }
             pool.retire(retired);
+            on_event(Event::Final {
+                window: retired,
+                tps: windows[retired].tps.as_ref(),
+                lattice_spacing: config.tps_lattice_cells * cell.unwrap_or(0.0),
+            })?;
             retired += 1;
         }
         recent.push_back(window);
@@ -238,6 +243,13 @@ pub fn align_talo(
         let fallbacks = fallbacks(&windows, &fitted);
         stats.tps_fallbacks = fallbacks.len();
         stats.warnings.extend(fallbacks);
+    }
+    for (window, placed) in windows.iter().enumerate().skip(retired) {
+        on_event(Event::Final {
+            window,
+            tps: placed.tps.as_ref(),
+            lattice_spacing: config.tps_lattice_cells * cell.unwrap_or(0.0),
+        })?;
     }
     stats.control_cell = cell.unwrap_or(0.0);
     stats.control_points = pool.tracks.len();

@@ -245,20 +245,10 @@ pub fn open_run(run_dir: &Path, points_follow: bool) -> Result<RunData> {
                 })
         })
         .collect::<Result<Vec<_>>>()?;
-    let mut reference = Vec::new();
-    for (k, window) in alignment.windows.iter().enumerate() {
-        let poses = alignment.read_window_poses(run_dir, k, !points_follow)?;
-        for s in (0..poses.len()).filter(|&s| {
-            window.owned_frames.contains(&poses.frame[s])
-                && poses.camera[s] == alignment.reference_camera
-        }) {
-            reference.push((
-                poses.frame[s],
-                alignment.T_world_from_reference(window, &poses, s),
-            ));
-        }
-    }
-    reference.sort_by_key(|(frame, _)| *frame);
+    let poses = (0..alignment.windows.len())
+        .map(|k| alignment.read_window_poses(run_dir, k, !points_follow))
+        .collect::<Result<Vec<_>>>()?;
+    let reference = alignment.reference_poses(alignment.windows.iter().zip(&poses));
     Ok(RunData {
         scene,
         scene_dir: manifest.scene_dir.clone(),

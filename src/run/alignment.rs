@@ -261,6 +261,29 @@ impl Alignment {
             })
     }
 
+    /// The world pose of the reference camera at every frame the windows own, in frame order,
+    /// from each window's `(alignment, images)`: its alignment as it applies to the images (the
+    /// poses of a prediction of it).
+    pub fn reference_poses<'a>(
+        &self,
+        windows: impl IntoIterator<Item = (&'a WindowAlignment, &'a WindowPrediction)>,
+    ) -> Vec<(u32, Rigid3)> {
+        let mut poses = Vec::new();
+        for (window, images) in windows {
+            for s in (0..images.len()).filter(|&s| {
+                window.owned_frames.contains(&images.frame[s])
+                    && images.camera[s] == self.reference_camera
+            }) {
+                poses.push((
+                    images.frame[s],
+                    self.T_world_from_reference(window, images, s),
+                ));
+            }
+        }
+        poses.sort_by_key(|(frame, _)| *frame);
+        poses
+    }
+
     /// The world pose of the reference camera at the frame of image `s` (a reference-camera image)
     /// of `window`'s `prediction`. With a rig, the mean (chordal L2 rotation, mean translation) of
     /// the poses that each of the frame's images implies through its camera's rig transform: as
@@ -330,7 +353,17 @@ impl WindowAlignment {
         s: usize,
         lattice_spacing: f64,
     ) -> (Vec<f32>, Vec<u32>) {
+        let (mut points, kept) = self.placed_points(prediction, s);
+        deform(&mut points, self.tps.as_ref(), lattice_spacing);
+        (points, kept)
+    }
+
+    /// [`Self::world_points`] before the deformation. Each point is first scaled in single
+    /// precision, `p · (scale as f32)`, as TALO rescales the window it aligns: so the points of a
+    /// rescaled prediction under its unapplied alignment (scale 1) are these same points.
+    pub fn placed_points(&self, prediction: &WindowPrediction, s: usize) -> (Vec<f32>, Vec<u32>) {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
+        let scale = self.scale as f32;
         let pixels = prediction.height * prediction.width;
         let mut points = Vec::new();
         let mut kept = Vec::new();
@@ -339,18 +372,15 @@ impl WindowAlignment {
                 && prediction.conf[s * pixels + i] > 0.0
             {
                 let p = &prediction.points[3 * (s * pixels + i)..3 * (s * pixels + i) + 3];
-                let x =
-                    M * (self.scale * Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)).push(1.0);
+                let p = Vec3::new(
+                    (p[0] * scale) as f64,
+                    (p[1] * scale) as f64,
+                    (p[2] * scale) as f64,
+                );
+                let x = M * p.push(1.0);
                 points.extend([(x.x / x.w) as f32, (x.y / x.w) as f32, (x.z / x.w) as f32]);
                 kept.push(i as u32);
             }
-        }
-        match &self.tps {
-            Some(tps) if lattice_spacing > 0.0 => {
-                tps.apply_on_lattice(&mut points, lattice_spacing, LATTICE_MAX_NODES)
-            }
-            Some(tps) => tps.apply_exact(&mut points),
-            None => {}
         }
         (points, kept)
     }
@@ -367,6 +397,18 @@ impl WindowAlignment {
             .par_iter()
             .map(|&s| self.world_points(prediction, s, lattice_spacing))
             .collect()
+    }
+}
+
+/// Applies `tps` to placed points (xyz triples, in place) through a lattice of spacing
+/// `lattice_spacing`, or exactly where it is 0.
+pub fn deform(points: &mut [f32], tps: Option<&ThinPlateSpline>, lattice_spacing: f64) {
+    match tps {
+        Some(tps) if lattice_spacing > 0.0 => {
+            tps.apply_on_lattice(points, lattice_spacing, LATTICE_MAX_NODES)
+        }
+        Some(tps) => tps.apply_exact(points),
+        None => {}
     }
 }
 

@@ -11,7 +11,7 @@ pub use alignment::{
     ALIGNMENT, Alignment, LATTICE_MAX_NODES, RigCamera, WindowAlignment, WindowFile,
 };
 pub use cache::{CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache, for_each_prefetched};
-pub use outputs::{FusedImage, for_each_fused_image, write_outputs};
+pub use outputs::{FusedImage, RunOutputs, for_each_fused_image};
 
 use std::path::{Path, PathBuf};
 
