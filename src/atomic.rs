@@ -34,6 +34,11 @@ impl Staged {
         &self.path
     }
 
+    /// Its temporary path, where it is written.
+    pub fn temporary(&self) -> &Path {
+        &self.temporary
+    }
+
     /// Renames the staged file into place.
     pub fn commit(self) -> Result<()> {
         let renamed = fs::rename(&self.temporary, &self.path);

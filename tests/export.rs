@@ -209,11 +209,13 @@ fn ply_is_binary_with_a_golden_header_or_ascii_with_indices_and_plyfile_reads_bo
         .unwrap()
         .parse()
         .unwrap();
+    // The comment is padded to 20 digits with the count's, so that the header's length is fixed.
     let golden = format!(
-        "ply\nformat binary_little_endian 1.0\ncomment written by talo {}\nelement vertex {count}\nproperty float x\nproperty float y\n\
+        "ply\nformat binary_little_endian 1.0\ncomment written by talo {}{}\nelement vertex {count}\nproperty float x\nproperty float y\n\
          property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nproperty float confidence\n\
          property uint frame\nproperty uint camera\nend_header\n",
-        env!("CARGO_PKG_VERSION")
+        env!("CARGO_PKG_VERSION"),
+        " ".repeat(20 - count.to_string().len())
     );
     assert_eq!(header, golden);
     assert_eq!(bytes.len() - end, count * (12 + 3 + 4 + 8));

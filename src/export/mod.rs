@@ -501,12 +501,7 @@ impl<'a> PointOutputs<'a> {
                         outputs.claim(path)?;
                         PlyStream::beside(path, layout)?
                     }
-                    // The vertices wait in the system's temporary folder, so that a map bound
-                    // for a pipe is not held in memory either.
-                    Target::Stdout => PlyStream::beside(
-                        &std::env::temp_dir().join("talo-export-stdout.ply"),
-                        layout,
-                    )?,
+                    Target::Stdout => PlyStream::in_temporary_file(layout)?,
                 };
                 Some((target.clone(), stream))
             }
@@ -612,7 +607,7 @@ impl<'a> PointOutputs<'a> {
                 Target::Stdout => outputs.add(&target, |out: &mut dyn Write| {
                     ply.write_to(out).map_err(std::io::Error::other)
                 })?,
-                Target::File(path) => outputs.staged.push(ply.stage(path)?),
+                Target::File(_) => outputs.staged.push(ply.stage()?),
             }
         }
         if let Some((staged, las)) = self.las {

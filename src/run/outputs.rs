@@ -261,8 +261,7 @@ impl RunOutputs {
                 &trajectory(alignment.rig_transform(camera))?,
             )?;
         }
-        let map_path = run_dir.join("map.ply");
-        self.map.stage(&map_path)?.commit()
+        self.map.stage()?.commit()
     }
 }
 

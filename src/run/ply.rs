@@ -5,7 +5,7 @@
 //! double and optionally `red green blue` uchar and `confidence` float; other properties and
 //! elements (faces) are skipped.
 
-use std::io::{BufReader, Write};
+use std::io::{BufReader, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use ply_rs_bw::parser::{Parser, Reader};
@@ -238,17 +238,35 @@ fn header(n: usize, layout: PlyLayout) -> (Header, ElementDef) {
     } else {
         Encoding::BinaryLittleEndian
     };
-    header
-        .comments
-        .push(format!("written by talo {}", env!("CARGO_PKG_VERSION")));
+    // Padded so that the header's length does not depend on `n`: a stream's file gets its header
+    // with the final count in place of the one it started with.
+    let digits = n.checked_ilog10().map_or(1, |d| d as usize + 1);
+    header.comments.push(format!(
+        "written by talo {}{}",
+        env!("CARGO_PKG_VERSION"),
+        " ".repeat(COUNT_DIGITS - digits)
+    ));
     header.elements.add(vertex.clone());
     (header, vertex)
 }
 
-/// A PLY file written as its points come, so that a map is never held whole: the vertices go to a
-/// temporary file (or, for output bound for stdout, to memory) as they are added, and
-/// [`PlyStream::write_to`] writes the header with the final count followed by them. Dropped, it
-/// removes its temporary file.
+/// The most decimal digits of a vertex count (`u64::MAX` has 20).
+const COUNT_DIGITS: usize = 20;
+
+/// The bytes of [`header`].
+fn header_bytes(n: usize, layout: PlyLayout) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    Writer::<PlyVertex>::new()
+        .write_header(&mut bytes, &header(n, layout).0)
+        .map_err(cannot_write)?;
+    Ok(bytes)
+}
+
+/// A PLY file written as its points come, so that a map is never held whole: the vertices go to
+/// the file's staged temporary, after a header (of a length that does not depend on the count),
+/// or, for output bound for a writer, to memory, as they are added. [`PlyStream::stage`] puts the
+/// header with the final count in place of the first; [`PlyStream::write_to`] writes the header
+/// followed by the vertices. Dropped, it removes its temporary file.
 pub struct PlyStream {
     layout: PlyLayout,
     vertices: Vertices,
@@ -258,24 +276,71 @@ pub struct PlyStream {
 
 /// Where a [`PlyStream`] keeps its encoded vertices.
 enum Vertices {
+    /// In a file, after `header` bytes of header.
     File {
-        path: std::path::PathBuf,
+        file: VertexFile,
         writer: std::io::BufWriter<std::fs::File>,
+        header: u64,
     },
     Memory(Vec<u8>),
 }
 
+/// The file of a stream's vertices: the staged temporary of the file the stream becomes, or a
+/// temporary file of its own, removed when dropped.
+enum VertexFile {
+    Staged(atomic::Staged),
+    Temporary(Temporary),
+}
+
+struct Temporary(std::path::PathBuf);
+
+impl Drop for Temporary {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+impl VertexFile {
+    fn path(&self) -> &Path {
+        match self {
+            VertexFile::Staged(staged) => staged.temporary(),
+            VertexFile::Temporary(Temporary(path)) => path,
+        }
+    }
+}
+
 impl PlyStream {
-    /// A stream whose vertices wait in a temporary file beside `path` (the file it will become).
+    /// A stream that becomes the file `path`: its vertices wait in `path`'s staged temporary.
     pub fn beside(path: &Path, layout: PlyLayout) -> Result<PlyStream> {
-        let vertices_path = atomic::temporary_sibling(&path.with_extension("vertices"));
-        let file = std::fs::File::create(&vertices_path)
-            .map_err(|e| Error::input(&vertices_path, format!("cannot create: {e}")))?;
+        let (staged, writer) = atomic::Staged::create(path)?;
+        PlyStream::in_file(VertexFile::Staged(staged), writer, layout)
+    }
+
+    /// A stream bound for a writer whose vertices wait in a temporary file in the system's
+    /// temporary folder (so that a map bound for a pipe is not held in memory either).
+    pub fn in_temporary_file(layout: PlyLayout) -> Result<PlyStream> {
+        let path = atomic::temporary_sibling(&std::env::temp_dir().join("talo-ply.vertices"));
+        let file = std::fs::File::create(&path)
+            .map_err(|e| Error::input(&path, format!("cannot create: {e}")))?;
+        let writer = std::io::BufWriter::with_capacity(1 << 20, file);
+        PlyStream::in_file(VertexFile::Temporary(Temporary(path)), writer, layout)
+    }
+
+    fn in_file(
+        file: VertexFile,
+        mut writer: std::io::BufWriter<std::fs::File>,
+        layout: PlyLayout,
+    ) -> Result<PlyStream> {
+        let header = header_bytes(0, layout)?;
+        writer
+            .write_all(&header)
+            .map_err(|e| Error::input(file.path(), format!("cannot write: {e}")))?;
         Ok(PlyStream::new(
             layout,
             Vertices::File {
-                path: vertices_path,
-                writer: std::io::BufWriter::with_capacity(1 << 20, file),
+                file,
+                writer,
+                header: header.len() as u64,
             },
         ))
     }
@@ -327,9 +392,9 @@ impl PlyStream {
             }
         }
         match &mut self.vertices {
-            Vertices::File { path, writer } => writer
+            Vertices::File { file, writer, .. } => writer
                 .write_all(&self.buffer)
-                .map_err(|e| Error::input(path, format!("cannot write: {e}"))),
+                .map_err(|e| Error::input(file.path(), format!("cannot write: {e}"))),
             Vertices::Memory(bytes) => {
                 bytes.extend_from_slice(&self.buffer);
                 Ok(())
@@ -339,45 +404,50 @@ impl PlyStream {
 
     /// Writes the file to `out`: the header, then the vertices. From their temporary file into a
     /// file's writer, the kernel copies them (`copy_file_range` on Linux) rather than this process.
-    pub fn write_to<W: Write + ?Sized>(mut self, out: &mut W) -> Result<()> {
-        let (header, _) = header(self.count, self.layout);
-        Writer::<PlyVertex>::new()
-            .write_header(&mut &mut *out, &header)
+    pub fn write_to<W: Write + ?Sized>(self, out: &mut W) -> Result<()> {
+        out.write_all(&header_bytes(self.count, self.layout)?)
             .map_err(cannot_write)?;
-        match &mut self.vertices {
-            Vertices::File { path, writer } => {
-                let mut file = finished(path, writer)?;
-                std::io::copy(&mut file, out).map_err(cannot_write)?;
+        match self.vertices {
+            Vertices::File {
+                file,
+                mut writer,
+                header,
+            } => {
+                let cannot_read =
+                    |e: std::io::Error| Error::input(file.path(), format!("cannot read back: {e}"));
+                writer.flush().map_err(cannot_read)?;
+                let mut vertices = std::fs::File::open(file.path()).map_err(cannot_read)?;
+                vertices
+                    .seek(SeekFrom::Start(header))
+                    .map_err(cannot_read)?;
+                std::io::copy(&mut vertices, out).map_err(cannot_write)?;
             }
-            Vertices::Memory(bytes) => out.write_all(bytes).map_err(cannot_write)?,
+            Vertices::Memory(bytes) => out.write_all(&bytes).map_err(cannot_write)?,
         }
         Ok(())
     }
 
-    /// The file `path`, staged: complete under its temporary name, not yet in place.
-    pub fn stage(self, path: &Path) -> Result<atomic::Staged> {
-        let (staged, mut out) = atomic::Staged::create(path)?;
-        self.write_to(&mut out)
-            .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
-        staged.seal(out)?;
+    /// The file [`PlyStream::beside`] was made for, staged: its header with the final count put
+    /// in place, flushed and synced, not yet renamed into place. The vertices are not copied.
+    pub fn stage(self) -> Result<atomic::Staged> {
+        let Vertices::File {
+            file: VertexFile::Staged(staged),
+            mut writer,
+            header,
+        } = self.vertices
+        else {
+            return Err(Error::Failed(
+                "PLY: only a stream made for a file can be staged".into(),
+            ));
+        };
+        let final_header = header_bytes(self.count, self.layout)?;
+        debug_assert_eq!(final_header.len() as u64, header);
+        writer
+            .seek(SeekFrom::Start(0))
+            .and_then(|_| writer.write_all(&final_header))
+            .map_err(|e| Error::input(staged.path(), format!("cannot write: {e}")))?;
+        staged.seal(writer)?;
         Ok(staged)
-    }
-}
-
-/// The temporary file of a stream's vertices at `path`, written through `writer`, flushed and
-/// opened for reading from its start.
-fn finished(path: &Path, writer: &mut std::io::BufWriter<std::fs::File>) -> Result<std::fs::File> {
-    writer
-        .flush()
-        .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
-    std::fs::File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))
-}
-
-impl Drop for PlyStream {
-    fn drop(&mut self) {
-        if let Vertices::File { path, .. } = &self.vertices {
-            let _ = std::fs::remove_file(path);
-        }
     }
 }
 
@@ -591,7 +661,7 @@ mod tests {
 
             let mut staged = PlyStream::beside(&path, layout).unwrap();
             staged.extend(vertices().into_iter()).unwrap();
-            staged.stage(&path).unwrap().commit().unwrap();
+            staged.stage().unwrap().commit().unwrap();
             assert!(std::fs::read(&path).unwrap() == expected, "{layout:?}");
             std::fs::remove_file(&path).unwrap();
             assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0, "{layout:?}");
@@ -609,13 +679,23 @@ mod tests {
             .unwrap()
             + 11;
         let header = std::str::from_utf8(&bytes[..header_end]).unwrap();
+        // The comment is padded to 20 − 2 digits of the count, so that the header's length does
+        // not depend on it.
         let expected = format!(
-            "ply\nformat binary_little_endian 1.0\ncomment written by talo {}\nelement vertex 50\n\
+            "ply\nformat binary_little_endian 1.0\ncomment written by talo {}{}\nelement vertex 50\n\
              property float x\nproperty float y\nproperty float z\nproperty uchar red\n\
              property uchar green\nproperty uchar blue\nproperty float confidence\nend_header\n",
-            env!("CARGO_PKG_VERSION")
+            env!("CARGO_PKG_VERSION"),
+            " ".repeat(18)
         );
         assert_eq!(header, expected);
+        for n in [0, 9, 10, 14_062_487, usize::MAX] {
+            assert_eq!(
+                header_bytes(n, PlyLayout::MAP).unwrap().len(),
+                header_end,
+                "{n} vertices"
+            );
+        }
         assert_eq!(bytes.len() - header_end, 50 * (3 * 4 + 3 + 4));
         assert_eq!(
             &bytes[header_end + 4..header_end + 8],
