@@ -138,10 +138,12 @@ pub struct Timings {
     pub schedule_s: f64,
     /// Making, importing or reusing the window predictions.
     pub predictions_s: f64,
-    /// Aligning the windows (including every TPS refit).
+    /// Aligning the windows (including every TPS refit), and deforming and writing each window's
+    /// points into the map as soon as it is final.
     #[serde(default)]
     pub align_s: f64,
-    /// Writing the trajectories and the fused, deformed map.
+    /// Writing the trajectories, and the map's header with its count (its vertices are written
+    /// during the alignment).
     #[serde(default)]
     pub outputs_s: f64,
     /// The whole run.
