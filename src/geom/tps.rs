@@ -49,15 +49,20 @@ impl ThinPlateSpline {
         }
     }
 
-    /// Exact fit (eq. 7): minimises `Σ ‖F(p_i) − q_i‖² + λ tr(Wᵀ K W)` with a centre at every
-    /// control point, by solving `[K + λI, P; Pᵀ, 0] [W; a] = [Q; 0]`.
+    /// Exact fit (eq. 7): minimises `Σ ‖F(p_i) − q_i‖² + λ E(W)` with a centre at every control
+    /// point, by solving `[K − λI, P; Pᵀ, 0] [W; a] = [Q; 0]`. `E(W) = −tr(Wᵀ K W)` is the bending
+    /// energy of the kernel φ(r) = r: for weights orthogonal to the affine functions (`Pᵀ W = 0`)
+    /// `tr(Wᵀ K W)` is never positive (|x| is conditionally negative definite), so eq. 7's
+    /// `+λ tr(Wᵀ K W)` would reward bending; its sign is taken so that λ smooths, the spline
+    /// tending to the affine least-squares fit as λ grows. At the default λ = 1e-3 the two signs
+    /// give fits within about λ/|K| of each other.
     pub fn fit_exact(sources: &[Vec3], targets: &[Vec3], lambda: f64) -> Result<Self, TpsError> {
         check_spread(sources)?;
         let n = sources.len();
         let origin = centroid(sources);
         let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
         let system = Mat::<f64>::from_fn(n + 4, n + 4, |i, j| match (i < n, j < n) {
-            (true, true) => phi((p[i] - p[j]).norm()) + if i == j { lambda } else { 0.0 },
+            (true, true) => phi((p[i] - p[j]).norm()) - if i == j { lambda } else { 0.0 },
             (true, false) => affine_basis(&p[i], j - n),
             (false, true) => affine_basis(&p[j], i - n),
             (false, false) => 0.0,
@@ -69,7 +74,8 @@ impl ThinPlateSpline {
 
     /// Least-squares fit with the kernel centres at `centres` (a subset of the sources, say): the
     /// same energy with `W` restricted to those centres, `Pᵀ_c W = 0`, solved from the normal
-    /// equations. Equal to [`Self::fit_exact`] at λ = 0 when every source is a centre.
+    /// equations `[ΦᵀΦ − λ K_c …]` (the bending energy `−tr(Wᵀ K_c W)`, as in
+    /// [`Self::fit_exact`]). Equal to [`Self::fit_exact`] when every source is a centre.
     pub fn fit_reduced(
         sources: &[Vec3],
         targets: &[Vec3],
@@ -105,7 +111,7 @@ impl ThinPlateSpline {
         let system = Mat::<f64>::from_fn(size, size, |i, j| match (i < m + 4, j < m + 4) {
             (true, true) => {
                 gram[(i.max(j), i.min(j))]
-                    + if i < m && j < m {
+                    - if i < m && j < m {
                         lambda * phi((c[i] - c[j]).norm())
                     } else {
                         0.0
@@ -504,6 +510,86 @@ mod tests {
             "200 of 400 centres deviate by {more} (RMS displacement {displacement})"
         );
         assert!(all < 1e-3 * displacement, "every centre: {all}");
+    }
+
+    /// The bending energy `−tr(Wᵀ K W)` of a fit's weights at its centres.
+    fn bending(spline: &ThinPlateSpline) -> f64 {
+        let c = &spline.centres;
+        let mut energy = 0.0;
+        for (i, wi) in spline.weights.iter().enumerate() {
+            for (j, wj) in spline.weights.iter().enumerate() {
+                let r = phi((Vec3::from(c[i]) - Vec3::from(c[j])).norm());
+                energy -= r * (wi[0] * wj[0] + wi[1] * wj[1] + wi[2] * wj[2]);
+            }
+        }
+        energy
+    }
+
+    #[test]
+    fn smoothing_trades_bending_for_residual_and_tends_to_the_affine_fit() {
+        let sources = cloud(49, 300);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let residual = |spline: &ThinPlateSpline| -> f64 {
+            sources
+                .iter()
+                .zip(&targets)
+                .map(|(s, t)| (spline.apply(s) - t).norm_squared())
+                .sum()
+        };
+        // The affine least-squares fit, from its own normal equations.
+        let basis = |p: &Vec3| nalgebra::Vector4::new(1.0, p.x, p.y, p.z);
+        let gram: nalgebra::Matrix4<f64> = sources
+            .iter()
+            .map(|p| basis(p) * basis(p).transpose())
+            .sum();
+        let affine: Vec<nalgebra::Vector4<f64>> = (0..3)
+            .map(|k| {
+                let b: nalgebra::Vector4<f64> = sources
+                    .iter()
+                    .zip(&targets)
+                    .map(|(p, t)| basis(p) * t[k])
+                    .sum();
+                gram.lu().solve(&b).unwrap()
+            })
+            .collect();
+        let affine_residual: f64 = sources
+            .iter()
+            .zip(&targets)
+            .map(|(p, t)| (Vec3::from_fn(|k, _| affine[k].dot(&basis(p))) - t).norm_squared())
+            .sum();
+        let centres = sources[..60].to_vec();
+        for fit in [
+            &(|l| ThinPlateSpline::fit_exact(&sources, &targets, l).unwrap())
+                as &dyn Fn(f64) -> ThinPlateSpline,
+            &|l| ThinPlateSpline::fit_reduced(&sources, &targets, &centres, l).unwrap(),
+        ] {
+            let fits: Vec<ThinPlateSpline> = [1e-3, 1e-1, 1e1, 1e3, 1e5, 1e8]
+                .into_iter()
+                .map(fit)
+                .collect();
+            for pair in fits.windows(2) {
+                let (a, b) = (&pair[0], &pair[1]);
+                assert!(bending(a) >= -1e-9 && bending(b) >= -1e-9);
+                assert!(
+                    bending(b) <= bending(a) * (1.0 + 1e-9) + 1e-12,
+                    "{} → {}",
+                    bending(a),
+                    bending(b)
+                );
+                assert!(
+                    residual(b) >= residual(a) * (1.0 - 1e-9),
+                    "{} → {}",
+                    residual(a),
+                    residual(b)
+                );
+            }
+            let stiff = fits.last().unwrap();
+            assert!(
+                (residual(stiff) - affine_residual).abs() < 1e-3 * affine_residual,
+                "{} against the affine fit's {affine_residual}",
+                residual(stiff)
+            );
+        }
     }
 
     #[test]
