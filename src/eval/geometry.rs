@@ -251,29 +251,35 @@ impl ClampedReference {
     /// `thresholds_m` (each at most the clamp). `queries` must not be empty.
     pub fn summarise(&self, queries: &[Vec3], thresholds_m: &[f64]) -> DistanceSummary {
         // Queries in Z-order visit the tree's nodes in runs, several times faster than in the
-        // random order of an arbitrary cloud (the sums do not depend on the order).
+        // random order of an arbitrary cloud. The sums are taken over fixed runs of queries, and
+        // the runs' sums in order, so that they do not depend on how the runs were shared out
+        // among threads: a run evaluated twice gives the same bits.
         let zero = || (0.0, 0usize, vec![0usize; thresholds_m.len()]);
-        let (sum, clamped, within) = z_ordered(queries)
-            .par_iter()
-            .fold(zero, |(mut sum, mut clamped, mut within), q| {
-                match self.distance_within_clamp(q) {
-                    Some(distance) => {
-                        sum += distance;
-                        for (count, tau_m) in within.iter_mut().zip(thresholds_m) {
-                            *count += usize::from(distance < *tau_m);
+        let runs: Vec<(f64, usize, Vec<usize>)> = z_ordered(queries)
+            .par_chunks(SUMMARY_RUN)
+            .map(|run| {
+                run.iter()
+                    .fold(zero(), |(mut sum, mut clamped, mut within), q| {
+                        match self.distance_within_clamp(q) {
+                            Some(distance) => {
+                                sum += distance;
+                                for (count, tau_m) in within.iter_mut().zip(thresholds_m) {
+                                    *count += usize::from(distance < *tau_m);
+                                }
+                            }
+                            None => {
+                                sum += self.max_dist_m;
+                                clamped += 1;
+                            }
                         }
-                    }
-                    None => {
-                        sum += self.max_dist_m;
-                        clamped += 1;
-                    }
-                }
-                (sum, clamped, within)
+                        (sum, clamped, within)
+                    })
             })
-            .reduce(zero, |a, b| {
-                let within = a.2.iter().zip(&b.2).map(|(x, y)| x + y).collect();
-                (a.0 + b.0, a.1 + b.1, within)
-            });
+            .collect();
+        let (sum, clamped, within) = runs.into_iter().fold(zero(), |a, b| {
+            let within = a.2.iter().zip(&b.2).map(|(x, y)| x + y).collect();
+            (a.0 + b.0, a.1 + b.1, within)
+        });
         let n = queries.len() as f64;
         DistanceSummary {
             mean_m: sum / n,
@@ -283,7 +289,11 @@ impl ClampedReference {
     }
 }
 
-/// The points sorted along a Z-order (Morton) curve over their bounding box, 21 bits per axis.
+/// The queries each term of [`DistanceSummary`]'s sums is taken over in turn.
+const SUMMARY_RUN: usize = 4096;
+
+/// The points sorted along a Z-order (Morton) curve over their bounding box, 21 bits per axis;
+/// points of one cell by their coordinates.
 fn z_ordered(points: &[Vec3]) -> Vec<Vec3> {
     let (min, max) = points
         .par_iter()
@@ -317,7 +327,14 @@ fn z_ordered(points: &[Vec3]) -> Vec<Vec3> {
             )
         })
         .collect();
-    keyed.par_sort_unstable_by_key(|(key, _)| *key);
+    // Ties broken by the coordinates, so that the order is one of the points alone (as a stable
+    // sort would give, without its buffer).
+    keyed.par_sort_unstable_by(|(a, p), (b, q)| {
+        a.cmp(b)
+            .then_with(|| p.x.total_cmp(&q.x))
+            .then_with(|| p.y.total_cmp(&q.y))
+            .then_with(|| p.z.total_cmp(&q.z))
+    });
     keyed.into_iter().map(|(_, p)| p).collect()
 }
 
@@ -422,6 +439,43 @@ mod tests {
             fscore_at_m: vec![0.3, max_dist_m],
             range: None,
         }
+    }
+
+    #[test]
+    fn summaries_do_not_depend_on_the_threads() {
+        // Points on a coarse lattice, so that many share a Z-order cell, and a reference cloud.
+        let mut rng = rng(71);
+        let queries: Vec<Vec3> = (0..60_000)
+            .map(|_| random_vector(&mut rng, 2.0).map(|v| (v * 8.0).round() / 8.0))
+            .collect();
+        let reference = ClampedReference::new(&cloud_near(&queries, 72), 0.5).unwrap();
+        let summary = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| reference.summarise(&queries, &[0.05, 0.2]))
+        };
+        let one = summary(1);
+        for threads in [2, 3, 7] {
+            let many = summary(threads);
+            assert_eq!(
+                one.mean_m.to_bits(),
+                many.mean_m.to_bits(),
+                "{threads} threads"
+            );
+            assert_eq!(one, many);
+        }
+    }
+
+    /// Points scattered around `points`' first few thousand.
+    fn cloud_near(points: &[Vec3], seed: u64) -> Vec<Vec3> {
+        let mut rng = rng(seed);
+        points
+            .iter()
+            .take(5_000)
+            .map(|p| p + random_vector(&mut rng, 0.3))
+            .collect()
     }
 
     fn brute_force_nearest(p: &Vec3, to: &[Vec3]) -> f64 {
