@@ -160,3 +160,113 @@ fn split_similarity(M: &Mat4) -> (f64, crate::geom::Rows4) {
         )
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use indicatif::ProgressBar;
+
+    use super::super::testing::Drive;
+    use super::super::{Sim3Config, Sl4Config, align_sim3, align_sl4};
+    use super::*;
+
+    /// Aligns four windows of `drive` (frames 0–3, 2–5, …) with each baseline, with `edit` applied
+    /// to each window's prediction first, and checks that every number handed on is finite: each
+    /// image's world pose, the rig, each window's world points. The warnings of each baseline.
+    fn align_degenerate(
+        drive: Drive,
+        edit: impl Fn(usize, &mut WindowPrediction),
+    ) -> Vec<Vec<String>> {
+        let windows: Vec<WindowPrediction> = (0..4)
+            .map(|k| {
+                let mut prediction = drive.window(2 * k as u32..2 * k as u32 + 4, 1.3, 0.01);
+                edit(k, &mut prediction);
+                prediction
+            })
+            .collect();
+        let load = |k: usize| Ok(windows[k].clone());
+        let hidden = ProgressBar::hidden();
+        let outcomes = [
+            align_sim3(4, load, 0, &Sim3Config::default(), &hidden, &mut |_| Ok(())).unwrap(),
+            align_sl4(4, load, 0, &Sl4Config::default(), &hidden, &mut |_| Ok(())).unwrap(),
+        ];
+        outcomes
+            .into_iter()
+            .map(|outcome| {
+                let alignment = &outcome.alignment;
+                for (k, w) in alignment.windows.iter().enumerate() {
+                    for s in 0..windows[k].len() {
+                        let T = alignment
+                            .T_world_from_reference(w, &windows[k], s)
+                            .to_matrix();
+                        assert!(
+                            T.iter().all(|v| v.is_finite()),
+                            "{} window {k} image {s}: {T}",
+                            alignment.method
+                        );
+                        let (points, _) = w.world_points(&windows[k], s, 0.0);
+                        assert!(
+                            points.iter().all(|v| v.is_finite()),
+                            "{} window {k} image {s}",
+                            alignment.method
+                        );
+                    }
+                }
+                assert!(alignment.rig.iter().all(|r| {
+                    r.T_reference_from_camera
+                        .iter()
+                        .flatten()
+                        .all(|v| v.is_finite())
+                }));
+                outcome.stats.warnings
+            })
+            .collect()
+    }
+
+    #[test]
+    fn degenerate_drives_keep_every_baseline_output_finite() {
+        let still = Drive {
+            speed: 0.0,
+            yaw_rate: 0.0,
+            ..Drive::CORRIDOR
+        };
+        let spinning = Drive {
+            speed: 0.0,
+            yaw_rate: 0.2,
+            ..Drive::CORRIDOR
+        };
+        let plane = Drive {
+            ground_only: true,
+            ..Drive::CORRIDOR
+        };
+        let one_camera = Drive {
+            cameras: 1,
+            ..Drive::CORRIDOR
+        };
+        for drive in [still, spinning, plane, one_camera] {
+            align_degenerate(drive, |_, _| {});
+        }
+    }
+
+    #[test]
+    fn a_window_without_confident_overlap_is_placed_as_the_previous_one_with_a_warning() {
+        // Window 2 (frames 4–7) trusts none of its pixels in the frames it shares with window 1.
+        let warnings = align_degenerate(Drive::CORRIDOR, |k, prediction| {
+            if k == 2 {
+                let pixels = prediction.height * prediction.width;
+                for s in 0..prediction.len() {
+                    if prediction.frame[s] < 6 {
+                        prediction.conf[s * pixels..(s + 1) * pixels].fill(0.0);
+                    }
+                }
+            }
+        });
+        for (method, warnings) in ["sim3", "sl4"].iter().zip(&warnings) {
+            assert!(
+                warnings
+                    .iter()
+                    .any(|w| w.starts_with("window 2:") && w.ends_with("placed as window 1")),
+                "{method}: {warnings:?}"
+            );
+        }
+    }
+}
