@@ -165,24 +165,17 @@ fn split_similarity(M: &Mat4) -> (f64, crate::geom::Rows4) {
 mod tests {
     use indicatif::ProgressBar;
 
-    use super::super::testing::Drive;
+    use super::super::testing::{Drive, assert_outputs_finite, no_confident_overlap_in_window_2};
     use super::super::{Sim3Config, Sl4Config, align_sim3, align_sl4};
     use super::*;
 
-    /// Aligns four windows of `drive` (frames 0–3, 2–5, …) with each baseline, with `edit` applied
-    /// to each window's prediction first, and checks that every number handed on is finite: each
-    /// image's world pose, the rig, each window's world points. The warnings of each baseline.
+    /// Aligns four windows of `drive` ([`Drive::degenerate_windows`]) with each baseline and
+    /// checks that every number handed on is finite; the warnings of each.
     fn align_degenerate(
         drive: Drive,
         edit: impl Fn(usize, &mut WindowPrediction),
     ) -> Vec<Vec<String>> {
-        let windows: Vec<WindowPrediction> = (0..4)
-            .map(|k| {
-                let mut prediction = drive.window(2 * k as u32..2 * k as u32 + 4, 1.3, 0.01);
-                edit(k, &mut prediction);
-                prediction
-            })
-            .collect();
+        let windows = drive.degenerate_windows(edit);
         let load = |k: usize| Ok(windows[k].clone());
         let hidden = ProgressBar::hidden();
         let outcomes = [
@@ -192,31 +185,7 @@ mod tests {
         outcomes
             .into_iter()
             .map(|outcome| {
-                let alignment = &outcome.alignment;
-                for (k, w) in alignment.windows.iter().enumerate() {
-                    for s in 0..windows[k].len() {
-                        let T = alignment
-                            .T_world_from_reference(w, &windows[k], s)
-                            .to_matrix();
-                        assert!(
-                            T.iter().all(|v| v.is_finite()),
-                            "{} window {k} image {s}: {T}",
-                            alignment.method
-                        );
-                        let (points, _) = w.world_points(&windows[k], s, 0.0);
-                        assert!(
-                            points.iter().all(|v| v.is_finite()),
-                            "{} window {k} image {s}",
-                            alignment.method
-                        );
-                    }
-                }
-                assert!(alignment.rig.iter().all(|r| {
-                    r.T_reference_from_camera
-                        .iter()
-                        .flatten()
-                        .all(|v| v.is_finite())
-                }));
+                assert_outputs_finite(&outcome.alignment, &windows);
                 outcome.stats.warnings
             })
             .collect()
@@ -249,17 +218,7 @@ mod tests {
 
     #[test]
     fn a_window_without_confident_overlap_is_placed_as_the_previous_one_with_a_warning() {
-        // Window 2 (frames 4–7) trusts none of its pixels in the frames it shares with window 1.
-        let warnings = align_degenerate(Drive::CORRIDOR, |k, prediction| {
-            if k == 2 {
-                let pixels = prediction.height * prediction.width;
-                for s in 0..prediction.len() {
-                    if prediction.frame[s] < 6 {
-                        prediction.conf[s * pixels..(s + 1) * pixels].fill(0.0);
-                    }
-                }
-            }
-        });
+        let warnings = align_degenerate(Drive::CORRIDOR, no_confident_overlap_in_window_2);
         for (method, warnings) in ["sim3", "sl4"].iter().zip(&warnings) {
             assert!(
                 warnings

@@ -371,7 +371,9 @@ pub(super) fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
 
 #[cfg(test)]
 mod tests {
-    use super::super::testing::{Drive, T_world_from_camera, window};
+    use super::super::testing::{
+        Drive, T_world_from_camera, assert_outputs_finite, no_confident_overlap_in_window_2, window,
+    };
     use super::*;
 
     fn chain(scales: &[f64]) -> Vec<WindowPrediction> {
@@ -479,17 +481,10 @@ mod tests {
         }
     }
 
-    /// Aligns four windows of `drive` (frames 0–3, 2–5, …), with `edit` applied to each window's
-    /// prediction first, and checks that every number handed on is finite: each image's world
-    /// pose, the rig, and each window's deformed world points.
+    /// Aligns four windows of `drive` ([`Drive::degenerate_windows`]) and checks that every
+    /// number handed on is finite.
     fn align_degenerate(drive: Drive, edit: impl Fn(usize, &mut WindowPrediction)) -> AlignStats {
-        let windows: Vec<WindowPrediction> = (0..4)
-            .map(|k| {
-                let mut prediction = drive.window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0);
-                edit(k, &mut prediction);
-                prediction
-            })
-            .collect();
+        let windows = drive.degenerate_windows(edit);
         let outcome = align_talo(
             windows.len(),
             |k| Ok(windows[k].clone()),
@@ -499,25 +494,7 @@ mod tests {
             &mut |_| Ok(()),
         )
         .unwrap();
-        let alignment = &outcome.alignment;
-        for (k, w) in alignment.windows.iter().enumerate() {
-            for s in 0..windows[k].len() {
-                let T = alignment
-                    .T_world_from_reference(w, &windows[k], s)
-                    .to_matrix();
-                assert!(T.iter().all(|v| v.is_finite()), "window {k} image {s}: {T}");
-                let (points, _) = w.world_points(&windows[k], s, alignment.lattice_spacing);
-                assert!(points.iter().all(|v| v.is_finite()), "window {k} image {s}");
-            }
-        }
-        for rig in &alignment.rig {
-            assert!(
-                rig.T_reference_from_camera
-                    .iter()
-                    .flatten()
-                    .all(|v| v.is_finite())
-            );
-        }
+        assert_outputs_finite(&outcome.alignment, &windows);
         outcome.stats
     }
 
@@ -602,17 +579,7 @@ mod tests {
 
     #[test]
     fn a_window_without_confident_overlap_warns_and_falls_back_to_the_poses() {
-        // Window 2 (frames 4–7) trusts none of its pixels in the frames it shares with window 1 (4–5).
-        let stats = align_degenerate(Drive::CORRIDOR, |k, prediction| {
-            if k == 2 {
-                let pixels = prediction.height * prediction.width;
-                for s in 0..prediction.len() {
-                    if prediction.frame[s] < 6 {
-                        prediction.conf[s * pixels..(s + 1) * pixels].fill(0.0);
-                    }
-                }
-            }
-        });
+        let stats = align_degenerate(Drive::CORRIDOR, no_confident_overlap_in_window_2);
         assert!(
             has_warning(&stats, "window 2: no confident point shared with window 1"),
             "{:?}",

@@ -4,6 +4,7 @@
 
 use super::placed::{Overlap, Placed};
 use crate::geom::{Mat3, Rigid3, Vec3};
+use crate::run::Alignment;
 use crate::window::WindowPrediction;
 
 const WIDTH: usize = 40;
@@ -156,4 +157,65 @@ pub fn two_windows(scale: f64, pose_noise: f64) -> (Placed, Placed, Overlap, Rig
     let overlap = Overlap::between(&previous.prediction, &later.prediction);
     let truth = T_world_from_camera(0, 0).inverse() * T_world_from_camera(2, 0);
     (previous, later, overlap, truth)
+}
+
+impl Drive {
+    /// Four windows of the drive (frames 0–3, 2–5, …), exact, with `edit` applied to each
+    /// window's prediction.
+    pub fn degenerate_windows(
+        &self,
+        edit: impl Fn(usize, &mut WindowPrediction),
+    ) -> Vec<WindowPrediction> {
+        (0..4)
+            .map(|k| {
+                let mut prediction = self.window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0);
+                edit(k, &mut prediction);
+                prediction
+            })
+            .collect()
+    }
+}
+
+/// An edit for [`Drive::degenerate_windows`]: window 2 (frames 4–7) trusts none of its pixels in
+/// the frames it shares with window 1 (4–5).
+pub fn no_confident_overlap_in_window_2(k: usize, prediction: &mut WindowPrediction) {
+    if k == 2 {
+        let pixels = prediction.height * prediction.width;
+        for s in 0..prediction.len() {
+            if prediction.frame[s] < 6 {
+                prediction.conf[s * pixels..(s + 1) * pixels].fill(0.0);
+            }
+        }
+    }
+}
+
+/// Checks that every number `alignment` hands on for `windows` is finite: each image's world
+/// pose, the rig, and each window's deformed world points.
+pub fn assert_outputs_finite(alignment: &Alignment, windows: &[WindowPrediction]) {
+    let method = &alignment.method;
+    for (k, w) in alignment.windows.iter().enumerate() {
+        for s in 0..windows[k].len() {
+            let T = alignment
+                .T_world_from_reference(w, &windows[k], s)
+                .to_matrix();
+            assert!(
+                T.iter().all(|v| v.is_finite()),
+                "{method} window {k} image {s}: {T}"
+            );
+            let (points, _) = w.world_points(&windows[k], s, alignment.lattice_spacing);
+            assert!(
+                points.iter().all(|v| v.is_finite()),
+                "{method} window {k} image {s}"
+            );
+        }
+    }
+    for rig in &alignment.rig {
+        assert!(
+            rig.T_reference_from_camera
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite()),
+            "{method}"
+        );
+    }
 }
