@@ -111,9 +111,12 @@ impl PlacedImage {
         file.flush()
     }
 
-    /// The images [`Self::save`] wrote to `path`.
+    /// The images [`Self::save`] wrote to `path`; an error, not an allocation, for a count the
+    /// file is too short to hold (a file changed behind talo's back).
     fn load(path: &Path) -> std::io::Result<Vec<PlacedImage>> {
-        let mut file = std::io::BufReader::new(std::fs::File::open(path)?);
+        let file = std::fs::File::open(path)?;
+        let length = file.metadata()?.len() as usize;
+        let mut file = std::io::BufReader::new(file);
         let mut count = [0u8; std::mem::size_of::<usize>()];
         file.read_exact(&mut count)?;
         (0..usize::from_ne_bytes(count))
@@ -121,6 +124,9 @@ impl PlacedImage {
                 let mut n = [0u8; std::mem::size_of::<usize>()];
                 file.read_exact(&mut n)?;
                 let n = usize::from_ne_bytes(n);
+                if n.checked_mul(19).is_none_or(|bytes| bytes > length) {
+                    return Err(std::io::ErrorKind::UnexpectedEof.into());
+                }
                 let mut image = PlacedImage {
                     points: vec![0.0; 3 * n],
                     rgb: vec![[0; 3]; n],
@@ -421,6 +427,24 @@ mod tests {
             3,
             "the map's vertices and both windows' points"
         );
+        drop(outputs);
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_waiting_file_changed_behind_talos_back_is_an_error_naming_it() {
+        let dir = scratch("changed");
+        let mut outputs = RunOutputs::new(&dir).unwrap();
+        let (alignment, prediction) = window(0);
+        outputs.place(0, &alignment, &prediction).unwrap();
+        let path = outputs.pending.0[0].1.clone();
+        // A point count of 2⁶⁰ in place of the first image's: refused, not allocated.
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes[8..16].copy_from_slice(&(1usize << 60).to_ne_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let error = outputs.write_final(0, None, 0.0).unwrap_err().to_string();
+        assert!(error.contains(&path.display().to_string()), "{error}");
         drop(outputs);
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
         std::fs::remove_dir_all(&dir).unwrap();
