@@ -32,9 +32,6 @@ use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
 
-/// Grey for points of predictions made without their images (as in the run's own `map.ply`).
-const NO_COLOUR: [u8; 3] = [160, 160, 160];
-
 /// Where an output goes: a file, or stdout (`-`) for the formats that allow it.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Target {
@@ -308,9 +305,7 @@ pub fn for_each_window_points(
                         continue;
                     }
                 }
-                let rgb = prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
-                    [rgb[3 * j], rgb[3 * j + 1], rgb[3 * j + 2]]
-                });
+                let rgb = prediction.colour(j);
                 let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
                 let position = data
                     .T_gt_from_world

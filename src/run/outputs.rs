@@ -24,9 +24,6 @@ use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::scene::Scene;
 use crate::window::WindowPrediction;
 
-/// Grey for points of predictions made without their images.
-const NO_COLOUR: [u8; 3] = [160, 160, 160];
-
 /// One image's share of the fused map, as [`for_each_fused_image`] hands it out.
 pub struct FusedImage<'a> {
     /// Position `k` of the window in the schedule.
@@ -170,12 +167,7 @@ impl RunOutputs {
                 let offset = s * prediction.height * prediction.width;
                 let rgb = pixels
                     .iter()
-                    .map(|&i| {
-                        let i = offset + i as usize;
-                        prediction.rgb.as_ref().map_or(NO_COLOUR, |rgb| {
-                            [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]
-                        })
-                    })
+                    .map(|&i| prediction.colour(offset + i as usize))
                     .collect();
                 let conf = pixels
                     .iter()

@@ -92,6 +92,14 @@ impl WindowPrediction {
         self.height * self.width
     }
 
+    /// The colour of pixel `i` (`s·H·W + v·W + u`): its image's, or grey where the prediction was
+    /// made without its images.
+    pub fn colour(&self, i: usize) -> [u8; 3] {
+        self.rgb.as_ref().map_or([160, 160, 160], |rgb| {
+            [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]
+        })
+    }
+
     /// The pointmap of image `s`, `[H, W, 3]` flattened.
     pub fn image_points(&self, s: usize) -> &[f32] {
         let n = 3 * self.pixels();
