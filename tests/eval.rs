@@ -729,6 +729,70 @@ fn max_range_leaves_the_ground_truth_far_from_the_trajectory_out_of_completeness
 }
 
 #[test]
+fn refine_icp_takes_out_a_tilt_of_the_map_that_the_trajectory_leaves() {
+    let dir = scratch("eval-refine-icp");
+    let scene_dir = synth_scene(&dir);
+    let run = dir.join("tilted");
+    ground_truth_run(&scene_dir, &run, &Sim3::identity());
+    // The trajectory is exact; the map alone is rolled by 0.3° about the driving direction (x)
+    // through the drive's start and lifted 5 cm, as an alignment by a straight path leaves it.
+    let scene = Scene::read(&scene_dir).unwrap();
+    let cameras: Vec<&talo::scene::Camera> = scene.cameras.iter().collect();
+    let frames: Vec<&talo::scene::Frame> = scene.frames.iter().collect();
+    let visible =
+        talo::eval::ground_truth::visible_lidar_points(&scene_dir, &cameras, &frames).unwrap();
+    let roll = 0.3f64.to_radians();
+    let tilt = Sim3 {
+        scale: 1.0,
+        rotation: rotation_from_quat_wxyz([(roll / 2.0).cos(), (roll / 2.0).sin(), 0.0, 0.0]),
+        translation: Vec3::new(0.0, 0.0, 0.05),
+    };
+    let origin = frames[0].T_world_from_ego().translation;
+    let map: Vec<Vec3> = visible
+        .iter()
+        .map(|p| tilt.transform_point(&(p - origin)) + origin)
+        .collect();
+    write_ply(&run.join("map.ply"), &PointCloud::from_positions(map)).unwrap();
+
+    // The paper's protocol scores the tilt: points a few metres off the path move by more than
+    // a few centimetres.
+    let paper = json_of(&talo(&["eval", s(&run), "--json", "-q"]));
+    assert!(number(&paper, "/trajectory/ate_m") < 1e-9);
+    assert!(number(&paper, "/geometry/accuracy_m") > 0.02, "{paper}");
+    assert!(paper["geometry"].get("refinement").is_none());
+    // Refined, the map lies on the ground truth again, and metrics.json says by how much it was
+    // moved; the trajectory's metrics are untouched.
+    let refined = json_of(&talo(&[
+        "eval",
+        s(&run),
+        "--refine-icp",
+        "0.5",
+        "--json",
+        "-q",
+    ]));
+    let g = &refined["geometry"];
+    assert!(number(g, "/accuracy_m") < 1e-4, "{g}");
+    assert!(number(g, "/completeness_m") < 1e-4, "{g}");
+    assert_eq!(number(g, "/fscore/0/fscore"), 1.0);
+    assert!(
+        (number(g, "/refinement/rotation_deg") - 0.3).abs() < 1e-3,
+        "{g}"
+    );
+    assert_eq!(number(g, "/refinement/max_pair_m"), 0.5);
+    assert_eq!(refined["trajectory"], paper["trajectory"]);
+    let written: Value =
+        serde_json::from_slice(&std::fs::read(run.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(written["geometry"]["refinement"], g["refinement"]);
+    let text = talo(&["eval", s(&run), "--refine-icp", "0.5", "-q"]);
+    assert!(String::from_utf8_lossy(&text.stdout).contains("refined onto the ground truth by ICP"));
+
+    for bad in ["0", "-1", "inf"] {
+        let output = talo(&["eval", s(&run), &format!("--refine-icp={bad}"), "-q"]);
+        assert_input_error(&output, &["--refine-icp", "positive length"]);
+    }
+}
+
+#[test]
 fn a_synthetic_run_reports_the_truth_error_and_exact_predictions_have_none() {
     let dir = scratch("eval-truth-error");
     let scene_dir = synth_scene(&dir);

@@ -9,12 +9,14 @@
 #   tools/compare.sh [OUT_DIR]          # defaults below; override with the environment:
 #   RIGS="waymo5 nuscenes6 mono" CASES="case1 case2 case3" SEEDS="0 1" FRAMES=16 SIZE=320x192 \
 #   NETWORK=auto TALO=target/release/talo SIM_OPTS="--sim-outliers 0" METHODS="never sim3 sl4" \
-#   tools/compare.sh /tmp/talo-compare
+#   EVAL_OPTS="--refine-icp 0.5" tools/compare.sh /tmp/talo-compare
 #
 # NETWORK is the simulated network size, `auto` (518 wide, as `talo reconstruct` by default) or WxH
 # (224x126 for a quick look); SIM_OPTS holds extra `talo reconstruct` options for the simulated
 # model, word-split, added to every TALO run (the others import its predictions); METHODS the
-# methods compared with TALO (`never` is TALO with `--tps-at never`, registration alone).
+# methods compared with TALO (`never` is TALO with `--tps-at never`, registration alone); EVAL_OPTS
+# extra `talo eval` options, word-split, for every run (`--refine-icp 0.5` scores the maps after
+# an ICP refinement of their placement).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/talo-compare}
@@ -25,6 +27,7 @@ FRAMES=${FRAMES:-16}
 SIZE=${SIZE:-320x192}
 NETWORK=${NETWORK:-auto}
 SIM_OPTS=${SIM_OPTS:-}
+EVAL_OPTS=${EVAL_OPTS:-}
 METHODS=${METHODS:-"never sim3 sl4"}
 TALO=${TALO:-target/release/talo}
 [ -x "$TALO" ] || cargo build --release --bin talo
@@ -49,7 +52,8 @@ for rig in $RIGS; do
         "$TALO" -q reconstruct "$scene" -o "$base-$method" --predictions "$base-talo/windows" "${options[@]}"
       done
       for method in talo $METHODS; do
-        "$TALO" -q eval "$base-$method" --json | python3 -c "
+        # shellcheck disable=SC2086 # EVAL_OPTS is a list of options
+        "$TALO" -q eval "$base-$method" --json $EVAL_OPTS | python3 -c "
 import json, sys
 m = json.load(sys.stdin); t = m['trajectory']; g = m['geometry']
 f = {round(s['tau_m'], 6): s['fscore'] for s in g.get('fscore', [])}

@@ -55,6 +55,13 @@ pub struct EvalArgs {
     /// Downsample both clouds to one point (the mean) per voxel of this edge, metres.
     #[arg(long, value_name = "M")]
     voxel: Option<f64>,
+    /// Refine the map's placement after the trajectory's alignment by a rigid ICP onto the ground
+    /// truth, each map point paired with the nearest ground-truth point within this distance
+    /// (metres), as Tanks and Temples refines its registration, so that the geometry metrics
+    /// measure the map's shape rather than the roll a short straight path leaves to the alignment
+    /// [default: off, the trajectory's alignment as in the paper].
+    #[arg(long, value_name = "M")]
+    refine_icp: Option<f64>,
     /// Largest time difference of matched poses of --traj and --gt-traj, seconds.
     #[arg(long, value_name = "S", default_value_t = talo::eval::EvalOptions::default().max_time_diff_s)]
     max_time_diff: f64,
@@ -83,6 +90,7 @@ pub fn run(args: EvalArgs, quiet: bool) -> talo::Result<()> {
         fscore_at_m: args.fscore_at.clone(),
         max_range_m: args.max_range,
         voxel_m: args.voxel,
+        refine_icp_m: args.refine_icp,
         max_time_diff_s: args.max_time_diff,
         gt_scene_dir: args.gt.clone(),
         plot_map: args.plot_map.clone(),

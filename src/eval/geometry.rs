@@ -187,6 +187,10 @@ pub struct GeometryMetrics {
     /// The per-point truth error (synthetic scenes with depth maps; run folders only).
     #[serde(flatten, default, skip_serializing_if = "Option::is_none")]
     pub truth_error: Option<TruthError>,
+    /// With `--refine-icp`: how the map was moved after the trajectory's alignment, before all of
+    /// the above was measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<super::refine::Refinement>,
 }
 
 /// One direction's nearest-neighbour distances, summarised.
@@ -404,6 +408,7 @@ pub fn geometry_metrics(
         max_range_m: settings.range.as_ref().map(|r| r.max_range_m),
         gt_points_in_range: counted.len(),
         truth_error: None,
+        refinement: None,
     })
 }
 

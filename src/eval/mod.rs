@@ -12,6 +12,7 @@
 pub mod geometry;
 pub mod ground_truth;
 pub mod plot;
+pub mod refine;
 pub mod report;
 pub mod trajectory;
 pub mod truth;
@@ -65,6 +66,10 @@ pub struct EvalOptions {
     pub max_range_m: Option<f64>,
     /// Downsample both clouds to one point per voxel of this edge (metres) before scoring.
     pub voxel_m: Option<f64>,
+    /// Refine the map's placement after the trajectory's alignment by a rigid ICP onto the
+    /// ground truth, pairs at most this far apart (metres; [`refine::refine_onto`]); `None` = the
+    /// trajectory's alignment alone (the paper's).
+    pub refine_icp_m: Option<f64>,
     /// Largest time difference of matched poses for standalone TUM files, seconds (evo's default).
     pub max_time_diff_s: f64,
     /// Evaluate a run against this scene instead of the one in its `run.json`.
@@ -83,6 +88,7 @@ impl Default for EvalOptions {
             fscore_at_m: DEFAULT_FSCORE_AT_M.to_vec(),
             max_range_m: None,
             voxel_m: None,
+            refine_icp_m: None,
             max_time_diff_s: 0.01,
             gt_scene_dir: None,
             plot_map: None,
@@ -302,19 +308,21 @@ pub fn evaluate_run(
         progress.inc(1);
         let predicted = read_nonempty_cloud(&map_path, read_ply(&map_path)?.positions)?;
         let map_points = predicted.len();
-        let predicted = transform_points(&alignment, predicted);
+        let (predicted, placement, refinement) =
+            place_map(&alignment, predicted, &gt_points, options)?;
         if let Some(path) = &options.plot_map {
             plot::write_map_plot(path, &report, &predicted, &gt_points, options.max_dist_m)?;
         }
         progress.inc(1);
         let centres: Vec<Vec3> = gt.iter().map(|pose| pose.translation).collect();
         let mut geometry = score_geometry(predicted, gt_points, options, &centres)?;
+        geometry.refinement = refinement;
         geometry.truth_error = truth::run_truth_error(
             run_dir,
             &manifest,
             &scene,
             &scene_dir,
-            &alignment,
+            &placement,
             map_points,
             &mut report.notes,
         )?;
@@ -460,8 +468,10 @@ pub fn evaluate_files(
                     .into(),
             );
         }
-        let predicted = transform_points(&alignment, predicted);
-        report.geometry = Some(score_geometry(predicted, gt_points, options, &centres)?);
+        let (predicted, _, refinement) = place_map(&alignment, predicted, &gt_points, options)?;
+        let mut geometry = score_geometry(predicted, gt_points, options, &centres)?;
+        geometry.refinement = refinement;
+        report.geometry = Some(geometry);
     }
     progress.inc(1);
     Ok(report)
@@ -497,6 +507,14 @@ fn check_options(options: &EvalOptions) -> Result<()> {
     {
         return Err(Error::Input(
             "eval: --voxel must be a positive length in metres".into(),
+        ));
+    }
+    if options
+        .refine_icp_m
+        .is_some_and(|m| !(m > 0.0) || !m.is_finite())
+    {
+        return Err(Error::Input(
+            "eval: --refine-icp must be a positive length in metres".into(),
         ));
     }
     if !(options.max_time_diff_s >= 0.0) {
@@ -627,6 +645,26 @@ fn transform_points(alignment: &Sim3, mut points: Vec<Vec3>) -> Vec<Vec3> {
         .par_iter_mut()
         .for_each(|p| *p = alignment.transform_point(p));
     points
+}
+
+/// The map `predicted` carried by the trajectory's `alignment` and, with `--refine-icp`, refined
+/// onto `gt`: its points, the transform that placed them, and the refinement.
+fn place_map(
+    alignment: &Sim3,
+    predicted: Vec<Vec3>,
+    gt: &[Vec3],
+    options: &EvalOptions,
+) -> Result<(Vec<Vec3>, Sim3, Option<refine::Refinement>)> {
+    let aligned = transform_points(alignment, predicted);
+    let Some(max_pair_m) = options.refine_icp_m else {
+        return Ok((aligned, *alignment, None));
+    };
+    let (refined, refinement) = refine::refine_onto(&aligned, gt, max_pair_m)?;
+    Ok((
+        transform_points(&refined, aligned),
+        refined * *alignment,
+        Some(refinement),
+    ))
 }
 
 /// The geometry metrics of the aligned `predicted` against `gt`, completeness and recall within

@@ -66,6 +66,18 @@ pub fn format_report(report: &Report) -> String {
             "\ngeometry: {} predicted and {} ground-truth points, distances clamped at {} m{voxel}",
             g.predicted_points, g.gt_points, g.max_dist_m
         );
+        if let Some(r) = &g.refinement {
+            let _ = writeln!(
+                text,
+                "  (after the trajectory's alignment the map was refined onto the ground truth by ICP: turned {:.4}°, moved {:.4} m; {} of {} sampled points paired within {} m, {} iterations)",
+                r.rotation_deg,
+                r.translation_m,
+                r.paired_points,
+                r.sampled_points,
+                r.max_pair_m,
+                r.iterations
+            );
+        }
         let _ = writeln!(
             text,
             "  accuracy      {:>12.6} m   ({:.1}% clamped)",
@@ -352,6 +364,7 @@ mod tests {
                 points: 90,
                 skipped_points: 10,
             }),
+            refinement: None,
         }
     }
 
