@@ -31,6 +31,8 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+// Parsed once per process.
+#[allow(clippy::large_enum_variant)]
 enum Command {
     /// Synthesise a driving scene with exact ground truth (images, depth, LiDAR, poses).
     #[command(after_help = "Example:\n  talo synth -o street --rig nuscenes6 --frames 20 --seed 7")]

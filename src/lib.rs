@@ -8,6 +8,8 @@
 //! function here per subcommand; nothing here prints.
 // Transforms are named by their frames, `T_world_from_camera`, as in the paper and DESIGN.md §3.
 #![allow(non_snake_case)]
+// `!(x > 0.0)` is how a value check refuses NaN along with the values out of range.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod align;
 pub mod atomic;

@@ -119,16 +119,16 @@ impl Predictions {
             Some(_) => {}
         }
         drop(files);
-        if let Some(record) = self.windows.get(window.index) {
-            if (prediction.height, prediction.width) != (record.height, record.width) {
-                return Err(Error::input(
-                    &path,
-                    format!(
-                        "the prediction is at {}×{} px (H×W) but its record says {}×{} (expected the window file talo cached)",
-                        prediction.height, prediction.width, record.height, record.width
-                    ),
-                ));
-            }
+        if let Some(record) = self.windows.get(window.index)
+            && (prediction.height, prediction.width) != (record.height, record.width)
+        {
+            return Err(Error::input(
+                &path,
+                format!(
+                    "the prediction is at {}×{} px (H×W) but its record says {}×{} (expected the window file talo cached)",
+                    prediction.height, prediction.width, record.height, record.width
+                ),
+            ));
         }
         Ok(prediction)
     }

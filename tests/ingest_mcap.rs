@@ -23,7 +23,7 @@ const EPOCH_NS: i64 = 1_700_000_000_000_000_000;
 
 fn synth_scene(dir: &Path, rig: &str, frames: u32) -> Scene {
     common::synth(
-        &dir,
+        dir,
         &[
             "--rig",
             rig,
@@ -124,7 +124,7 @@ impl Cdr {
         Cdr(vec![0x00, 0x01, 0x00, 0x00])
     }
     fn align(&mut self, n: usize) {
-        while (self.0.len() - 4) % n != 0 {
+        while !(self.0.len() - 4).is_multiple_of(n) {
             self.0.push(0);
         }
     }

@@ -82,6 +82,8 @@ impl Placement<'_> {
 }
 
 /// What the alignment reports as it goes.
+// Each event lives for one call of the callback; boxing the placement would allocate for nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum Event<'a> {
     /// A window, as soon as it is placed.
     Placed(Placement<'a>),

@@ -175,6 +175,8 @@ impl ControlPool {
 
     /// Backward propagation of `tracks` (new in the overlap of `previous` and the newest window)
     /// into `before`, through `overlap_before` (the images `before` and `previous` share).
+    // The windows and the search of `propagate_forward`, with the tracks and the step.
+    #[allow(clippy::too_many_arguments)]
     pub fn propagate_backward(
         &mut self,
         tracks: &[u32],

@@ -68,13 +68,13 @@ impl GeometrySettings {
                 self.max_dist_m
             )));
         }
-        if let Some(range) = &self.range {
-            if !(range.max_range_m > 0.0 && range.max_range_m.is_finite()) {
-                return Err(Error::Input(format!(
-                    "eval: --max-range must be a positive length in metres, got {}",
-                    range.max_range_m
-                )));
-            }
+        if let Some(range) = &self.range
+            && !(range.max_range_m > 0.0 && range.max_range_m.is_finite())
+        {
+            return Err(Error::Input(format!(
+                "eval: --max-range must be a positive length in metres, got {}",
+                range.max_range_m
+            )));
         }
         Ok(())
     }

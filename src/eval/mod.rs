@@ -592,17 +592,17 @@ fn align_or_fail(
     (gt_path, path): (&Path, &Path),
     notes: &mut Vec<String>,
 ) -> Result<Sim3> {
-    if let Some(first) = gt.first() {
-        if gt.iter().all(|p| p.translation == first.translation) {
-            return Err(Error::input(
-                gt_path,
-                format!(
-                    "the camera centres of the {} ground-truth poses matched with {} all coincide (a path of 0 m; expected a trajectory that moves, at least 3 distinct centres)",
-                    gt.len(),
-                    path.display()
-                ),
-            ));
-        }
+    if let Some(first) = gt.first()
+        && gt.iter().all(|p| p.translation == first.translation)
+    {
+        return Err(Error::input(
+            gt_path,
+            format!(
+                "the camera centres of the {} ground-truth poses matched with {} all coincide (a path of 0 m; expected a trajectory that moves, at least 3 distinct centres)",
+                gt.len(),
+                path.display()
+            ),
+        ));
     }
     let alignment = trajectory::align_trajectory(gt, est, align).ok_or_else(|| {
         Error::input(

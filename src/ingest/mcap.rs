@@ -375,7 +375,7 @@ pub fn ingest(
             .all(|image| pose_at(image.timestamp_ns).is_some())
     };
     // Poses are known when the chain exists at some frame; frames outside it are then dropped.
-    let poses_known = chosen.frames.iter().any(|images| posed(images));
+    let poses_known = chosen.frames.iter().any(&posed);
     let mut frames_images = Vec::new();
     let mut without_pose = 0;
     for images in chosen.frames {
@@ -642,14 +642,14 @@ fn gather(path: &Path, options: &McapOptions, progress: &ProgressBar) -> Result<
                     ),
                 ));
             }
-            Some((Kind::Calibration, codec)) => {
-                if !gathered.calibrations.contains_key(&channel.topic) {
-                    let calibration = decode_calibration(codec, &message.data)
-                        .map_err(|why| bad_message(path, message, schema_name, why))?;
-                    gathered
-                        .calibrations
-                        .insert(channel.topic.clone(), calibration);
-                }
+            Some((Kind::Calibration, codec))
+                if !gathered.calibrations.contains_key(&channel.topic) =>
+            {
+                let calibration = decode_calibration(codec, &message.data)
+                    .map_err(|why| bad_message(path, message, schema_name, why))?;
+                gathered
+                    .calibrations
+                    .insert(channel.topic.clone(), calibration);
             }
             Some((Kind::Transforms, codec)) => {
                 let fixed = channel.topic.ends_with("tf_static");
@@ -682,7 +682,7 @@ fn gather(path: &Path, options: &McapOptions, progress: &ProgressBar) -> Result<
 
 fn rigid(translation: &[f64; 3], rotation_xyzw: &[f64; 4]) -> std::result::Result<Rigid3, String> {
     let norm = rotation_xyzw.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if !(norm.is_finite() && norm > 1e-9) || !translation.iter().all(|v| v.is_finite()) {
+    if !(norm.is_finite() && norm > 1e-9 && translation.iter().all(|v| v.is_finite())) {
         return Err(format!(
             "translation {translation:?}, rotation x y z w {rotation_xyzw:?} (expected finite values and a non-zero quaternion)"
         ));

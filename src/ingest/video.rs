@@ -289,13 +289,13 @@ fn check_options(options: &VideoOptions) -> Result<()> {
     if let Some(fov) = options.fov_deg.filter(|f| !(*f > 0.0 && *f < 180.0)) {
         return bad(format!("--fov-deg {fov} (expected degrees in (0, 180))"));
     }
-    if let Some(k) = &options.intrinsics {
-        if !k.is_valid() {
-            return bad(format!(
-                "--intrinsics {},{},{},{} (expected positive focal lengths and finite values)",
-                k.fx, k.fy, k.cx, k.cy
-            ));
-        }
+    if let Some(k) = &options.intrinsics
+        && !k.is_valid()
+    {
+        return bad(format!(
+            "--intrinsics {},{},{},{} (expected positive focal lengths and finite values)",
+            k.fx, k.fy, k.cx, k.cy
+        ));
     }
     Ok(())
 }

@@ -512,7 +512,7 @@ mod tests {
             .T_window_from_camera
             .extend((0..3).map(|c| T_window_from_reference * rig_of(c)));
         prediction.T_window_from_camera[4].translation += Vec3::new(0.3, 0.0, 0.0);
-        prediction.points = vec![0.0, 0.0, 5.0].repeat(5);
+        prediction.points = [0.0, 0.0, 5.0].repeat(5);
         prediction.conf = vec![1.0; 5];
         let window = WindowAlignment {
             scale: 1.0,

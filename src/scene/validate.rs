@@ -229,10 +229,10 @@ fn check_samples(problems: &mut Vec<String>, scene: &Scene, scene_dir: &Path, f:
                 )),
             },
         }
-        if let Some(depth) = &sample.depth {
-            if let Err(why) = check_depth_map(&scene_dir.join(depth), camera.height, camera.width) {
-                problems.push(format!("{at}.depth: {depth} {why}"));
-            }
+        if let Some(depth) = &sample.depth
+            && let Err(why) = check_depth_map(&scene_dir.join(depth), camera.height, camera.width)
+        {
+            problems.push(format!("{at}.depth: {depth} {why}"));
         }
     }
     for camera in &scene.cameras {
