@@ -6,20 +6,14 @@
 
 use rayon::prelude::*;
 
-use super::placed::{Overlap, Placed};
+use super::placed::{BothConfident, Overlap, Placed};
 use super::propagation::Observation;
 use crate::geom::{CellMap, CellSet, Vec3, VoxelGrid};
 
 /// The control-point cell `δ = max(fraction · r, minimum)`, r the 0.9-quantile distance of the
 /// overlap's confident points from their mean (fixed at the first overlap).
-pub fn control_cell(
-    previous: &Placed,
-    window: &Placed,
-    overlap: &Overlap,
-    fraction: f64,
-    minimum: f64,
-) -> f64 {
-    let points = overlap_points(previous, window, overlap);
+pub fn control_cell(previous: &Placed, overlap: &Overlap, fraction: f64, minimum: f64) -> f64 {
+    let points = overlap_points(previous, overlap);
     if points.is_empty() {
         return minimum;
     }
@@ -45,8 +39,9 @@ pub fn generate(
     let Some(origin) = overlap
         .pairs
         .par_iter()
-        .filter_map(|&pair| {
-            pair_points(previous, window, pair)
+        .zip(&overlap.confident)
+        .filter_map(|(&(a, _), confident)| {
+            pair_points(previous, a, confident)
                 .map(|(_, p)| p)
                 .reduce(|a, b| a.inf(&b))
         })
@@ -60,10 +55,11 @@ pub fn generate(
     let best = overlap
         .pairs
         .par_iter()
+        .zip(&overlap.confident)
         .enumerate()
-        .map(|(q, &pair)| {
+        .map(|(q, (&(a, _), confident))| {
             let mut best = BestPerVoxel::default();
-            for (pixel, p) in pair_points(previous, window, pair) {
+            for (pixel, p) in pair_points(previous, a, confident) {
                 let voxel = grid.index(&p);
                 keep_better(
                     &mut best,
@@ -129,29 +125,26 @@ fn keep_better(best: &mut BestPerVoxel, voxel: [i64; 3], candidate: Candidate) {
 
 /// The confident points of the shared images (confident in both windows), in the world as the
 /// earlier window predicts them, with their image in each window and their pixel.
-fn overlap_points(
-    previous: &Placed,
-    window: &Placed,
-    overlap: &Overlap,
-) -> Vec<(Vec3, usize, usize, usize)> {
+fn overlap_points(previous: &Placed, overlap: &Overlap) -> Vec<(Vec3, usize, usize, usize)> {
     overlap
         .pairs
         .par_iter()
-        .flat_map_iter(|&(a, b)| {
-            pair_points(previous, window, (a, b)).map(move |(pixel, p)| (p, a, b, pixel))
+        .zip(&overlap.confident)
+        .flat_map_iter(|(&(a, b), confident)| {
+            pair_points(previous, a, confident).map(move |(pixel, p)| (p, a, b, pixel))
         })
         .collect()
 }
 
-/// The pixels of one shared image `(a, b)` confident in both windows, with their points in the
-/// world as the earlier window predicts them.
+/// The pixels of image `a` of `previous` confident in both windows, with their points in the
+/// world as `previous` predicts them.
 fn pair_points<'a>(
     previous: &'a Placed,
-    window: &'a Placed,
-    (a, b): (usize, usize),
+    a: usize,
+    confident: &'a BothConfident,
 ) -> impl Iterator<Item = (usize, Vec3)> + 'a {
-    previous
-        .confident_with(a, window, b)
+    confident
+        .iter()
         .map(move |pixel| (pixel, previous.point_in_world(a, pixel)))
 }
 
@@ -164,11 +157,11 @@ mod tests {
     fn one_point_per_voxel_nearest_its_centre_and_none_in_occupied_voxels() {
         let (previous, mut window, overlap, truth) = two_windows(1.0, 0.0);
         window.T_world_from_window = truth;
-        let cell = control_cell(&previous, &window, &overlap, 0.05, 0.05);
+        let cell = control_cell(&previous, &overlap, 0.05, 0.05);
         assert!(cell > 0.05, "the corridor's radius sets the cell: {cell}");
         let points = generate(&previous, &window, &overlap, cell, &[]);
         assert!(points.len() > 100);
-        let all = overlap_points(&previous, &window, &overlap);
+        let all = overlap_points(&previous, &overlap);
         let origin = all
             .iter()
             .map(|(p, ..)| *p)

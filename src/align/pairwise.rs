@@ -33,8 +33,8 @@ pub fn correspondences(
 ) -> (Vec<Vec3>, Vec<Vec3>, Vec<f64>) {
     let (mut in_previous, mut in_window, mut weights) = (Vec::new(), Vec::new(), Vec::new());
     let pixels = previous.pixels();
-    for &(a, b) in &overlap.pairs {
-        for pixel in previous.confident_with(a, window, b) {
+    for ((a, b), confident) in overlap.images() {
+        for pixel in confident.iter() {
             in_previous.push(previous.point_in_window(a, pixel));
             in_window.push(window.point_in_window(b, pixel));
             let (c_prev, c_window) = (
@@ -73,22 +73,20 @@ pub fn align_pairwise(
         };
         let M_world_from_window = match &previous {
             None => Mat4::identity(),
-            Some(previous) => match estimate(
-                previous,
-                &window,
-                &Overlap::between(&previous.prediction, &window.prediction),
-            ) {
-                Ok(pair) => {
-                    window_stats.inliers = pair.inliers;
-                    M_world_from_previous * pair.T_prev_from_window
+            Some(previous) => {
+                match estimate(previous, &window, &Overlap::between(previous, &window)) {
+                    Ok(pair) => {
+                        window_stats.inliers = pair.inliers;
+                        M_world_from_previous * pair.T_prev_from_window
+                    }
+                    Err(why) => {
+                        stats
+                            .warnings
+                            .push(format!("window {k}: {why}; placed as window {}", k - 1));
+                        M_world_from_previous
+                    }
                 }
-                Err(why) => {
-                    stats
-                        .warnings
-                        .push(format!("window {k}: {why}; placed as window {}", k - 1));
-                    M_world_from_previous
-                }
-            },
+            }
         };
         window_stats.align_ms = started.elapsed().as_secs_f64() * 1e3;
         stats.windows.push(window_stats);

@@ -2,6 +2,8 @@
 //! `T_world_from_window`, with the per-pixel queries the stages share, and the overlap between two
 //! consecutive windows (the images they both contain).
 
+use rayon::prelude::*;
+
 use crate::geom::{Rigid3, Vec3};
 use crate::window::WindowPrediction;
 
@@ -43,20 +45,10 @@ impl Placed {
 
     /// Whether pixel `pixel` (`v·W + u`) of image `s` is confident.
     pub fn confident(&self, s: usize, pixel: usize) -> bool {
-        let c = self.prediction.conf[s * self.pixels() + pixel];
-        c > 0.0 && c >= self.threshold
-    }
-
-    /// The pixels of image `s` confident here and in image `s_other` of `other` (the same image
-    /// in the neighbouring window).
-    pub fn confident_with<'a>(
-        &'a self,
-        s: usize,
-        other: &'a Placed,
-        s_other: usize,
-    ) -> impl Iterator<Item = usize> + 'a {
-        (0..self.pixels())
-            .filter(move |&pixel| self.confident(s, pixel) && other.confident(s_other, pixel))
+        trusted(
+            self.prediction.conf[s * self.pixels() + pixel],
+            self.threshold,
+        )
     }
 
     /// The mean distance of the window's confident points from its origin (the first reference
@@ -106,17 +98,15 @@ impl Placed {
         ))
     }
 
-    /// The confident pixel within the `side × side` neighbourhood of `(u, v)` in image `s` whose
-    /// point is nearest to `point_in_world`, also confident in image `s_other` of `other` (the
-    /// same image in the neighbouring window); with its distance.
+    /// The pixel of `confident` (of image `s`) within the `side × side` neighbourhood of `(u, v)`
+    /// whose point is nearest to `point_in_world`, with its distance.
     pub fn nearest_in_neighbourhood(
         &self,
         s: usize,
         (u, v): (f64, f64),
         side: usize,
         point_in_world: &Vec3,
-        other: &Placed,
-        s_other: usize,
+        confident: &BothConfident,
     ) -> Option<(usize, f64)> {
         let (width, height) = (self.prediction.width as i64, self.prediction.height as i64);
         let (cu, cv) = (u.round() as i64, v.round() as i64);
@@ -129,7 +119,7 @@ impl Placed {
                     continue;
                 }
                 let pixel = (y * width + x) as usize;
-                if !(self.confident(s, pixel) && other.confident(s_other, pixel)) {
+                if !confident.contains(pixel) {
                     continue;
                 }
                 let distance = (self.point_in_world(s, pixel) - point_in_world).norm();
@@ -178,23 +168,35 @@ pub fn confidence_threshold(conf: &[f32], percentile: f64) -> f32 {
         .1
 }
 
-/// The images two consecutive windows share: `(image in the earlier, image in the later)`.
+/// The images two consecutive windows share, `(image in the earlier, image in the later)`, and
+/// of each the pixels confident in both windows: what the scale, the control points and both
+/// propagations walk, found once for all of them.
 pub struct Overlap {
     pub pairs: Vec<(usize, usize)>,
+    /// Of each pair, in the same order.
+    pub confident: Vec<BothConfident>,
 }
 
 impl Overlap {
-    pub fn between(earlier: &WindowPrediction, later: &WindowPrediction) -> Overlap {
-        let pairs = (0..earlier.len())
+    pub fn between(earlier: &Placed, later: &Placed) -> Overlap {
+        let (e, l) = (&earlier.prediction, &later.prediction);
+        let pairs: Vec<(usize, usize)> = (0..e.len())
             .filter_map(|a| {
-                (0..later.len())
-                    .find(|&b| {
-                        later.frame[b] == earlier.frame[a] && later.camera[b] == earlier.camera[a]
-                    })
+                (0..l.len())
+                    .find(|&b| l.frame[b] == e.frame[a] && l.camera[b] == e.camera[a])
                     .map(|b| (a, b))
             })
             .collect();
-        Overlap { pairs }
+        let confident = pairs
+            .par_iter()
+            .map(|&(a, b)| BothConfident::of(earlier, a, later, b))
+            .collect();
+        Overlap { pairs, confident }
+    }
+
+    /// The shared images with their confident pixels: `((a, b), pixels)`.
+    pub fn images(&self) -> impl Iterator<Item = ((usize, usize), &BothConfident)> {
+        self.pairs.iter().copied().zip(&self.confident)
     }
 
     /// The pairs of reference-camera images.
@@ -210,9 +212,96 @@ impl Overlap {
     }
 }
 
+/// Whether a pixel of confidence `c` is trusted by a window of confidence threshold `threshold`.
+fn trusted(c: f32, threshold: f32) -> bool {
+    c > 0.0 && c >= threshold
+}
+
+/// The pixels of one image two windows share that are confident in both, one bit per pixel
+/// (`v·W + u`).
+pub struct BothConfident {
+    bits: Vec<u64>,
+}
+
+impl BothConfident {
+    /// Image `a` of `earlier` and image `b` of `later`, the same image.
+    fn of(earlier: &Placed, a: usize, later: &Placed, b: usize) -> BothConfident {
+        let pixels = earlier.pixels();
+        let (ours, theirs) = (
+            &earlier.prediction.conf[a * pixels..(a + 1) * pixels],
+            &later.prediction.conf[b * pixels..(b + 1) * pixels],
+        );
+        let bits = ours
+            .chunks(64)
+            .zip(theirs.chunks(64))
+            .map(|(x, y)| {
+                x.iter()
+                    .zip(y)
+                    .enumerate()
+                    .fold(0u64, |word, (i, (&x, &y))| {
+                        let both = trusted(x, earlier.threshold) & trusted(y, later.threshold);
+                        word | u64::from(both) << i
+                    })
+            })
+            .collect();
+        BothConfident { bits }
+    }
+
+    pub fn contains(&self, pixel: usize) -> bool {
+        self.bits[pixel / 64] >> (pixel % 64) & 1 == 1
+    }
+
+    /// The pixels, in increasing order.
+    pub fn iter(&self) -> impl Iterator<Item = usize> + '_ {
+        self.bits.iter().enumerate().flat_map(|(w, &word)| {
+            let mut rest = word;
+            std::iter::from_fn(move || {
+                (rest != 0).then(|| {
+                    let bit = rest.trailing_zeros() as usize;
+                    rest &= rest - 1;
+                    64 * w + bit
+                })
+            })
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn both_confident_holds_the_pixels_trusted_by_both_windows_in_order() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        // The test windows have 40 × 30 pixels, not a multiple of the 64 bits of a word.
+        let mut placed = |index, frames: std::ops::Range<u32>| {
+            let mut prediction = crate::align::testing::window(frames, 1.0, 0.0);
+            prediction.conf = (0..prediction.conf.len())
+                .map(|_| {
+                    if rng.random::<f64>() < 0.1 {
+                        0.0
+                    } else {
+                        rng.random::<f32>()
+                    }
+                })
+                .collect();
+            Placed::new(index, prediction, 60.0)
+        };
+        let (earlier, later) = (placed(0, 0..4), placed(1, 2..6));
+        let overlap = Overlap::between(&earlier, &later);
+        assert!(!overlap.pairs.is_empty());
+        for ((a, b), confident) in overlap.images() {
+            let expected: Vec<usize> = (0..earlier.pixels())
+                .filter(|&pixel| earlier.confident(a, pixel) && later.confident(b, pixel))
+                .collect();
+            assert!(!expected.is_empty() && expected.len() < earlier.pixels());
+            assert_eq!(confident.iter().collect::<Vec<_>>(), expected);
+            for pixel in 0..earlier.pixels() {
+                assert_eq!(confident.contains(pixel), expected.contains(&pixel));
+            }
+        }
+    }
 
     /// The threshold by sorting every positive value.
     fn sorted_percentile(values: &[f32], p: f64) -> f32 {

@@ -122,12 +122,11 @@ impl ControlPool {
                     .rev()
                     .find(|o| o.window as usize == previous.index)?;
                 let (a, b, pixel, _) = overlap
-                    .pairs
-                    .iter()
-                    .filter_map(|&(a, b)| {
+                    .images()
+                    .filter_map(|((a, b), confident)| {
                         let uv = previous.project(a, &last.position)?;
                         previous
-                            .nearest_in_neighbourhood(a, uv, side, &last.position, window, b)
+                            .nearest_in_neighbourhood(a, uv, side, &last.position, confident)
                             .map(|(pixel, d)| (a, b, pixel, d))
                     })
                     .min_by(|x, y| x.3.total_cmp(&y.3))
@@ -195,12 +194,11 @@ impl ControlPool {
                     .iter()
                     .find(|o| o.window as usize == previous.index)?;
                 let (a, b, pixel, _) = overlap_before
-                    .pairs
-                    .iter()
-                    .filter_map(|&(a, b)| {
+                    .images()
+                    .filter_map(|((a, b), confident)| {
                         let uv = previous.project(b, &first.position)?;
                         previous
-                            .nearest_in_neighbourhood(b, uv, side, &first.position, before, a)
+                            .nearest_in_neighbourhood(b, uv, side, &first.position, confident)
                             .map(|(pixel, d)| (a, b, pixel, d))
                     })
                     .min_by(|x, y| x.3.total_cmp(&y.3))
@@ -237,7 +235,7 @@ mod tests {
             .map(|k| Placed::new(k, window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0), 60.0))
             .collect();
         for k in 1..3 {
-            let overlap = Overlap::between(&windows[k - 1].prediction, &windows[k].prediction);
+            let overlap = Overlap::between(&windows[k - 1], &windows[k]);
             let H = register(
                 &windows[k - 1],
                 &windows[k],
@@ -293,9 +291,9 @@ mod tests {
     #[test]
     fn tracks_propagate_forward_and_backward_through_consistent_windows() {
         let windows = placed_chain();
-        let overlap_01 = Overlap::between(&windows[0].prediction, &windows[1].prediction);
-        let overlap_12 = Overlap::between(&windows[1].prediction, &windows[2].prediction);
-        let cell = control_cell(&windows[0], &windows[1], &overlap_01, 0.05, 0.05);
+        let overlap_01 = Overlap::between(&windows[0], &windows[1]);
+        let overlap_12 = Overlap::between(&windows[1], &windows[2]);
+        let cell = control_cell(&windows[0], &overlap_01, 0.05, 0.05);
         let mut pool = ControlPool::default();
         let first = pool.add_tracks(
             generate(&windows[0], &windows[1], &overlap_01, cell, &[]),

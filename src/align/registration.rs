@@ -195,7 +195,10 @@ mod tests {
                 Placed::new(0, p.clone(), 60.0),
                 Placed::new(1, w.clone(), 60.0),
             );
-            let none = Overlap { pairs: vec![] };
+            let none = Overlap {
+                pairs: vec![],
+                confident: vec![],
+            };
             assert!(register(&p, &lonely, &none, registration, 0).is_err());
         }
     }

@@ -40,11 +40,12 @@ pub fn estimate_scale(
     let (numerator, denominator) = overlap
         .pairs
         .par_iter()
-        .map(|&(a, b)| {
+        .zip(&overlap.confident)
+        .map(|(&(a, b), confident)| {
             let c_prev = previous.prediction.T_window_from_camera[a].translation;
             let c_window = window.prediction.T_window_from_camera[b].translation;
             let (mut ab, mut bb) = (0.0, 0.0);
-            for pixel in previous.confident_with(a, window, b) {
+            for pixel in confident.iter() {
                 let from_prev = previous.point_in_window(a, pixel) - c_prev;
                 let from_window = H.rotation * (window.point_in_window(b, pixel) - c_window);
                 ab += from_prev.dot(&from_window);

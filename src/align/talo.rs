@@ -99,7 +99,7 @@ pub fn align_talo(
             ..WindowStats::default()
         };
         if let Some(previous) = recent.back() {
-            let overlap = Overlap::between(&previous.prediction, &window.prediction);
+            let overlap = Overlap::between(previous, &window);
             let mut H = register(
                 previous,
                 &window,
@@ -131,13 +131,7 @@ pub fn align_talo(
             }
             window.T_world_from_window = previous.T_world_from_window * H;
             let cell = *cell.get_or_insert_with(|| {
-                control_cell(
-                    previous,
-                    &window,
-                    &overlap,
-                    config.voxel_fraction,
-                    config.voxel_min,
-                )
+                control_cell(previous, &overlap, config.voxel_fraction, config.voxel_min)
             });
             let occupied =
                 pool.propagate_forward(previous, &window, &overlap, cell, config.search_px); // §3.4
