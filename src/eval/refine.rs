@@ -63,13 +63,16 @@ pub fn refine_onto(aligned: &[Vec3], gt: &[Vec3], max_pair_m: f64) -> Result<(Si
     let (mut iterations, mut paired_points) = (0, 0);
     while iterations < MAX_ITERATIONS {
         iterations += 1;
-        let (from, to): (Vec<Vec3>, Vec<Vec3>) = sample
+        // Each paired point as sampled, where it lies now, and its partner.
+        let pairs: Vec<(Vec3, Vec3, Vec3)> = sample
             .par_iter()
             .filter_map(|p| {
-                let partner = tree.nearest_within(&T.transform_point(p), max_pair_m)?;
-                Some((*p, gt[partner.index]))
+                let at = T.transform_point(p);
+                let partner = tree.nearest_within(&at, max_pair_m)?;
+                Some((*p, at, gt[partner.index]))
             })
-            .unzip();
+            .collect();
+        let (from, to): (Vec<Vec3>, Vec<Vec3>) = pairs.iter().map(|&(p, _, q)| (p, q)).unzip();
         paired_points = from.len();
         let Some(next) = umeyama(&from, &to, false) else {
             return Err(Error::Failed(format!(
@@ -77,13 +80,10 @@ pub fn refine_onto(aligned: &[Vec3], gt: &[Vec3], max_pair_m: f64) -> Result<(Si
                 sample.len()
             )));
         };
-        let step = next * T.inverse();
-        let moved_squared: f64 = from
-            .par_iter()
-            .map(|p| {
-                let at = T.transform_point(p);
-                (step.transform_point(&at) - at).norm_squared()
-            })
+        // Summed in order, so that the same inputs stop at the same iteration.
+        let moved_squared: f64 = pairs
+            .iter()
+            .map(|(p, at, _)| (next.transform_point(p) - at).norm_squared())
             .sum();
         T = next;
         if moved_squared.sqrt() < CONVERGED * max_pair_m * (from.len() as f64).sqrt() {
