@@ -42,7 +42,7 @@ impl Staged {
     /// Renames the staged file into place.
     pub fn commit(self) -> Result<()> {
         let renamed = fs::rename(&self.temporary, &self.path);
-        renamed.map_err(|e| Error::input(&self.path, format!("cannot write: {e}")))
+        renamed.map_err(|e| Error::io(&self.path, "cannot write", &e))
     }
 }
 
@@ -69,7 +69,7 @@ pub fn stage_owned(
     write: impl FnOnce(BufWriter<fs::File>) -> std::io::Result<BufWriter<fs::File>>,
 ) -> Result<Staged> {
     let (staged, file) = Staged::create(path)?;
-    let file = write(file).map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+    let file = write(file).map_err(|e| Error::io(path, "cannot write", &e))?;
     staged.seal(file)?;
     Ok(staged)
 }
@@ -83,22 +83,38 @@ impl Staged {
             .parent()
             .filter(|p| !p.as_os_str().is_empty())
             .unwrap_or(Path::new("."));
-        fs::create_dir_all(parent)
-            .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
+        fs::create_dir_all(parent).map_err(|e| Error::io(parent, "cannot create folder", &e))?;
+        refuse_what_a_rename_would_replace(path)?;
         remove_stale_temporaries_once(parent);
         let staged = Staged {
             temporary: temporary_sibling(path),
             path: path.to_path_buf(),
         };
-        let file = fs::File::create(&staged.temporary)
-            .map_err(|e| Error::input(path, format!("cannot write: {e}")))?;
+        let file =
+            fs::File::create(&staged.temporary).map_err(|e| Error::io(path, "cannot write", &e))?;
         Ok((staged, BufWriter::new(file)))
     }
 
     /// Flushes and syncs the staged file, written through `file`.
     pub fn seal(&self, mut file: BufWriter<fs::File>) -> Result<()> {
         let result = file.flush().and_then(|()| file.get_ref().sync_all());
-        result.map_err(|e| Error::input(&self.path, format!("cannot write: {e}")))
+        result.map_err(|e| Error::io(&self.path, "cannot write", &e))
+    }
+}
+
+/// Refuses an output path that is not a file the rename could put in place of: a folder, or a
+/// device, pipe or socket (`/dev/stdout`, `/dev/null`, a named pipe), which the rename would
+/// replace rather than write to.
+fn refuse_what_a_rename_would_replace(path: &Path) -> Result<()> {
+    match fs::metadata(path) {
+        Ok(found) if found.is_dir() => {
+            Err(Error::input(path, "is a folder (expected a file path)"))
+        }
+        Ok(found) if !found.is_file() => Err(Error::input(
+            path,
+            "not a regular file but a device, pipe or socket: talo writes each output to a temporary file renamed over its path, which would replace it (expected a file path, or `-` for standard output where the option takes it)",
+        )),
+        _ => Ok(()),
     }
 }
 
@@ -203,6 +219,47 @@ fn remove_stale_temporaries_once(dir: &Path) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_pipe_or_a_folder_at_the_output_path_is_refused_and_left_as_it_was() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = std::env::temp_dir().join(format!("talo-atomic-special-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(dir.join("folder")).unwrap();
+        let pipe = dir.join("pipe");
+        let made = std::process::Command::new("mkfifo").arg(&pipe).status();
+        assert!(made.is_ok_and(|s| s.success()), "mkfifo {}", pipe.display());
+        for (path, expected) in [
+            (&pipe, "device, pipe or socket"),
+            (&dir.join("folder"), "is a folder"),
+        ] {
+            let error = write_bytes(path, b"1 2 3\n").unwrap_err();
+            assert_eq!(error.exit_code(), 2);
+            let message = error.to_string();
+            assert!(
+                message.contains(&path.display().to_string()) && message.contains(expected),
+                "{message}"
+            );
+        }
+        assert!(
+            fs::symlink_metadata(&pipe).unwrap().file_type().is_fifo(),
+            "the pipe is still a pipe"
+        );
+        assert!(dir.join("folder").is_dir());
+        let names: Vec<_> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names.len(), 2, "no temporary left: {names:?}");
+        write_bytes(&dir.join("file"), b"x").unwrap();
+        write_bytes(&dir.join("file"), b"y").unwrap();
+        assert_eq!(
+            fs::read(dir.join("file")).unwrap(),
+            b"y",
+            "a file is still replaced"
+        );
+        fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn temporary_names_give_their_process() {

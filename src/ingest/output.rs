@@ -34,8 +34,7 @@ impl SceneOutput {
                 )
             })?;
         let parent = parent_of(scene_dir);
-        fs::create_dir_all(parent)
-            .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
+        fs::create_dir_all(parent).map_err(|e| Error::io(parent, "cannot create folder", &e))?;
         crate::atomic::remove_stale_temporaries(parent);
         let staging_dir = parent.join(format!(".{name}.partial{}", std::process::id()));
         if staging_dir.exists() {
@@ -47,7 +46,7 @@ impl SceneOutput {
             })?;
         }
         fs::create_dir(&staging_dir)
-            .map_err(|e| Error::input(&staging_dir, format!("cannot create folder: {e}")))?;
+            .map_err(|e| Error::io(&staging_dir, "cannot create folder", &e))?;
         Ok(Self {
             scene_dir: scene_dir.to_path_buf(),
             staging_dir,
@@ -71,9 +70,9 @@ impl SceneOutput {
         let path = self.inside(relative)?;
         if let Some(parent) = path.parent() {
             fs::create_dir_all(parent)
-                .map_err(|e| Error::input(parent, format!("cannot create folder: {e}")))?;
+                .map_err(|e| Error::io(parent, "cannot create folder", &e))?;
         }
-        fs::write(&path, bytes).map_err(|e| Error::input(&path, format!("cannot write: {e}")))
+        fs::write(&path, bytes).map_err(|e| Error::io(&path, "cannot write", &e))
     }
 
     /// Writes a LiDAR sweep of f32 records to the scene-relative path `relative`.

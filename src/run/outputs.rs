@@ -177,8 +177,7 @@ impl RunOutputs {
             })
             .collect();
         let path = atomic::temporary_sibling(&self.run_dir.join(format!("map.w{k:05}")));
-        PlacedImage::save(&images, &path)
-            .map_err(|e| Error::input(&path, format!("cannot write: {e}")))?;
+        PlacedImage::save(&images, &path).map_err(|e| Error::io(&path, "cannot write", &e))?;
         self.pending.0.push_back((k, path));
         self.placed.push((window.clone(), images_of(prediction)));
         Ok(())

@@ -320,8 +320,8 @@ impl PlyStream {
     /// temporary folder (so that a map bound for a pipe is not held in memory either).
     pub fn in_temporary_file(layout: PlyLayout) -> Result<PlyStream> {
         let path = atomic::temporary_sibling(&std::env::temp_dir().join("talo-ply.vertices"));
-        let file = std::fs::File::create(&path)
-            .map_err(|e| Error::input(&path, format!("cannot create: {e}")))?;
+        let file =
+            std::fs::File::create(&path).map_err(|e| Error::io(&path, "cannot create", &e))?;
         let writer = std::io::BufWriter::with_capacity(1 << 20, file);
         PlyStream::in_file(VertexFile::Temporary(Temporary(path)), writer, layout)
     }
@@ -334,7 +334,7 @@ impl PlyStream {
         let header = header_bytes(0, layout)?;
         writer
             .write_all(&header)
-            .map_err(|e| Error::input(file.path(), format!("cannot write: {e}")))?;
+            .map_err(|e| Error::io(file.path(), "cannot write", &e))?;
         Ok(PlyStream::new(
             layout,
             Vertices::File {
@@ -394,7 +394,7 @@ impl PlyStream {
         match &mut self.vertices {
             Vertices::File { file, writer, .. } => writer
                 .write_all(&self.buffer)
-                .map_err(|e| Error::input(file.path(), format!("cannot write: {e}"))),
+                .map_err(|e| Error::io(file.path(), "cannot write", &e)),
             Vertices::Memory(bytes) => {
                 bytes.extend_from_slice(&self.buffer);
                 Ok(())
@@ -445,7 +445,7 @@ impl PlyStream {
         writer
             .seek(SeekFrom::Start(0))
             .and_then(|_| writer.write_all(&final_header))
-            .map_err(|e| Error::input(staged.path(), format!("cannot write: {e}")))?;
+            .map_err(|e| Error::io(staged.path(), "cannot write", &e))?;
         staged.seal(writer)?;
         Ok(staged)
     }

@@ -35,8 +35,7 @@ pub(super) fn extract(
     duration_s: Option<f64>,
     resize: Option<Resize>,
 ) -> Result<Extracted> {
-    std::fs::create_dir_all(into)
-        .map_err(|e| Error::input(into, format!("cannot create folder: {e}")))?;
+    std::fs::create_dir_all(into).map_err(|e| Error::io(into, "cannot create folder", &e))?;
     let mut filters: Vec<String> = Vec::new();
     if let Some(select) = rate.ffmpeg_select() {
         filters.push(format!("select='{select}'"));

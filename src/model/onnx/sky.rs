@@ -114,8 +114,7 @@ pub fn write_mask(path: &Path, mask: &GrayImage) -> Result<()> {
             ))
         })?;
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)
-            .map_err(|e| Error::input(dir, format!("cannot create the folder: {e}")))?;
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, "cannot create the folder", &e))?;
     }
     atomic::write_bytes(path, &png)
 }
