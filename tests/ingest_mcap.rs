@@ -459,12 +459,7 @@ fn refuses_ingest(args: &[&str], words: &[&str], out: &Path) {
 
 /// The ingested scene reproduces the synthetic one: image bytes, intrinsics, mountings, poses
 /// and times (shifted to the recording's clock), within 1e-9.
-fn assert_same_scene(
-    synthetic: &Scene,
-    synthetic_dir: &Path,
-    ingested_dir: &Path,
-    flavour: Flavour,
-) {
+fn assert_same_scene(synthetic: &Scene, synthetic_dir: &Path, ingested_dir: &Path) {
     let ingested = Scene::read(ingested_dir).unwrap();
     assert!(ingested.unknown.is_empty(), "{:?}", ingested.unknown);
     assert_eq!(ingested.source.dataset, "mcap");
@@ -472,17 +467,12 @@ fn assert_same_scene(
     assert_eq!(ingested.frames.len(), synthetic.frames.len());
     let close = |a: f64, b: f64, what: &str| assert!((a - b).abs() < 1e-9, "{what}: {a} vs {b}");
     let mut order = Vec::new();
+    // Each camera keeps its name: its topic's namespace, the image leaf and transport left off.
     for camera in &ingested.cameras {
         let c = synthetic
             .cameras
             .iter()
-            .position(|s| {
-                flavour
-                    .image_topic(&s.name)
-                    .trim_start_matches('/')
-                    .replace('/', "_")
-                    == camera.name
-            })
+            .position(|s| s.name == camera.name)
             .unwrap_or_else(|| panic!("camera {} has no synthetic counterpart", camera.name));
         let expected = &synthetic.cameras[c];
         assert_eq!(
@@ -561,10 +551,10 @@ fn foxglove_protobuf_round_trip_reproduces_images_calibration_and_poses() {
         &topics.join(","),
     ]);
     assert!(output.status.success(), "{}", describe(&output));
-    assert_same_scene(&synthetic, &synthetic_dir, &out, Flavour::Foxglove);
+    assert_same_scene(&synthetic, &synthetic_dir, &out);
     // The reference camera is the first topic asked for.
     let ingested = Scene::read(&out).unwrap();
-    assert_eq!(ingested.cameras[0].name, "FRONT_image");
+    assert_eq!(ingested.cameras[0].name, "FRONT");
 }
 
 #[test]
@@ -618,7 +608,7 @@ fn ros2_cdr_round_trip_skips_other_schemas_and_real_ros2_messages() {
         "all",
     ]);
     assert!(output.status.success(), "{}", describe(&output));
-    assert_same_scene(&synthetic, &synthetic_dir, &out, Flavour::Ros2);
+    assert_same_scene(&synthetic, &synthetic_dir, &out);
 }
 
 #[test]
@@ -665,8 +655,8 @@ fn lower_rate_keeps_every_other_frame_and_missing_tf_marks_poses_unknown() {
         vec![0, 1_000_000_000, 2_000_000_000],
         "5 frames at 2 Hz kept at 1 Hz"
     );
-    assert_eq!(scene.unknown.intrinsics, ["cam_image"]);
-    assert_eq!(scene.unknown.T_ego_from_camera, ["cam_image"]);
+    assert_eq!(scene.unknown.intrinsics, ["cam"]);
+    assert_eq!(scene.unknown.T_ego_from_camera, ["cam"]);
     assert!(scene.unknown.T_world_from_ego);
     let validated = talo(&["validate", out.to_str().unwrap()]);
     assert!(validated.status.success(), "{}", describe(&validated));

@@ -758,14 +758,23 @@ fn camera_topics(
     Ok(cameras)
 }
 
-/// Camera names from the topics: `/cam_front/image` → `cam_front_image` (letters, digits, `_`,
-/// `.`, `-`), made unique.
+/// Camera names from the topics: the topic's namespace, its image leaf and transport left off
+/// (`/cam_front/image` → `cam_front`, `/CAM_FRONT/image_rect_compressed` → `CAM_FRONT`,
+/// `/camera/left/image_raw/compressed` → `camera_left`), the segments joined by `_` (letters,
+/// digits, `_`, `.`, `-`), the whole topic where nothing else is left (`/image` → `image`), made
+/// unique.
 fn camera_names(cameras: &[CameraTopic]) -> Vec<String> {
     let mut names: Vec<String> = Vec::with_capacity(cameras.len());
     for camera in cameras {
-        let base: String = camera
-            .topic
-            .trim_matches('/')
+        let mut segments: Vec<&str> = camera.topic.split('/').filter(|s| !s.is_empty()).collect();
+        if segments.len() > 1 && TRANSPORTS.contains(segments.last().unwrap_or(&"")) {
+            segments.pop();
+        }
+        if segments.len() > 1 && segments.last().is_some_and(|s| s.starts_with("image")) {
+            segments.pop();
+        }
+        let base: String = segments
+            .join("_")
             .chars()
             .map(|c| {
                 if c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-') {
@@ -790,6 +799,9 @@ fn camera_names(cameras: &[CameraTopic]) -> Vec<String> {
     }
     names
 }
+
+/// The last topic segments of ROS image transports, left off a camera's name.
+const TRANSPORTS: [&str; 4] = ["compressed", "compressedDepth", "theora", "zstd"];
 
 /// The world and base frames of the TF tree: as given (which must exist), or the first found of
 /// [`WORLD_FRAMES`] and [`BASE_FRAMES`].
@@ -1108,10 +1120,23 @@ mod tests {
         let cameras = [
             camera("/cam front/image", &[]),
             camera("/cam_front/image", &[]),
+            camera("/CAM_FRONT/image_rect_compressed", &[]),
+            camera("/camera/left/image_raw/compressed", &[]),
+            camera("/image", &[]),
+            camera("/front/rgb", &[]),
+            camera("/compressed", &[]),
         ];
         assert_eq!(
             camera_names(&cameras),
-            ["cam_front_image", "cam_front_image_2"]
+            [
+                "cam_front",
+                "cam_front_2",
+                "CAM_FRONT",
+                "camera_left",
+                "image",
+                "front_rgb",
+                "compressed"
+            ]
         );
     }
 
