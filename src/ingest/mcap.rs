@@ -767,7 +767,7 @@ fn camera_names(cameras: &[CameraTopic]) -> Vec<String> {
     let mut names: Vec<String> = Vec::with_capacity(cameras.len());
     for camera in cameras {
         let mut segments: Vec<&str> = camera.topic.split('/').filter(|s| !s.is_empty()).collect();
-        if segments.len() > 1 && TRANSPORTS.contains(segments.last().unwrap_or(&"")) {
+        if segments.len() > 1 && segments.last().is_some_and(|s| TRANSPORTS.contains(s)) {
             segments.pop();
         }
         if segments.len() > 1 && segments.last().is_some_and(|s| s.starts_with("image")) {
