@@ -10,42 +10,86 @@
 //! position when its observations disagree: which of the two is wrong cannot be told. On a
 //! 40-frame Waymo scene, a quarter of the two-observation tracks were off by more than 2 m.
 //!
+//! The mean is weighted by the inverse square of each observation's range, the distance from the
+//! camera that saw it to the track's coordinate-wise median (the observations' consensus, so that
+//! an outlier predicted too near does not weigh itself up), where the paper's eq. 5 takes a plain
+//! mean: every error of a predicted pointmap grows with the distance (a depth error is a fraction
+//! of the depth, a rotation error moves a point in proportion to its distance), so an observation
+//! made from twice as far is about twice as uncertain and counts a quarter as much, the
+//! inverse-variance mean. Observations made at the same pixel of a shared image (every track's
+//! first two) are about equally far and keep about equal weights; a track propagated into later
+//! images is seen from other distances, and there the plain mean let the far views, with their
+//! larger errors, pull the near ones: on a six-camera rig whose side cameras see a point at 15 m
+//! and then at 3 m as the vehicle passes, the deformation moved the map's points nearer than 5 m
+//! by 0.19 m on average, against their own error of 0.18 m and nearly uncorrelated with it
+//! (RESULTS.md).
+//!
 //! talo also applies the same modified z-score spatially, to each control point's displacement
 //! `p̄ − p` against the displacements of its Q nearest control points in the submap, and drops the
 //! points that disagree with their neighbourhood.
 
 use rayon::prelude::*;
 
+use super::propagation::Observation;
 use crate::geom::{Neighbour, Vec3};
 
-/// The canonical position of a control point from its observed positions; `pooled` is the MAD that
+/// The canonical position of a control point from its observations; `pooled` is the MAD that
 /// scores a track of two observations ([`pooled_mad`]; 0 keeps every such track).
-pub fn canonical_position(observations: &[Vec3], threshold: f64, pooled: f64) -> Option<Vec3> {
+pub fn canonical_position(
+    observations: &[Observation],
+    threshold: f64,
+    pooled: f64,
+) -> Option<Vec3> {
     if observations.len() < 2 {
         return None;
     }
-    let median = coordinate_median(observations);
-    let distances: Vec<f64> = observations.iter().map(|p| (p - median).norm()).collect();
+    let positions: Vec<Vec3> = observations.iter().map(|o| o.position).collect();
+    let median = coordinate_median(&positions);
+    let distances: Vec<f64> = positions.iter().map(|p| (p - median).norm()).collect();
     if observations.len() == 2 && pooled > 0.0 && 0.6745 * distances[0] / pooled >= threshold {
         return None;
     }
     let mad = median_of(&distances);
-    let kept: Vec<&Vec3> = observations
+    let (mut sum, mut total) = (Vec3::zeros(), 0.0);
+    for ((p, d), w) in positions
         .iter()
         .zip(&distances)
-        .filter(|(_, d)| mad == 0.0 || 0.6745 * **d / mad < threshold)
-        .map(|(p, _)| p)
-        .collect();
-    Some(kept.iter().copied().sum::<Vec3>() / kept.len() as f64)
+        .zip(weights(observations, &median))
+    {
+        if mad == 0.0 || 0.6745 * d / mad < threshold {
+            sum += p * w;
+            total += w;
+        }
+    }
+    Some(sum / total)
 }
 
-/// The MAD pooled over `tracks` (each a track's observed positions): the median distance of an
+/// Each observation's weight in the mean: the inverse square of its range, its camera's distance
+/// to `median`, relative to the farthest camera's (which weighs 1), a range under a millionth of
+/// that counted as a millionth; all 1 where every camera is at the median.
+fn weights<'a>(observations: &'a [Observation], median: &Vec3) -> impl Iterator<Item = f64> + 'a {
+    let ranges: Vec<f64> = observations
+        .iter()
+        .map(|o| (o.camera - median).norm())
+        .collect();
+    let farthest = ranges.iter().copied().fold(0.0, f64::max);
+    ranges.into_iter().map(move |range| {
+        if farthest > 0.0 {
+            (farthest / range.max(1e-6 * farthest)).powi(2)
+        } else {
+            1.0
+        }
+    })
+}
+
+/// The MAD pooled over `tracks` (each a track's observations): the median distance of an
 /// observation to its track's coordinate-wise median, over the tracks with 3 or more observations
 /// (those whose own median resists one outlier); 0 when there are none.
-pub fn pooled_mad<'a>(tracks: impl IntoIterator<Item = &'a [Vec3]>) -> f64 {
+pub fn pooled_mad<'a>(tracks: impl IntoIterator<Item = &'a [Observation]>) -> f64 {
     let mut distances = Vec::new();
-    for positions in tracks.into_iter().filter(|p| p.len() >= 3) {
-        let median = coordinate_median(positions);
+    for track in tracks.into_iter().filter(|t| t.len() >= 3) {
+        let positions: Vec<Vec3> = track.iter().map(|o| o.position).collect();
+        let median = coordinate_median(&positions);
         distances.extend(positions.iter().map(|p| (p - median).norm()));
     }
     if distances.is_empty() {
@@ -127,6 +171,24 @@ fn median_in_place(values: &mut [f64]) -> f64 {
 mod tests {
     use super::*;
 
+    /// Observations at `positions`, all seen by one camera.
+    fn seen(positions: &[Vec3]) -> Vec<Observation> {
+        positions
+            .iter()
+            .map(|&p| seen_by(p, Vec3::new(0.0, 0.0, -50.0)))
+            .collect()
+    }
+
+    fn seen_by(position: Vec3, camera: Vec3) -> Observation {
+        Observation {
+            window: 0,
+            image: 0,
+            pixel: 0,
+            position,
+            camera,
+        }
+    }
+
     /// [`consistent_among`] over each source's `neighbours` nearest sources.
     fn consistent_displacements(
         sources: &[Vec3],
@@ -156,7 +218,7 @@ mod tests {
             .collect();
         let clean = observations.iter().sum::<Vec3>() / 8.0;
         observations.push(Vec3::new(9.0, 2.0, 3.0));
-        let found = canonical_position(&observations, 3.5, 0.0).unwrap();
+        let found = canonical_position(&seen(&observations), 3.5, 0.0).unwrap();
         assert!((found - clean).norm() < 1e-12, "{found} vs {clean}");
         let naive = observations.iter().sum::<Vec3>() / 9.0;
         assert!(
@@ -207,23 +269,23 @@ mod tests {
     fn two_observations_average_and_one_is_dropped() {
         let (a, b) = (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
         assert_eq!(
-            canonical_position(&[a, b], 3.5, 0.0),
+            canonical_position(&seen(&[a, b]), 3.5, 0.0),
             Some(Vec3::new(0.5, 0.0, 0.0))
         );
-        assert_eq!(canonical_position(&[a], 3.5, 0.0), None);
-        assert_eq!(canonical_position(&[a, a, a], 3.5, 0.0), Some(a));
+        assert_eq!(canonical_position(&seen(&[a]), 3.5, 0.0), None);
+        assert_eq!(canonical_position(&seen(&[a, a, a]), 3.5, 0.0), Some(a));
     }
 
     #[test]
     fn two_observations_that_disagree_beyond_the_pooled_mad_are_dropped() {
         // Tracks of 4 observations scattered by ~0.1 about their centres set the pooled MAD.
-        let tracks: Vec<Vec<Vec3>> = (0..50)
+        let tracks: Vec<Vec<Observation>> = (0..50)
             .map(|t| {
                 let centre = Vec3::new(t as f64, 0.0, 0.0);
                 (0..4)
                     .map(|i| {
                         let angle = 1.3 * (t * 4 + i) as f64;
-                        centre + 0.1 * Vec3::new(angle.cos(), angle.sin(), 0.0)
+                        seen(&[centre + 0.1 * Vec3::new(angle.cos(), angle.sin(), 0.0)])[0]
                     })
                     .collect()
             })
@@ -234,25 +296,116 @@ mod tests {
         let near = Vec3::new(0.3, 0.0, 0.0);
         let outlier = Vec3::new(2.0, 0.0, 0.0);
         assert_eq!(
-            canonical_position(&[a, near], 3.5, pooled),
+            canonical_position(&seen(&[a, near]), 3.5, pooled),
             Some(Vec3::new(0.15, 0.0, 0.0)),
             "a gap within the pooled spread is averaged"
         );
         assert_eq!(
-            canonical_position(&[a, outlier], 3.5, pooled),
+            canonical_position(&seen(&[a, outlier]), 3.5, pooled),
             None,
             "one of the two is an outlier, and which cannot be told"
         );
         let (b, c) = (Vec3::new(0.01, 0.0, 0.0), Vec3::new(0.0, 0.01, 0.0));
-        let longer = canonical_position(&[a, b, c, outlier], 3.5, pooled).unwrap();
+        let longer = canonical_position(&seen(&[a, b, c, outlier]), 3.5, pooled).unwrap();
         assert!(
             (longer - (a + b + c) / 3.0).norm() < 1e-12,
             "longer tracks keep their own MAD: {longer}"
         );
         assert_eq!(
-            pooled_mad([&[a, outlier][..]]),
+            pooled_mad([&seen(&[a, outlier])[..]]),
             0.0,
             "two-observation tracks do not set the pooled MAD"
+        );
+    }
+
+    #[test]
+    fn observations_count_by_the_inverse_square_of_their_range() {
+        let (near, far) = (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
+        let median = (near + far) / 2.0;
+        let camera_at = |range: f64| median + Vec3::new(0.0, range, 0.0);
+        // Cameras 2 and 4 from the median, weights 1/4 and 1/16: the mean lies a fifth of the way.
+        let two = [seen_by(near, camera_at(2.0)), seen_by(far, camera_at(4.0))];
+        let mean = canonical_position(&two, 3.5, 0.0).unwrap();
+        assert!((mean - Vec3::new(0.2, 0.0, 0.0)).norm() < 1e-12, "{mean}");
+        for range in [0.01, 7.0, 3e4] {
+            let equal = [
+                seen_by(near, camera_at(range)),
+                seen_by(far, camera_at(-range)),
+            ];
+            let mean = canonical_position(&equal, 3.5, 0.0).unwrap();
+            assert!((mean - median).norm() < 1e-12, "equal ranges: {mean}");
+        }
+        let at_the_median = [seen_by(near, median), seen_by(far, camera_at(5.0))];
+        let mean = canonical_position(&at_the_median, 3.5, 0.0).unwrap();
+        assert!(
+            mean.iter().all(|v| v.is_finite()) && mean.x < 1e-9,
+            "range 0: {mean}"
+        );
+        let both_at_the_median = [seen_by(near, median), seen_by(far, median)];
+        assert_eq!(
+            canonical_position(&both_at_the_median, 3.5, 0.0),
+            Some(median)
+        );
+    }
+
+    #[test]
+    fn the_range_is_the_cameras_distance_to_the_consensus_not_to_the_observation() {
+        // Three cameras 10 from a point at the origin; one predicts it a third as far, an outlier
+        // that weighs no more than the others (the MAD filter is off, threshold 1e9, as it rejects
+        // nothing in a track too short for it).
+        let cameras = [
+            Vec3::new(-10.0, 0.0, 0.0),
+            Vec3::new(0.0, -10.0, 0.0),
+            Vec3::new(0.0, 0.0, -10.0),
+        ];
+        let positions = [
+            Vec3::new(0.02, 0.0, 0.0),
+            Vec3::new(0.0, 0.03, 0.0),
+            Vec3::new(0.0, 0.0, -6.7),
+        ];
+        let track: Vec<Observation> = positions
+            .iter()
+            .zip(&cameras)
+            .map(|(&p, &c)| seen_by(p, c))
+            .collect();
+        let mean = canonical_position(&track, 1e9, 0.0).unwrap();
+        let plain = positions.iter().sum::<Vec3>() / 3.0;
+        assert!(
+            (mean - plain).norm() < 1e-12,
+            "equal weights: {mean} against {plain}"
+        );
+    }
+
+    #[test]
+    fn with_errors_growing_with_the_range_the_weighted_mean_is_nearer_the_truth() {
+        use rand::{RngExt, SeedableRng};
+        use rand_distr::StandardNormal;
+        // Tracks of 2–5 observations of the origin, each by a camera 2 to 30 units away in a random
+        // direction, with an error of 2% of that distance in every axis, as a predicted point errs.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (mut weighted, mut plain) = (0.0, 0.0);
+        for _ in 0..2000 {
+            let count = rng.random_range(2..=5);
+            let track: Vec<Observation> = (0..count)
+                .map(|_| {
+                    let range: f64 = rng.random_range(2.0..30.0);
+                    let mut normal = || rng.sample::<f64, _>(StandardNormal);
+                    let direction = Vec3::new(normal(), normal(), normal()).normalize();
+                    let error = Vec3::new(normal(), normal(), normal()) * 0.02 * range;
+                    seen_by(error, direction * range)
+                })
+                .collect();
+            let positions: Vec<Vec3> = track.iter().map(|o| o.position).collect();
+            weighted += canonical_position(&track, 3.5, 0.0).unwrap().norm_squared();
+            plain += canonical_position(&seen(&positions), 3.5, 0.0)
+                .unwrap()
+                .norm_squared();
+        }
+        assert!(
+            weighted < 0.7 * plain,
+            "RMS error weighted {:.4} against plain {:.4}",
+            (weighted / 2000.0).sqrt(),
+            (plain / 2000.0).sqrt()
         );
     }
 }

@@ -86,18 +86,8 @@ pub fn generate(
         .map(|(_, (_, q, pixel))| {
             let (a, b) = overlap.pairs[q];
             [
-                Observation {
-                    window: previous.index as u32,
-                    image: a as u16,
-                    pixel: pixel as u32,
-                    position: previous.point_in_world(a, pixel),
-                },
-                Observation {
-                    window: window.index as u32,
-                    image: b as u16,
-                    pixel: pixel as u32,
-                    position: window.point_in_world(b, pixel),
-                },
+                previous.observation(a, pixel, previous.point_in_world(a, pixel)),
+                window.observation(b, pixel, window.point_in_world(b, pixel)),
             ]
         })
         .collect()

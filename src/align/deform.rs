@@ -7,7 +7,7 @@ use rayon::prelude::*;
 
 use super::TaloConfig;
 use super::aggregation::{canonical_position, consistent_among, pooled_mad};
-use super::propagation::ControlPool;
+use super::propagation::{ControlPool, Observation};
 use super::smoothing::smooth_among;
 use crate::geom::{KdTree, Neighbour, ThinPlateSpline, TpsError, Vec3};
 
@@ -31,24 +31,19 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
         .observations_in(window)
         .map(|(track, observation)| (track, observation.position))
         .collect();
-    let tracks: Vec<Vec<Vec3>> = observed
+    let tracks: Vec<&[Observation]> = observed
         .iter()
-        .map(|&(track, _)| {
-            pool.tracks[track as usize]
-                .observations
-                .iter()
-                .map(|o| o.position)
-                .collect()
-        })
+        .map(|&(track, _)| pool.tracks[track as usize].observations.as_slice())
         .collect();
-    // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations; tracks of
-    // two observations are scored against the MAD pooled over the submap's longer tracks.
-    let pooled = pooled_mad(tracks.iter().map(Vec::as_slice));
+    // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations (weighted
+    // by their ranges); tracks of two observations are scored against the MAD pooled over the
+    // submap's longer tracks.
+    let pooled = pooled_mad(tracks.iter().copied());
     let (sources, canonical): (Vec<Vec3>, Vec<Vec3>) = observed
         .iter()
         .zip(&tracks)
-        .filter_map(|(&(_, source), positions)| {
-            canonical_position(positions, config.mad_threshold, pooled).map(|c| (source, c))
+        .filter_map(|(&(_, source), observations)| {
+            canonical_position(observations, config.mad_threshold, pooled).map(|c| (source, c))
         })
         .unzip();
     let q = config.smoothing_neighbours;

@@ -4,6 +4,7 @@
 
 use rayon::prelude::*;
 
+use super::propagation::Observation;
 use crate::geom::{Rigid3, Vec3};
 use crate::window::WindowPrediction;
 
@@ -74,6 +75,20 @@ impl Placed {
         let i = 3 * (s * self.pixels() + pixel);
         let p = &self.prediction.points[i..i + 3];
         Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+    }
+
+    /// A control point's observation in this window at image `s`'s `pixel`, at `position` in the
+    /// world.
+    pub fn observation(&self, s: usize, pixel: usize, position: Vec3) -> Observation {
+        Observation {
+            window: self.index as u32,
+            image: s as u16,
+            pixel: pixel as u32,
+            position,
+            camera: self
+                .T_world_from_window
+                .transform_point(&self.prediction.T_window_from_camera[s].translation),
+        }
     }
 
     /// The point of image `s` at `pixel`, in the world.

@@ -16,14 +16,17 @@ use rayon::prelude::*;
 use super::placed::{Overlap, Placed};
 use crate::geom::Vec3;
 
-/// One observation of a control point: the window, the image in it, the pixel (`v·W + u`) and the
-/// point's position in the world as that window predicts it (registered and scaled, undeformed).
+/// One observation of a control point: the window, the image in it, the pixel (`v·W + u`), the
+/// point's position in the world as that window predicts it (registered and scaled, undeformed),
+/// and the centre of the image's camera in the world, whose distance to the point weighs the
+/// observation in the canonical position ([`super::aggregation`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observation {
     pub window: u32,
     pub image: u16,
     pub pixel: u32,
     pub position: Vec3,
+    pub camera: Vec3,
 }
 
 /// A control point's observations, in window order.
@@ -133,12 +136,7 @@ impl ControlPool {
                     .filter(|m| m.3 < cell)?;
                 let matched = previous.point_in_world(a, pixel);
                 let position = window.point_in_world(b, pixel) + (last.position - matched);
-                let observation = Observation {
-                    window: window.index as u32,
-                    image: b as u16,
-                    pixel: pixel as u32,
-                    position,
-                };
+                let observation = window.observation(b, pixel, position);
                 Some((track, observation, matched))
             })
             .collect();
@@ -205,15 +203,7 @@ impl ControlPool {
                     .filter(|m| m.3 < cell)?;
                 let position = before.point_in_world(a, pixel)
                     + (first.position - previous.point_in_world(b, pixel));
-                Some((
-                    track,
-                    Observation {
-                        window: before.index as u32,
-                        image: a as u16,
-                        pixel: pixel as u32,
-                        position,
-                    },
-                ))
+                Some((track, before.observation(a, pixel, position)))
             })
             .collect();
         for (track, observation) in matches.into_iter().flatten() {
@@ -255,6 +245,7 @@ mod tests {
             image: 0,
             pixel,
             position: Vec3::new(pixel as f64, window as f64, 1.0),
+            camera: Vec3::zeros(),
         }
     }
 
