@@ -67,15 +67,15 @@ pub fn canonical_position(
 /// Each observation's weight in the mean: the inverse square of its range, its camera's distance
 /// to `median`, relative to the farthest camera's (which weighs 1), a range under a millionth of
 /// that counted as a millionth; all 1 where every camera is at the median.
-fn weights<'a>(observations: &'a [Observation], median: &Vec3) -> impl Iterator<Item = f64> + 'a {
-    let ranges: Vec<f64> = observations
-        .iter()
-        .map(|o| (o.camera - median).norm())
-        .collect();
-    let farthest = ranges.iter().copied().fold(0.0, f64::max);
-    ranges.into_iter().map(move |range| {
+fn weights<'a>(
+    observations: &'a [Observation],
+    median: &'a Vec3,
+) -> impl Iterator<Item = f64> + 'a {
+    let range = move |o: &Observation| (o.camera - median).norm();
+    let farthest = observations.iter().map(range).fold(0.0, f64::max);
+    observations.iter().map(move |o| {
         if farthest > 0.0 {
-            (farthest / range.max(1e-6 * farthest)).powi(2)
+            (farthest / range(o).max(1e-6 * farthest)).powi(2)
         } else {
             1.0
         }
