@@ -257,7 +257,7 @@ fn take(
 ) -> Result<()> {
     match event {
         Event::Placed(placed) => {
-            outputs.place(placed.stats.window, &placed.unapplied, placed.prediction)?;
+            outputs.place(placed.stats.window, placed.alignment, placed.prediction)?;
             emit(&placed)
         }
         Event::Final {

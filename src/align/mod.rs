@@ -40,34 +40,24 @@ pub struct Placement<'a> {
     pub stats: &'a WindowStats,
     /// `(frame, camera, T_world_from_camera)` of every image of the frames the window owns.
     pub images: Vec<(u32, u32, Rigid3)>,
-    /// The window's prediction as the alignment works on it (TALO's at the window's scale).
+    /// The window's prediction, as the model made it.
     pub prediction: &'a WindowPrediction,
-    /// [`Self::alignment`] as it applies to [`Self::prediction`]: its scale divided by the scale
-    /// the prediction already has.
-    pub unapplied: WindowAlignment,
 }
 
 impl Placement<'_> {
-    /// The placement of `alignment`'s window, whose prediction `prediction` has `applied_scale`
-    /// of the window's scale applied already (TALO rescales its working copy; 1 for the
-    /// baselines, whose scale is in their placement).
+    /// The placement of `alignment`'s window, predicted as `prediction`.
     fn new<'a>(
         alignment: &'a WindowAlignment,
         stats: &'a WindowStats,
         prediction: &'a WindowPrediction,
-        applied_scale: f64,
     ) -> Placement<'a> {
-        let unapplied = WindowAlignment {
-            scale: alignment.scale / applied_scale,
-            ..alignment.clone()
-        };
         let images = (0..prediction.len())
             .filter(|&s| alignment.owned_frames.contains(&prediction.frame[s]))
             .map(|s| {
                 (
                     prediction.frame[s],
                     prediction.camera[s],
-                    unapplied.T_world_from_camera(prediction, s),
+                    alignment.T_world_from_camera(prediction, s),
                 )
             })
             .collect();
@@ -76,7 +66,6 @@ impl Placement<'_> {
             stats,
             images,
             prediction,
-            unapplied,
         }
     }
 }

@@ -9,7 +9,7 @@ use indicatif::ProgressBar;
 
 use super::placed::{Overlap, Placed};
 use super::rig::rig_cameras;
-use super::talo::{AlignStats, Outcome, WindowStats, image_poses, owned_frames};
+use super::talo::{AlignStats, Outcome, WindowStats, owned_frames};
 use super::{Event, OnEvent, Placement};
 use crate::error::Result;
 use crate::geom::{Mat4, Vec3};
@@ -102,7 +102,7 @@ pub fn align_pairwise(
             tps: None,
             file: None,
         });
-        let mut scaled = image_poses(&window.prediction);
+        let mut scaled = window.image_poses();
         for (_, _, T) in &mut scaled {
             T.translation *= scale;
         }
@@ -111,7 +111,6 @@ pub fn align_pairwise(
             &windows[k],
             &stats.windows[k],
             &window.prediction,
-            1.0,
         )))?;
         // Nothing moves a window once the baseline has placed it.
         on_event(Event::Final {

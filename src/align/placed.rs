@@ -5,13 +5,15 @@
 use rayon::prelude::*;
 
 use super::propagation::Observation;
+use super::rig::WindowPoses;
 use crate::geom::{Rigid3, Vec3};
 use crate::window::WindowPrediction;
 
 pub struct Placed {
     /// Position of the window in the sequence.
     pub index: usize,
-    /// The prediction, its points and pose translations multiplied by `scale`.
+    /// The prediction as the model made it: its points and pose translations are read multiplied
+    /// by `scale` ([`Self::point_in_window`], [`Self::camera_pose`]).
     pub prediction: WindowPrediction,
     pub scale: f64,
     pub threshold: f32,
@@ -30,14 +32,9 @@ impl Placed {
         }
     }
 
-    /// Multiplies the window's points and pose translations by `factor`.
+    /// Multiplies the scale the window's points and pose translations are read at by `factor`.
     pub fn rescale(&mut self, factor: f64) {
         self.scale *= factor;
-        let f = factor as f32;
-        self.prediction.points.iter_mut().for_each(|p| *p *= f);
-        for T in &mut self.prediction.T_window_from_camera {
-            T.translation *= factor;
-        }
     }
 
     pub fn pixels(&self) -> usize {
@@ -70,11 +67,38 @@ impl Placed {
         }
     }
 
-    /// The point of image `s` at `pixel`, in the window frame.
+    /// The point of image `s` at `pixel`, in the window frame: the predicted point scaled in
+    /// single precision, `p · (scale as f32)`, as the map's writer scales it
+    /// ([`crate::run::WindowAlignment::placed_points`]), so both see the same bits.
     pub fn point_in_window(&self, s: usize, pixel: usize) -> Vec3 {
         let i = 3 * (s * self.pixels() + pixel);
         let p = &self.prediction.points[i..i + 3];
-        Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+        let f = self.scale as f32;
+        Vec3::new((p[0] * f) as f64, (p[1] * f) as f64, (p[2] * f) as f64)
+    }
+
+    /// `T_window_from_camera` of image `s`, its translation scaled.
+    pub fn camera_pose(&self, s: usize) -> Rigid3 {
+        let T = &self.prediction.T_window_from_camera[s];
+        Rigid3::new(T.rotation, self.camera_centre(s))
+    }
+
+    /// The centre of image `s`'s camera, in the window frame.
+    pub fn camera_centre(&self, s: usize) -> Vec3 {
+        self.scale * self.prediction.T_window_from_camera[s].translation
+    }
+
+    /// `(frame, camera, T_window_from_camera)` of every image, their translations scaled.
+    pub fn image_poses(&self) -> WindowPoses {
+        (0..self.prediction.len())
+            .map(|s| {
+                (
+                    self.prediction.frame[s],
+                    self.prediction.camera[s],
+                    self.camera_pose(s),
+                )
+            })
+            .collect()
     }
 
     /// A control point's observation in this window at image `s`'s `pixel`, at `position` in the
@@ -87,7 +111,7 @@ impl Placed {
             position,
             camera: self
                 .T_world_from_window
-                .transform_point(&self.prediction.T_window_from_camera[s].translation),
+                .transform_point(&self.camera_centre(s)),
         }
     }
 
@@ -100,8 +124,7 @@ impl Placed {
     /// The pixel `(u, v)` (continuous, OpenCV convention) where image `s` sees `point_in_world`, if
     /// it is in front of the camera.
     pub fn project(&self, s: usize, point_in_world: &Vec3) -> Option<(f64, f64)> {
-        let T_camera_from_world =
-            (self.T_world_from_window * self.prediction.T_window_from_camera[s]).inverse();
+        let T_camera_from_world = (self.T_world_from_window * self.camera_pose(s)).inverse();
         let p = T_camera_from_world.transform_point(point_in_world);
         if p.z <= 0.0 {
             return None;

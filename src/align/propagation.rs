@@ -216,7 +216,7 @@ impl ControlPool {
 mod tests {
     use super::super::control::{control_cell, generate};
     use super::super::placed::{Overlap, Placed};
-    use super::super::registration::register;
+    use super::super::registration::{Levers, register};
     use super::super::testing::window;
     use super::*;
 
@@ -230,6 +230,7 @@ mod tests {
                 &windows[k - 1],
                 &windows[k],
                 &overlap,
+                &Levers::of(&windows[k], &overlap, crate::align::Registration::AllImages),
                 crate::align::Registration::AllImages,
                 0,
             )

@@ -28,20 +28,53 @@ const REWEIGHTING: usize = 50;
 /// Cauchy constant (95% efficiency at the normal distribution), in units of the robust scale.
 const CAUCHY_C: f64 = 2.385;
 
-/// One shared image's estimate: its `H_i`, the centroid of its confident points and a sample of
-/// them (window frame).
-struct ImageEstimate {
+/// One shared image's estimate: its `H_i` and its lever points.
+struct ImageEstimate<'a> {
     H: Rigid3,
+    lever: &'a Lever,
+}
+
+/// The centroid of a shared image's confident points and a sample of them, window frame.
+struct Lever {
     centroid: Vec3,
     points: Vec<Vec3>,
 }
 
+/// The lever points of a window's shared images, in the overlap's order: found once per window
+/// pair and rescaled with the window, so that the registrations before and after the scale step
+/// walk the images' pixels once. None are needed by [`Registration::Reference`].
+pub struct Levers(Vec<Lever>);
+
+impl Levers {
+    pub fn of(window: &Placed, overlap: &Overlap, registration: Registration) -> Levers {
+        if registration == Registration::Reference {
+            return Levers(Vec::new());
+        }
+        Levers(
+            overlap
+                .pairs
+                .iter()
+                .map(|&(_, b)| lever_points(window, b))
+                .collect(),
+        )
+    }
+
+    /// The same points after [`Placed::rescale`] by `factor`.
+    pub fn rescale(&mut self, factor: f64) {
+        for lever in &mut self.0 {
+            lever.centroid *= factor;
+            lever.points.iter_mut().for_each(|p| *p *= factor);
+        }
+    }
+}
+
 /// `T_prev_window_from_window` of `window` from the poses of the images it shares with `previous`
-/// (all of them, or the reference camera's).
+/// (all of them, or the reference camera's), with `levers` the window's ([`Levers::of`]).
 pub fn register(
     previous: &Placed,
     window: &Placed,
     overlap: &Overlap,
+    levers: &Levers,
     registration: Registration,
     reference_camera: u32,
 ) -> Result<Rigid3> {
@@ -54,10 +87,7 @@ pub fn register(
     if registration == Registration::Reference {
         let transforms: Vec<Rigid3> = overlap
             .reference_pairs(&previous.prediction, reference_camera)
-            .map(|(a, b)| {
-                previous.prediction.T_window_from_camera[a]
-                    * window.prediction.T_window_from_camera[b].inverse()
-            })
+            .map(|(a, b)| previous.camera_pose(a) * window.camera_pose(b).inverse())
             .collect();
         let rotations: Vec<Mat3> = transforms.iter().map(|H| H.rotation).collect();
         let rotation = chordal_mean(&rotations).ok_or_else(none_shared)?;
@@ -65,18 +95,18 @@ pub fn register(
             transforms.iter().map(|H| H.translation).sum::<Vec3>() / transforms.len() as f64;
         return Ok(Rigid3::new(rotation, translation));
     }
+    debug_assert_eq!(
+        levers.0.len(),
+        overlap.pairs.len(),
+        "levers of another overlap"
+    );
     let images: Vec<ImageEstimate> = overlap
         .pairs
         .iter()
-        .map(|&(a, b)| {
-            let H = previous.prediction.T_window_from_camera[a]
-                * window.prediction.T_window_from_camera[b].inverse();
-            let (centroid, points) = lever_points(window, b);
-            ImageEstimate {
-                H,
-                centroid,
-                points,
-            }
+        .zip(&levers.0)
+        .map(|(&(a, b), lever)| ImageEstimate {
+            H: previous.camera_pose(a) * window.camera_pose(b).inverse(),
+            lever,
         })
         .collect();
     if images.is_empty() {
@@ -87,7 +117,7 @@ pub fn register(
     for _ in 0..REWEIGHTING {
         let residuals: Vec<f64> = images
             .iter()
-            .map(|image| rms_discrepancy(&H, &image.H, &image.points))
+            .map(|image| rms_discrepancy(&H, &image.H, &image.lever.points))
             .collect();
         let scale = 1.4826 * median(&residuals);
         if !(scale > 0.0) {
@@ -108,13 +138,16 @@ pub fn register(
 
 /// The centroid of image `s`'s confident points and up to [`LEVER_POINTS`] of them, evenly strided
 /// through the image, in the window frame; the camera centre alone when none is confident.
-fn lever_points(window: &Placed, s: usize) -> (Vec3, Vec<Vec3>) {
+fn lever_points(window: &Placed, s: usize) -> Lever {
     let confident: Vec<usize> = (0..window.pixels())
         .filter(|&pixel| window.confident(s, pixel))
         .collect();
     if confident.is_empty() {
-        let centre = window.prediction.T_window_from_camera[s].translation;
-        return (centre, vec![centre]);
+        let centre = window.camera_centre(s);
+        return Lever {
+            centroid: centre,
+            points: vec![centre],
+        };
     }
     let centroid = confident
         .iter()
@@ -127,7 +160,7 @@ fn lever_points(window: &Placed, s: usize) -> (Vec3, Vec<Vec3>) {
         .step_by(stride)
         .map(|&pixel| window.point_in_window(s, pixel))
         .collect();
-    (centroid, points)
+    Lever { centroid, points }
 }
 
 /// The weighted chordal L2 mean rotation of the `H_i` and the translation that carries each
@@ -145,7 +178,8 @@ fn fit(images: &[ImageEstimate], weights: &[f64]) -> Rigid3 {
         .iter()
         .zip(weights)
         .map(|(image, w)| {
-            *w * (image.H.transform_point(&image.centroid) - rotation * image.centroid)
+            let centroid = &image.lever.centroid;
+            *w * (image.H.transform_point(centroid) - rotation * centroid)
         })
         .sum::<Vec3>()
         / total;
@@ -177,17 +211,37 @@ mod tests {
     use super::super::testing::{two_windows, window_pair_truth};
     use super::*;
 
+    fn levers(window: &Placed, overlap: &Overlap) -> Levers {
+        Levers::of(window, overlap, Registration::AllImages)
+    }
+
     #[test]
     fn recovers_the_transform_between_consistent_windows() {
         let (previous, window, overlap, truth) = two_windows(1.0, 0.0);
-        let H = register(&previous, &window, &overlap, Registration::AllImages, 0).unwrap();
+        let H = register(
+            &previous,
+            &window,
+            &overlap,
+            &levers(&window, &overlap),
+            Registration::AllImages,
+            0,
+        )
+        .unwrap();
         assert!((H.to_matrix() - truth.to_matrix()).abs().max() < 1e-9);
     }
 
     #[test]
     fn averages_noisy_pairs_and_refuses_windows_without_shared_images() {
         let (previous, window, overlap, truth) = two_windows(1.0, 0.01);
-        let H = register(&previous, &window, &overlap, Registration::AllImages, 0).unwrap();
+        let H = register(
+            &previous,
+            &window,
+            &overlap,
+            &levers(&window, &overlap),
+            Registration::AllImages,
+            0,
+        )
+        .unwrap();
         assert!((H.translation - truth.translation).norm() < 0.05);
         let (p, w) = window_pair_truth();
         for registration in [Registration::AllImages, Registration::Reference] {
@@ -199,7 +253,8 @@ mod tests {
                 pairs: vec![],
                 confident: vec![],
             };
-            assert!(register(&p, &lonely, &none, registration, 0).is_err());
+            let levers = Levers::of(&lonely, &none, registration);
+            assert!(register(&p, &lonely, &none, &levers, registration, 0).is_err());
         }
     }
 
@@ -211,7 +266,15 @@ mod tests {
         let T = &mut window.prediction.T_window_from_camera[b];
         let kick = nalgebra::Rotation3::from_euler_angles(0.0, 2f64.to_radians(), 0.0).into_inner();
         *T = Rigid3::new(kick * T.rotation, T.translation + Vec3::new(0.5, 0.0, 0.0));
-        let H = register(&previous, &window, &overlap, Registration::AllImages, 0).unwrap();
+        let H = register(
+            &previous,
+            &window,
+            &overlap,
+            &levers(&window, &overlap),
+            Registration::AllImages,
+            0,
+        )
+        .unwrap();
         let angle = crate::geom::rotation_angle_deg(&(H.rotation.transpose() * truth.rotation));
         assert!(
             overlap.pairs.len() >= 4,

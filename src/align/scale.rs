@@ -42,8 +42,7 @@ pub fn estimate_scale(
         .par_iter()
         .zip(&overlap.confident)
         .map(|(&(a, b), confident)| {
-            let c_prev = previous.prediction.T_window_from_camera[a].translation;
-            let c_window = window.prediction.T_window_from_camera[b].translation;
+            let (c_prev, c_window) = (previous.camera_centre(a), window.camera_centre(b));
             let (mut ab, mut bb) = (0.0, 0.0);
             for pixel in confident.iter() {
                 let from_prev = previous.point_in_window(a, pixel) - c_prev;
@@ -78,18 +77,15 @@ fn baseline_ratio(
     let pairs: Vec<(usize, usize)> = overlap
         .reference_pairs(&previous.prediction, reference_camera)
         .collect();
-    let centre = |placed: &Placed, s: usize| placed.prediction.T_window_from_camera[s].translation;
+    let centre = |placed: &Placed, s: usize| placed.camera_centre(s);
     let (first_prev, first) = *pairs.first()?;
     let (mut prev_length, mut length) = (0.0, 0.0);
     for &(a, b) in &pairs[1..] {
         prev_length += (centre(previous, a) - centre(previous, first_prev)).norm();
         length += (centre(window, b) - centre(window, first)).norm();
     }
-    let extent = previous
-        .prediction
-        .T_window_from_camera
-        .iter()
-        .map(|T| T.translation.norm())
+    let extent = (0..previous.prediction.len())
+        .map(|s| previous.camera_centre(s).norm())
         .fold(0.0, f64::max);
     (length > 1e-6 * extent.max(f64::MIN_POSITIVE) && prev_length > 0.0)
         .then(|| prev_length / length)
@@ -97,7 +93,7 @@ fn baseline_ratio(
 
 #[cfg(test)]
 mod tests {
-    use super::super::registration::register;
+    use super::super::registration::{Levers, register};
     use super::super::testing::two_windows;
     use super::*;
 
@@ -109,6 +105,7 @@ mod tests {
                 &previous,
                 &window,
                 &overlap,
+                &Levers::of(&window, &overlap, crate::align::Registration::AllImages),
                 crate::align::Registration::AllImages,
                 0,
             )
@@ -128,6 +125,7 @@ mod tests {
                 &previous,
                 &window,
                 &overlap,
+                &Levers::of(&window, &overlap, crate::align::Registration::AllImages),
                 crate::align::Registration::AllImages,
                 0,
             )
@@ -147,6 +145,7 @@ mod tests {
             &previous,
             &window,
             &overlap,
+            &Levers::of(&window, &overlap, crate::align::Registration::AllImages),
             crate::align::Registration::AllImages,
             0,
         )

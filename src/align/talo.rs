@@ -14,7 +14,7 @@ use super::control::{control_cell, generate};
 use super::deform::{fit_submap, submap_control};
 use super::placed::{Overlap, Placed};
 use super::propagation::ControlPool;
-use super::registration::register;
+use super::registration::{Levers, register};
 use super::rig::{WindowPoses, rig_cameras};
 use super::scale::{ScaleEstimate, estimate_scale};
 use super::{Event, OnEvent, Placement, TaloConfig, TpsSchedule};
@@ -100,10 +100,12 @@ pub fn align_talo(
         };
         if let Some(previous) = recent.back() {
             let overlap = Overlap::between(previous, &window);
+            let mut levers = Levers::of(&window, &overlap, config.registration);
             let mut H = register(
                 previous,
                 &window,
                 &overlap,
+                &levers,
                 config.registration,
                 reference_camera,
             )?; // §3.2, eq. (2)
@@ -120,10 +122,12 @@ pub fn align_talo(
                     .warnings
                     .extend(scale_warnings(k, &scale, config.scale_clip));
                 window.rescale(scale.applied);
+                levers.rescale(scale.applied);
                 H = register(
                     previous,
                     &window,
                     &overlap,
+                    &levers,
                     config.registration,
                     reference_camera,
                 )?;
@@ -164,13 +168,12 @@ pub fn align_talo(
             tps: None,
             file: None,
         });
-        poses.push(image_poses(&window.prediction));
+        poses.push(window.image_poses());
         fitted.push(Fitted::default());
         on_event(Event::Placed(Placement::new(
             &windows[k],
             &stats.windows[k],
             &window.prediction,
-            window.scale,
         )))?;
 
         let due = match config.tps_at {
@@ -349,18 +352,6 @@ pub(super) fn owned_frames(
         .collect();
     frames.dedup();
     frames
-}
-
-pub(super) fn image_poses(prediction: &WindowPrediction) -> WindowPoses {
-    (0..prediction.len())
-        .map(|s| {
-            (
-                prediction.frame[s],
-                prediction.camera[s],
-                prediction.T_window_from_camera[s],
-            )
-        })
-        .collect()
 }
 
 #[cfg(test)]

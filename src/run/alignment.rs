@@ -359,8 +359,8 @@ impl WindowAlignment {
     }
 
     /// [`Self::world_points`] before the deformation. Each point is first scaled in single
-    /// precision, `p · (scale as f32)`, as TALO rescales the window it aligns: so the points of a
-    /// rescaled prediction under its unapplied alignment (scale 1) are these same points.
+    /// precision, `p · (scale as f32)`, as TALO's stages read the points of the window they align:
+    /// so both see the same bits.
     pub fn placed_points(&self, prediction: &WindowPrediction, s: usize) -> (Vec<f32>, Vec<u32>) {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
         let scale = self.scale as f32;
