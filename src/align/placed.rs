@@ -121,46 +121,64 @@ impl Placed {
             .transform_point(&self.point_in_window(s, pixel))
     }
 
-    /// The pixel `(u, v)` (continuous, OpenCV convention) where image `s` sees `point_in_world`, if
-    /// it is in front of the camera.
-    pub fn project(&self, s: usize, point_in_world: &Vec3) -> Option<(f64, f64)> {
-        let T_camera_from_world = (self.T_world_from_window * self.camera_pose(s)).inverse();
-        let p = T_camera_from_world.transform_point(point_in_world);
+    /// Image `s` as the propagation searches it.
+    pub fn view(&self, s: usize) -> View<'_> {
+        View {
+            placed: self,
+            s,
+            T_camera_from_world: (self.T_world_from_window * self.camera_pose(s)).inverse(),
+        }
+    }
+}
+
+/// One image of a placed window with its camera placed in the world, once for every point
+/// searched in it.
+pub struct View<'a> {
+    placed: &'a Placed,
+    s: usize,
+    T_camera_from_world: Rigid3,
+}
+
+impl View<'_> {
+    /// The pixel `(u, v)` (continuous, OpenCV convention) where the image sees `point_in_world`,
+    /// if it is in front of the camera.
+    pub fn project(&self, point_in_world: &Vec3) -> Option<(f64, f64)> {
+        let p = self.T_camera_from_world.transform_point(point_in_world);
         if p.z <= 0.0 {
             return None;
         }
-        let K = &self.prediction.K[s];
+        let K = &self.placed.prediction.K[self.s];
         Some((
             K[(0, 0)] * p.x / p.z + K[(0, 1)] * p.y / p.z + K[(0, 2)],
             K[(1, 1)] * p.y / p.z + K[(1, 2)],
         ))
     }
 
-    /// The pixel of `confident` (of image `s`) within the `side × side` neighbourhood of `(u, v)`
-    /// whose point is nearest to `point_in_world`, with its distance.
+    /// The pixel of `confident` within the `side × side` neighbourhood of `(u, v)` (the part of
+    /// it inside the image) whose point is nearest to `point_in_world`, with its distance.
     pub fn nearest_in_neighbourhood(
         &self,
-        s: usize,
         (u, v): (f64, f64),
         side: usize,
         point_in_world: &Vec3,
         confident: &BothConfident,
     ) -> Option<(usize, f64)> {
-        let (width, height) = (self.prediction.width as i64, self.prediction.height as i64);
-        let (cu, cv) = (u.round() as i64, v.round() as i64);
+        let prediction = &self.placed.prediction;
+        let (width, height) = (prediction.width as i64, prediction.height as i64);
         let half = (side / 2) as i64;
+        let within = |centre: f64, size: i64| {
+            let c = centre.round() as i64;
+            c.saturating_sub(half).max(0)..c.saturating_add(half + 1).min(size)
+        };
+        let (columns, rows) = (within(u, width), within(v, height));
         let mut best: Option<(usize, f64)> = None;
-        for dv in -half..=half {
-            for du in -half..=half {
-                let (x, y) = (cu + du, cv + dv);
-                if x < 0 || y < 0 || x >= width || y >= height {
-                    continue;
-                }
+        for y in rows {
+            for x in columns.clone() {
                 let pixel = (y * width + x) as usize;
                 if !confident.contains(pixel) {
                     continue;
                 }
-                let distance = (self.point_in_world(s, pixel) - point_in_world).norm();
+                let distance = (self.placed.point_in_world(self.s, pixel) - point_in_world).norm();
                 if best.is_none_or(|(_, d)| distance < d) {
                     best = Some((pixel, distance));
                 }

@@ -13,7 +13,7 @@
 
 use rayon::prelude::*;
 
-use super::placed::{Overlap, Placed};
+use super::placed::{Overlap, Placed, View};
 use crate::geom::Vec3;
 
 /// One observation of a control point: the window, the image in it, the pixel (`v·W + u`), the
@@ -115,6 +115,11 @@ impl ControlPool {
         cell: f64,
         side: usize,
     ) -> Vec<Vec3> {
+        let views: Vec<View> = overlap
+            .pairs
+            .iter()
+            .map(|&(a, _)| previous.view(a))
+            .collect();
         let matches: Vec<Option<(u32, Observation, Vec3)>> = self
             .alive
             .par_iter()
@@ -126,10 +131,10 @@ impl ControlPool {
                     .find(|o| o.window as usize == previous.index)?;
                 let (a, b, pixel, _) = overlap
                     .images()
-                    .filter_map(|((a, b), confident)| {
-                        let uv = previous.project(a, &last.position)?;
-                        previous
-                            .nearest_in_neighbourhood(a, uv, side, &last.position, confident)
+                    .zip(&views)
+                    .filter_map(|(((a, b), confident), view)| {
+                        let uv = view.project(&last.position)?;
+                        view.nearest_in_neighbourhood(uv, side, &last.position, confident)
                             .map(|(pixel, d)| (a, b, pixel, d))
                     })
                     .min_by(|x, y| x.3.total_cmp(&y.3))
@@ -184,6 +189,11 @@ impl ControlPool {
         side: usize,
         step: usize,
     ) {
+        let views: Vec<View> = overlap_before
+            .pairs
+            .iter()
+            .map(|&(_, b)| previous.view(b))
+            .collect();
         let matches: Vec<Option<(u32, Observation)>> = tracks
             .par_iter()
             .map(|&track| {
@@ -193,10 +203,10 @@ impl ControlPool {
                     .find(|o| o.window as usize == previous.index)?;
                 let (a, b, pixel, _) = overlap_before
                     .images()
-                    .filter_map(|((a, b), confident)| {
-                        let uv = previous.project(b, &first.position)?;
-                        previous
-                            .nearest_in_neighbourhood(b, uv, side, &first.position, confident)
+                    .zip(&views)
+                    .filter_map(|(((a, b), confident), view)| {
+                        let uv = view.project(&first.position)?;
+                        view.nearest_in_neighbourhood(uv, side, &first.position, confident)
                             .map(|(pixel, d)| (a, b, pixel, d))
                     })
                     .min_by(|x, y| x.3.total_cmp(&y.3))
