@@ -278,7 +278,6 @@ pub fn for_each_window_points(
             window.confidence_threshold = crate::align::confidence_threshold(&prediction.conf, p);
         }
         let pixels = prediction.height * prediction.width;
-        let mut points = ExportCloud::with_capacity(0);
         let owned =
             (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]));
         let images: Vec<usize> = owned
@@ -289,6 +288,8 @@ pub fn for_each_window_points(
             })
             .collect();
         let warped = window.world_points_of(&prediction, &images, alignment.lattice_spacing);
+        let mut points =
+            ExportCloud::with_capacity(warped.iter().map(|(_, kept)| kept.len()).sum());
         for (s, (world, kept)) in images.into_iter().zip(warped) {
             let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
             let T_camera_from_window = prediction.T_window_from_camera[s].inverse();

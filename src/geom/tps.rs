@@ -225,17 +225,16 @@ impl ThinPlateSpline {
         points.par_chunks_exact_mut(3).for_each(|p| {
             let (base, fraction) = lattice.locate(p);
             let first = lattice.index(base, 0);
-            // Each axis's weights of the cell's lower and upper corner.
-            let along: [[f64; 2]; 3] = std::array::from_fn(|a| [1.0 - fraction[a], fraction[a]]);
-            let mut moved = [0f32; 3];
-            for (corner, offset) in corners.iter().enumerate() {
-                let weight =
-                    along[0][corner & 1] * along[1][corner >> 1 & 1] * along[2][corner >> 2];
-                let d = displacement[first + offset];
-                for k in 0..3 {
-                    moved[k] += weight as f32 * d[k];
-                }
-            }
+            let [fx, fy, fz] = fraction.map(|f| f as f32);
+            let d: [[f32; 3]; 8] =
+                std::array::from_fn(|corner| displacement[first + corners[corner]]);
+            let lerp = |a: [f32; 3], b: [f32; 3], t: f32| -> [f32; 3] {
+                std::array::from_fn(|k| a[k] + t * (b[k] - a[k]))
+            };
+            // Along x (corner bit 0), then y (bit 1), then z (bit 2).
+            let x: [[f32; 3]; 4] = std::array::from_fn(|c| lerp(d[2 * c], d[2 * c + 1], fx));
+            let y = [lerp(x[0], x[1], fy), lerp(x[2], x[3], fy)];
+            let moved = lerp(y[0], y[1], fz);
             for k in 0..3 {
                 p[k] += moved[k];
             }
@@ -365,6 +364,8 @@ struct Lattice {
     origin: Vec3,
     spacing: f64,
     counts: [usize; 3],
+    /// `1 / spacing`.
+    per_spacing: f64,
 }
 
 impl Lattice {
@@ -386,6 +387,7 @@ impl Lattice {
             origin: lo,
             spacing,
             counts: [c.x, c.y, c.z],
+            per_spacing: 1.0 / spacing,
         }
     }
 
@@ -398,7 +400,7 @@ impl Lattice {
         let mut base = [0usize; 3];
         let mut fraction = [0f64; 3];
         for a in 0..3 {
-            let t = (p[a] as f64 - self.origin[a]) / self.spacing;
+            let t = (p[a] as f64 - self.origin[a]) * self.per_spacing;
             // The conversion truncates and saturates: the floor of t, 0 below 0 (and for NaN).
             let cell = (t as usize).min(self.counts[a] - 2);
             base[a] = cell;
