@@ -99,9 +99,11 @@ impl Predictions {
     /// resolution its record (and so every window) has, and that its file is the one an earlier
     /// read of this run found.
     pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
-        let (prediction, file) = self.cache.load(window)?;
+        let lock = || self.files.lock().unwrap_or_else(|e| e.into_inner());
+        let first = lock().get(window.index).cloned().flatten();
+        let (prediction, file) = self.cache.load(window, first.as_ref())?;
         let path = self.cache.prediction_path(window.index);
-        let mut files = self.files.lock().unwrap_or_else(|e| e.into_inner());
+        let mut files = lock();
         if files.len() <= window.index {
             files.resize(window.index + 1, None);
         }

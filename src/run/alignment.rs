@@ -17,7 +17,8 @@ use crate::geom::{
     is_rotation,
 };
 use crate::window::{
-    WindowPrediction, decode_poses, decode_prediction, read_poses, window_file_name,
+    WindowPrediction, decode_known_prediction, decode_poses, decode_prediction, read_poses,
+    window_file_name,
 };
 
 /// The alignment state's file name inside a run folder.
@@ -125,8 +126,12 @@ impl Alignment {
     /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
     /// the alignment state was made from (a different size or hash), naming both files.
     pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
-        let (path, bytes) = self.window_bytes(run_dir, k)?;
-        decode_prediction(&path, &bytes)
+        let (path, bytes, recorded) = self.window_bytes(run_dir, k)?;
+        if recorded {
+            decode_known_prediction(&path, &bytes)
+        } else {
+            decode_prediction(&path, &bytes)
+        }
     }
 
     /// [`Alignment::read_window`] of the images and poses alone ([`decode_poses`]): what the
@@ -142,17 +147,19 @@ impl Alignment {
         if !checked {
             return read_poses(&window_path(run_dir, k));
         }
-        let (path, bytes) = self.window_bytes(run_dir, k)?;
+        let (path, bytes, _) = self.window_bytes(run_dir, k)?;
         decode_poses(&path, &bytes)
     }
 
-    /// The bytes of window `k`'s file, checked against the size and hash the alignment recorded.
-    fn window_bytes(&self, run_dir: &Path, k: usize) -> Result<(PathBuf, Vec<u8>)> {
+    /// The bytes of window `k`'s file, checked against the size and hash the alignment recorded,
+    /// and whether it recorded them.
+    fn window_bytes(&self, run_dir: &Path, k: usize) -> Result<(PathBuf, Vec<u8>, bool)> {
         let path = window_path(run_dir, k);
         let bytes =
             std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
         let found = WindowFile::of(&bytes);
-        if let Some(recorded) = self.windows.get(k).and_then(|w| w.file.as_ref())
+        let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());
+        if let Some(recorded) = recorded
             && recorded != &found
         {
             return Err(Error::input(
@@ -167,7 +174,7 @@ impl Alignment {
                 ),
             ));
         }
-        Ok((path, bytes))
+        Ok((path, bytes, recorded.is_some()))
     }
 
     /// Whether every number is one talo can have written, the field and the reason if not: the
@@ -360,9 +367,12 @@ impl WindowAlignment {
 
     /// [`Self::world_points`] before the deformation. Each point is first scaled in single
     /// precision, `p · (scale as f32)`, as TALO's stages read the points of the window they align:
-    /// so both see the same bits.
+    /// so both see the same bits. A placement whose last row is `0 0 0 1` (all but SL(4)'s) divides
+    /// by nothing.
     pub fn placed_points(&self, prediction: &WindowPrediction, s: usize) -> (Vec<f32>, Vec<u32>) {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
+        let projective = self.T_world_from_window[3] != [0.0, 0.0, 0.0, 1.0];
+        let affine = M.fixed_view::<3, 4>(0, 0).into_owned();
         let scale = self.scale as f32;
         let pixels = prediction.height * prediction.width;
         let mut points = Vec::new();
@@ -377,8 +387,13 @@ impl WindowAlignment {
                     (p[1] * scale) as f64,
                     (p[2] * scale) as f64,
                 );
-                let x = M * p.push(1.0);
-                points.extend([(x.x / x.w) as f32, (x.y / x.w) as f32, (x.z / x.w) as f32]);
+                let x = if projective {
+                    let x = M * p.push(1.0);
+                    x.xyz() / x.w
+                } else {
+                    affine * p.push(1.0)
+                };
+                points.extend([x.x as f32, x.y as f32, x.z as f32]);
                 kept.push(i as u32);
             }
         }

@@ -136,16 +136,26 @@ impl WindowCache {
     }
 
     /// Reads and validates the prediction of `window`, checking that it is of the window's images;
-    /// with the identity of the file it was read from.
-    pub fn load(&self, window: &Window) -> Result<(WindowPrediction, WindowFile)> {
+    /// with the identity of the file it was read from. A file that is `known` (read and checked
+    /// before) is not checked against its arrays' CRC-32s again.
+    pub fn load(
+        &self,
+        window: &Window,
+        known: Option<&WindowFile>,
+    ) -> Result<(WindowPrediction, WindowFile)> {
         let path = self.prediction_path(window.index);
         let bytes =
             std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-        let prediction = window::decode_prediction(&path, &bytes)?;
+        let file = WindowFile::of(&bytes);
+        let prediction = if known == Some(&file) {
+            window::decode_known_prediction(&path, &bytes)?
+        } else {
+            window::decode_prediction(&path, &bytes)?
+        };
         prediction
             .check_images(window)
             .map_err(|why| Error::input(&path, why))?;
-        Ok((prediction, WindowFile::of(&bytes)))
+        Ok((prediction, file))
     }
 
     /// Writes window `k`'s prediction atomically. Write its record after it: the record marks the

@@ -62,9 +62,40 @@ pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
 
 /// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
 pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
-    let mut archive = open_archive(path, bytes)?;
+    decode(
+        path,
+        InPlace {
+            bytes,
+            check_crc: true,
+        },
+    )
+}
+
+/// [`decode_prediction`] of bytes known to be those of a file decoded before, by a hash of the
+/// whole file that matched: the arrays' CRC-32s are not computed again (their values are still
+/// validated).
+pub fn decode_known_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
+    decode(
+        path,
+        InPlace {
+            bytes,
+            check_crc: false,
+        },
+    )
+}
+
+fn decode(path: &Path, file: InPlace<'_>) -> Result<WindowPrediction> {
+    let mut archive = open_archive(path, file.bytes)?;
     let images = decode_images(path, &mut archive)?;
-    decode_pixels(path, &mut archive, bytes, images)
+    decode_pixels(path, &mut archive, file, images)
+}
+
+/// A window file's bytes in memory, where its large arrays are parsed in place.
+#[derive(Clone, Copy)]
+struct InPlace<'a> {
+    bytes: &'a [u8],
+    /// Whether each array's CRC-32 is checked.
+    check_crc: bool,
 }
 
 /// The window's images and poses without its pixels: the prediction at no resolution
@@ -166,11 +197,11 @@ fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Res
     })
 }
 
-/// The pixel arrays of the archive read from `file` (its bytes), checked against `images`.
+/// The pixel arrays of the archive read from `file`, checked against `images`.
 fn decode_pixels(
     path: &Path,
     archive: &mut ZipArchive<impl Read + Seek>,
-    file: &[u8],
+    file: InPlace<'_>,
     images: Images,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
@@ -352,11 +383,11 @@ type Npy<'a> = NpyFile<Cursor<Cow<'a, [u8]>>>;
 /// The `.npy` bytes of array `name`, parsed to a header; a missing array or an unreadable one is
 /// a message for the caller to attach the file and array name to. `file` is the archive's bytes
 /// when it is read from memory: an array stored in it uncompressed (as talo and `numpy.savez`
-/// write them) is then parsed in place, its CRC-32 checked as the zip reader checks it, instead
-/// of being copied.
+/// write them) is then parsed in place, its CRC-32 checked as the zip reader checks it (unless
+/// the file is known), instead of being copied.
 fn open_array<'a>(
     archive: &mut ZipArchive<impl Read + Seek>,
-    file: Option<&'a [u8]>,
+    file: Option<InPlace<'a>>,
     name: &str,
 ) -> std::result::Result<Npy<'a>, String> {
     let mut entry = archive
@@ -369,9 +400,9 @@ fn open_array<'a>(
             let start = entry.data_start() as usize;
             let data = start
                 .checked_add(entry.size() as usize)
-                .and_then(|end| file.get(start..end))
+                .and_then(|end| file.bytes.get(start..end))
                 .ok_or("cannot read: its data runs past the end of the file")?;
-            if crc32fast::hash(data) != entry.crc32() {
+            if file.check_crc && crc32fast::hash(data) != entry.crc32() {
                 return Err(
                     "cannot read: its CRC-32 does not match its data (a damaged file)".into(),
                 );
@@ -470,7 +501,7 @@ fn wrong_type(npy: &Npy<'_>, expected: &str) -> String {
 
 fn read_ints(
     archive: &mut ZipArchive<impl Read + Seek>,
-    file: Option<&[u8]>,
+    file: Option<InPlace<'_>>,
     name: &str,
 ) -> Array<i64> {
     let npy = open_array(archive, file, name)?;
@@ -494,7 +525,7 @@ fn read_ints(
 
 fn read_f64(
     archive: &mut ZipArchive<impl Read + Seek>,
-    file: Option<&[u8]>,
+    file: Option<InPlace<'_>>,
     name: &str,
 ) -> Array<f64> {
     let npy = open_array(archive, file, name)?;
@@ -509,7 +540,7 @@ fn read_f64(
 
 fn read_f32(
     archive: &mut ZipArchive<impl Read + Seek>,
-    file: Option<&[u8]>,
+    file: Option<InPlace<'_>>,
     name: &str,
 ) -> Array<f32> {
     let npy = open_array(archive, file, name)?;
@@ -524,7 +555,7 @@ fn read_f32(
 
 fn read_u8(
     archive: &mut ZipArchive<impl Read + Seek>,
-    file: Option<&[u8]>,
+    file: Option<InPlace<'_>>,
     name: &str,
 ) -> Array<u8> {
     let npy = open_array(archive, file, name)?;
@@ -700,6 +731,10 @@ mod tests {
             error.contains("array `points`") && error.contains("CRC-32"),
             "{error}"
         );
+        // Bytes known by their hash are not checked again: the changed value is read as it is.
+        let known = decode_known_prediction(path, &bytes).unwrap();
+        assert_ne!(known.points, prediction.points);
+        assert_eq!(known.conf, prediction.conf);
     }
 
     #[test]
