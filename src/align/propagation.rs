@@ -226,8 +226,7 @@ impl ControlPool {
 mod tests {
     use super::super::control::{control_cell, generate};
     use super::super::placed::{Overlap, Placed};
-    use super::super::registration::{Levers, register};
-    use super::super::testing::window;
+    use super::super::testing::{register_all_images, window};
     use super::*;
 
     fn placed_chain() -> Vec<Placed> {
@@ -236,15 +235,7 @@ mod tests {
             .collect();
         for k in 1..3 {
             let overlap = Overlap::between(&windows[k - 1], &windows[k]);
-            let H = register(
-                &windows[k - 1],
-                &windows[k],
-                &overlap,
-                &Levers::of(&windows[k], &overlap, crate::align::Registration::AllImages),
-                crate::align::Registration::AllImages,
-                0,
-            )
-            .unwrap();
+            let H = register_all_images(&windows[k - 1], &windows[k], &overlap);
             windows[k].T_world_from_window = windows[k - 1].T_world_from_window * H;
         }
         windows

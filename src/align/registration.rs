@@ -208,40 +208,20 @@ fn median(values: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::super::placed::Placed;
-    use super::super::testing::{two_windows, window_pair_truth};
+    use super::super::testing::{register_all_images, two_windows, window_pair_truth};
     use super::*;
-
-    fn levers(window: &Placed, overlap: &Overlap) -> Levers {
-        Levers::of(window, overlap, Registration::AllImages)
-    }
 
     #[test]
     fn recovers_the_transform_between_consistent_windows() {
         let (previous, window, overlap, truth) = two_windows(1.0, 0.0);
-        let H = register(
-            &previous,
-            &window,
-            &overlap,
-            &levers(&window, &overlap),
-            Registration::AllImages,
-            0,
-        )
-        .unwrap();
+        let H = register_all_images(&previous, &window, &overlap);
         assert!((H.to_matrix() - truth.to_matrix()).abs().max() < 1e-9);
     }
 
     #[test]
     fn averages_noisy_pairs_and_refuses_windows_without_shared_images() {
         let (previous, window, overlap, truth) = two_windows(1.0, 0.01);
-        let H = register(
-            &previous,
-            &window,
-            &overlap,
-            &levers(&window, &overlap),
-            Registration::AllImages,
-            0,
-        )
-        .unwrap();
+        let H = register_all_images(&previous, &window, &overlap);
         assert!((H.translation - truth.translation).norm() < 0.05);
         let (p, w) = window_pair_truth();
         for registration in [Registration::AllImages, Registration::Reference] {
@@ -266,15 +246,7 @@ mod tests {
         let T = &mut window.prediction.T_window_from_camera[b];
         let kick = nalgebra::Rotation3::from_euler_angles(0.0, 2f64.to_radians(), 0.0).into_inner();
         *T = Rigid3::new(kick * T.rotation, T.translation + Vec3::new(0.5, 0.0, 0.0));
-        let H = register(
-            &previous,
-            &window,
-            &overlap,
-            &levers(&window, &overlap),
-            Registration::AllImages,
-            0,
-        )
-        .unwrap();
+        let H = register_all_images(&previous, &window, &overlap);
         let angle = crate::geom::rotation_angle_deg(&(H.rotation.transpose() * truth.rotation));
         assert!(
             overlap.pairs.len() >= 4,

@@ -93,23 +93,14 @@ fn baseline_ratio(
 
 #[cfg(test)]
 mod tests {
-    use super::super::registration::{Levers, register};
-    use super::super::testing::two_windows;
+    use super::super::testing::{register_all_images, two_windows};
     use super::*;
 
     #[test]
     fn recovers_a_relative_scale_and_then_the_registration() {
         for true_scale in [0.5, 0.9, 1.0, 1.2, 2.5] {
             let (previous, mut window, overlap, truth) = two_windows(true_scale, 0.0);
-            let H = register(
-                &previous,
-                &window,
-                &overlap,
-                &Levers::of(&window, &overlap, crate::align::Registration::AllImages),
-                crate::align::Registration::AllImages,
-                0,
-            )
-            .unwrap();
+            let H = register_all_images(&previous, &window, &overlap);
             let estimate = estimate_scale(&previous, &window, &overlap, &H, [0.7, 1.3], 0);
             assert!(
                 (estimate.from_points.unwrap() - true_scale).abs() < 1e-6,
@@ -121,15 +112,7 @@ mod tests {
             );
             assert!((estimate.applied - true_scale).abs() < 1e-6);
             window.rescale(estimate.applied);
-            let H = register(
-                &previous,
-                &window,
-                &overlap,
-                &Levers::of(&window, &overlap, crate::align::Registration::AllImages),
-                crate::align::Registration::AllImages,
-                0,
-            )
-            .unwrap();
+            let H = register_all_images(&previous, &window, &overlap);
             assert!(
                 (H.to_matrix() - truth.to_matrix()).abs().max() < 1e-6,
                 "scale {true_scale}"
@@ -141,15 +124,7 @@ mod tests {
     fn a_wild_pointmap_scale_is_clipped_to_the_band_around_the_poses() {
         let (previous, mut window, overlap, _) = two_windows(1.0, 0.0);
         window.prediction.points.iter_mut().for_each(|p| *p *= 0.25);
-        let H = register(
-            &previous,
-            &window,
-            &overlap,
-            &Levers::of(&window, &overlap, crate::align::Registration::AllImages),
-            crate::align::Registration::AllImages,
-            0,
-        )
-        .unwrap();
+        let H = register_all_images(&previous, &window, &overlap);
         let estimate = estimate_scale(&previous, &window, &overlap, &H, [0.7, 1.3], 0);
         let from_poses = estimate.from_poses.unwrap();
         assert!((from_poses - 1.0).abs() < 1e-9, "the poses were left alone");

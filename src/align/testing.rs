@@ -2,7 +2,9 @@
 //! end wall) seen by a forward and a right-looking camera driving along it, cut into windows of
 //! four frames overlapping by two; and the degenerate drives the alignment must survive ([`Drive`]).
 
+use super::Registration;
 use super::placed::{Overlap, Placed};
+use super::registration::{Levers, register};
 use crate::geom::{Mat3, Rigid3, Vec3};
 use crate::run::Alignment;
 use crate::window::WindowPrediction;
@@ -149,6 +151,21 @@ pub fn window(frames: std::ops::Range<u32>, scale: f64, pose_noise: f64) -> Wind
 /// `T_prev_window_from_window` of the unscaled second window.
 pub fn window_pair_truth() -> (WindowPrediction, WindowPrediction) {
     (window(0..4, 1.0, 0.0), window(2..6, 1.0, 0.0))
+}
+
+/// `T_prev_window_from_window` of `window` registered on `previous` from every shared image
+/// (the default registration), its lever points found for the call.
+pub fn register_all_images(previous: &Placed, window: &Placed, overlap: &Overlap) -> Rigid3 {
+    let levers = Levers::of(window, overlap, Registration::AllImages);
+    register(
+        previous,
+        window,
+        overlap,
+        &levers,
+        Registration::AllImages,
+        0,
+    )
+    .unwrap()
 }
 
 pub fn two_windows(scale: f64, pose_noise: f64) -> (Placed, Placed, Overlap, Rigid3) {
