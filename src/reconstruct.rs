@@ -6,6 +6,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use indicatif::ProgressBar;
@@ -221,7 +222,7 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
     let (outcome, mut alignment) = align(
         &options.align,
         schedule.windows.len(),
-        |k| predictions.load(&schedule.windows[k]),
+        |k| predictions.load(&schedule.windows[k]).map(Some),
         schedule.cameras[0],
         predictions.model.scale.is_metric(),
         progress,
@@ -273,11 +274,42 @@ fn take(
 /// How long `--follow` waits before reading a growing scene's manifest again.
 const FOLLOW_POLL: Duration = Duration::from_millis(100);
 
+/// Set by the first SIGINT or SIGTERM once [`stop_following_on_signals`] was called.
+static STOP_FOLLOWING: AtomicBool = AtomicBool::new(false);
+
+/// Makes the first SIGINT (Ctrl-C) or SIGTERM end `--follow` as `--until-frames` does: no window
+/// is started after it, and the run folder is finished as a run of the frames aligned so far. A
+/// second signal ends talo at once, as it would without this.
+#[cfg(unix)]
+pub fn stop_following_on_signals() {
+    extern "C" fn requested(_: libc::c_int) {
+        STOP_FOLLOWING.store(true, Ordering::SeqCst);
+    }
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe; SA_RESETHAND puts
+    // the default action back once it has run, and the action is zeroed before its fields are set.
+    unsafe {
+        let mut action: libc::sigaction = std::mem::zeroed();
+        action.sa_sigaction = requested as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        action.sa_flags = libc::SA_RESETHAND | libc::SA_RESTART;
+        libc::sigemptyset(&mut action.sa_mask);
+        for signal in [libc::SIGINT, libc::SIGTERM] {
+            libc::sigaction(signal, &action, std::ptr::null_mut());
+        }
+    }
+}
+
+#[cfg(not(unix))]
+pub fn stop_following_on_signals() {}
+
+fn stop_requested() -> bool {
+    STOP_FOLLOWING.load(Ordering::SeqCst)
+}
+
 /// `--follow`: reconstructs a scene folder whose manifest grows (frames appended by a writer
 /// beside talo, each manifest written whole), predicting and aligning each window as soon as its
-/// frames are there. With `until_frames`, the run ends once the scene has that many frames (of
-/// `--frames`), finished as a run of those frames would be; without, it runs until it is stopped,
-/// the windows aligned so far streamed and cached (a later run reuses them).
+/// frames are there. The run ends once the scene has `until_frames` frames (of `--frames`), or
+/// when it is stopped ([`stop_following_on_signals`]) after at least one window, and is finished
+/// as a run of the frames it aligned would be.
 fn follow_stages(
     options: &ReconstructOptions,
     until_frames: Option<usize>,
@@ -287,6 +319,9 @@ fn follow_stages(
     let scene_dir = absolute(&options.scene_dir)?;
     let manifest = scene_dir.join(crate::scene::MANIFEST);
     while !manifest.exists() {
+        if stop_requested() {
+            return Err(nothing_followed());
+        }
         std::thread::sleep(FOLLOW_POLL);
     }
     let scene = validate_scene(&scene_dir)?;
@@ -311,9 +346,12 @@ fn follow_stages(
     let aligning = Instant::now();
     let mut streamer = Streamer::new(options.stream);
     let mut outputs = RunOutputs::new(&options.run_dir)?;
-    let load = |k: usize| -> Result<WindowPrediction> {
+    let load = |k: usize| -> Result<Option<WindowPrediction>> {
         let needed = ((k + 1) * new).min(until_frames.unwrap_or(usize::MAX));
         let (scene, schedule) = loop {
+            if stop_requested() {
+                return Ok(None);
+            }
             let (scene, schedule) = read_growing(&scene_dir, options, until_frames, &latest)?;
             if schedule.frames.len() >= needed {
                 break (scene, schedule);
@@ -336,7 +374,7 @@ fn follow_stages(
         predictions.windows.truncate(k);
         predictions.windows.push(record);
         predictions_s += preparing.elapsed().as_secs_f64();
-        predictions.load(window)
+        predictions.load(window).map(Some)
     };
     let (outcome, mut alignment) = align(
         &options.align,
@@ -352,7 +390,29 @@ fn follow_stages(
         },
     )?;
     streamer.finish(&mut alignment);
-    let (scene, schedule) = latest.into_inner().unwrap_or_else(|e| e.into_inner());
+    let (scene, mut schedule) = latest.into_inner().unwrap_or_else(|e| e.into_inner());
+    let aligned = outcome.alignment.windows.len();
+    if aligned < count {
+        // Stopped: the run is the one of the frames its windows hold.
+        let last = aligned
+            .checked_sub(1)
+            .and_then(|k| schedule.windows.get(k))
+            .ok_or_else(nothing_followed)?;
+        let frames = (schedule.frames.iter())
+            .position(|f| Some(f) == last.frames.last())
+            .map(|i| i + 1);
+        schedule = plan_until(&scene, &options.schedule, frames)?;
+        if let Some(warnings) = alignment.stats["warnings"].as_array_mut() {
+            warnings.push(
+                format!(
+                    "--follow was stopped after window {}: the run holds its {} frames",
+                    aligned - 1,
+                    schedule.frames.len()
+                )
+                .into(),
+            );
+        }
+    }
     let timings = Timings {
         schedule_s: 0.0,
         predictions_s,
@@ -370,6 +430,13 @@ fn follow_stages(
         outputs,
     };
     finish(options, run, timings, started)
+}
+
+/// The error of a `--follow` stopped before its first window was aligned.
+fn nothing_followed() -> Error {
+    Error::Failed(
+        "--follow was stopped before its first window was aligned: nothing written".into(),
+    )
 }
 
 fn latest_scene(latest: &Mutex<(Scene, Schedule)>) -> std::sync::MutexGuard<'_, (Scene, Schedule)> {
@@ -565,7 +632,7 @@ pub fn stream_line(
 fn align(
     method: &AlignMethod,
     count: usize,
-    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
     reference_camera: u32,
     metric: bool,
     progress: &ProgressBar,

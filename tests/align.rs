@@ -356,6 +356,95 @@ fn without_latency(line: &str) -> serde_json::Value {
 }
 
 #[test]
+fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_aligned() {
+    use std::io::BufRead;
+    use std::process::{Command, Stdio};
+    use std::time::Duration;
+    let full = scene("mono", "follow-stop");
+    let dir = full.parent().unwrap();
+    let growing = dir.join("growing");
+    let write_frames = growing_copy(&full, &growing);
+    let (followed, batch) = (dir.join("followed"), dir.join("batch"));
+    let common = [
+        "--simulate",
+        "case3",
+        "--network-size",
+        "112x70",
+        "--stream",
+    ];
+    write_frames(7);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_talo"))
+        .args(["-q", "reconstruct", growing.to_str().unwrap(), "-o"])
+        .arg(&followed)
+        .args(common)
+        .arg("--follow")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut streamed = Vec::new();
+    for _ in 0..3 {
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        streamed.push(without_latency(&line));
+    }
+    // Windows 0–2 (frames 0–5) are aligned; window 3 waits for frame 7, which never comes.
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: kill only sends a signal to the child, which is still running (it waits for frames).
+    assert_eq!(
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) },
+        0
+    );
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut rest).unwrap();
+    let output = child.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", describe(&output));
+    assert!(rest.is_empty(), "no window after the signal: {rest}");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("--follow was stopped after window 2: the run holds its 6 frames"),
+        "{stderr}"
+    );
+    let mut args = vec![
+        "-q",
+        "reconstruct",
+        full.to_str().unwrap(),
+        "-o",
+        batch.to_str().unwrap(),
+        "--frames",
+        "0..6",
+    ];
+    args.extend(common);
+    let by_batch = talo(&args);
+    assert!(by_batch.status.success(), "{}", describe(&by_batch));
+    let batch_lines: Vec<serde_json::Value> = String::from_utf8(by_batch.stdout)
+        .unwrap()
+        .lines()
+        .map(without_latency)
+        .collect();
+    assert_eq!(
+        streamed, batch_lines,
+        "the streamed windows are the batch run's"
+    );
+    for file in ["trajectory.tum", "map.ply", "alignment.json"] {
+        assert!(
+            std::fs::read(followed.join(file)).unwrap() == std::fs::read(batch.join(file)).unwrap(),
+            "{file} of the stopped run is that of a batch run of its 6 frames"
+        );
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(followed.join("run.json")).unwrap()).unwrap();
+    assert_eq!(manifest["frames"].as_array().unwrap().len(), 6);
+    let leftovers: Vec<_> = std::fs::read_dir(&followed)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "temporaries left: {leftovers:?}");
+}
+
+#[test]
 fn follow_aligns_a_growing_scene_as_its_frames_arrive_and_equals_a_batch_run() {
     use std::io::BufRead;
     use std::process::{Command, Stdio};

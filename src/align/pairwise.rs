@@ -47,12 +47,13 @@ pub fn correspondences(
     (in_previous, in_window, weights)
 }
 
-/// Aligns `count` windows with `estimate` between consecutive ones.
+/// Aligns `count` windows with `estimate` between consecutive ones (fewer where `load` has no
+/// more: `None`).
 #[allow(clippy::too_many_arguments)]
 pub fn align_pairwise(
     method: &str,
     count: usize,
-    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
+    mut load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
     reference_camera: u32,
     confidence_percentile: f64,
     rig_averaging: bool,
@@ -65,7 +66,10 @@ pub fn align_pairwise(
     let (mut windows, mut poses, mut stats) = (Vec::new(), Vec::new(), AlignStats::default());
     progress.set_length(count as u64);
     for k in 0..count {
-        let window = Placed::new(k, load(k)?, confidence_percentile);
+        let Some(prediction) = load(k)? else {
+            break;
+        };
+        let window = Placed::new(k, prediction, confidence_percentile);
         let started = Instant::now();
         let mut window_stats = WindowStats {
             window: k,
@@ -173,7 +177,7 @@ mod tests {
         edit: impl Fn(usize, &mut WindowPrediction),
     ) -> Vec<Vec<String>> {
         let windows = drive.degenerate_windows(edit);
-        let load = |k: usize| Ok(windows[k].clone());
+        let load = |k: usize| Ok(Some(windows[k].clone()));
         let hidden = ProgressBar::hidden();
         let outcomes = [
             align_sim3(4, load, 0, &Sim3Config::default(), &hidden, &mut |_| Ok(())).unwrap(),

@@ -42,7 +42,7 @@ impl Default for Sim3Config {
 
 pub fn align_sim3(
     count: usize,
-    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
     reference_camera: u32,
     config: &Sim3Config,
     progress: &ProgressBar,

@@ -54,7 +54,7 @@ const MIN_INLIERS: usize = 15;
 
 pub fn align_sl4(
     count: usize,
-    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
     reference_camera: u32,
     config: &Sl4Config,
     progress: &ProgressBar,

@@ -68,11 +68,11 @@ pub struct TpsRefit {
     pub fit_ms: f64,
 }
 
-/// Aligns `count` windows, read one at a time through `load`, into the frame of the first window's
-/// reference image (scene camera index `reference_camera`).
+/// Aligns `count` windows, read one at a time through `load` (fewer where it has no more: `None`),
+/// into the frame of the first window's reference image (scene camera index `reference_camera`).
 pub fn align_talo(
     count: usize,
-    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
     reference_camera: u32,
     config: &TaloConfig,
     progress: &ProgressBar,
@@ -223,6 +223,7 @@ pub fn align_talo(
         Ok(())
     })?;
 
+    let count = windows.len();
     if config.tps_at != TpsSchedule::Never {
         for submap in retired..count {
             if stale(&pool, submap, &fitted[submap]) {
@@ -374,7 +375,7 @@ mod tests {
         let windows = chain(&[1.0, 1.1, 0.9, 1.2, 1.0]);
         let outcome = align_talo(
             windows.len(),
-            |k| Ok(windows[k].clone()),
+            |k| Ok(Some(windows[k].clone())),
             0,
             &TaloConfig::default(),
             &ProgressBar::hidden(),
@@ -416,7 +417,7 @@ mod tests {
     fn align_with(windows: &[WindowPrediction], tps_at: TpsSchedule) -> Outcome {
         align_talo(
             windows.len(),
-            |k| Ok(windows[k].clone()),
+            |k| Ok(Some(windows[k].clone())),
             0,
             &TaloConfig {
                 tps_at,
@@ -472,7 +473,7 @@ mod tests {
         let windows = drive.degenerate_windows(edit);
         let outcome = align_talo(
             windows.len(),
-            |k| Ok(windows[k].clone()),
+            |k| Ok(Some(windows[k].clone())),
             0,
             &TaloConfig::default(),
             &ProgressBar::hidden(),

@@ -73,8 +73,10 @@ pub struct ReconstructArgs {
     stream: bool,
     /// Follow a scene folder that grows: read its scene.json again as frames are appended (each
     /// version written whole, e.g. renamed into place) and predict and align each window as soon
-    /// as its frames are there, until stopped or --until-frames. Use with --stream to see each
-    /// window's poses as it is aligned. Example: --follow --until-frames 40 --stream
+    /// as its frames are there, until --until-frames or until stopped: Ctrl-C (or SIGTERM) starts
+    /// no further window and finishes the run folder as a run of the frames aligned so far (a
+    /// second one ends talo at once). Use with --stream to see each window's poses as it is
+    /// aligned. Example: --follow --until-frames 40 --stream
     #[arg(long, conflicts_with = "predictions")]
     follow: bool,
     /// With --follow: stop once the scene has N frames (of --frames) and finish the run folder as
@@ -422,6 +424,9 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
             until_frames: args.until_frames.map(|n| n as usize),
         }),
     };
+    if options.follow.is_some() {
+        talo::reconstruct::stop_following_on_signals();
+    }
     let progress = progress_bar(quiet, "windows");
     let manifest = talo::reconstruct::run(&options, &progress)?;
     progress.finish_and_clear();

@@ -271,7 +271,7 @@ pub fn for_each_window_points(
     let keep_camera = filter.camera_indices(&data.scene, &data.cameras)?;
     progress.set_length(alignment.windows.len() as u64);
     // Each window is read while the previous one is warped and written.
-    let load = |k| alignment.read_window(run_dir, k);
+    let load = |k| alignment.read_window(run_dir, k).map(Some);
     crate::run::for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
         let mut window = alignment.windows[k].clone();
         if let Some(p) = filter.min_conf_percentile {

@@ -185,15 +185,15 @@ impl WindowCache {
 
 /// Calls `each(k, load(k))` for `k` in `0..count`, in order, reading window `k + 1` (on this
 /// thread) while `each` works on window `k` (on another): the windows' reads overlap the work on
-/// them, and at most two are in memory. Stops at the first error.
+/// them, and at most two are in memory. Stops at the first error, and where `load` has no more
+/// windows (`None`: a followed scene that was stopped) after the window before.
 pub fn for_each_prefetched<T: Send, E: Send>(
     count: usize,
-    mut load: impl FnMut(usize) -> std::result::Result<T, E>,
+    mut load: impl FnMut(usize) -> std::result::Result<Option<T>, E>,
     mut each: impl FnMut(usize, T) -> std::result::Result<(), E> + Send,
 ) -> std::result::Result<(), E> {
-    let mut next = match count {
-        0 => return Ok(()),
-        _ => load(0)?,
+    let Some(mut next) = (count > 0).then(|| load(0)).transpose()?.flatten() else {
+        return Ok(());
     };
     for k in 0..count {
         let each = &mut each;
@@ -206,7 +206,7 @@ pub fn for_each_prefetched<T: Send, E: Send>(
             (worked, loaded)
         });
         worked?;
-        match loaded? {
+        match loaded?.flatten() {
             Some(prediction) => next = prediction,
             None => break,
         }
@@ -262,11 +262,11 @@ mod prefetch_tests {
     use super::for_each_prefetched;
 
     #[test]
-    fn every_window_is_worked_on_once_in_order_and_errors_stop_it() {
+    fn every_window_is_worked_on_once_in_order_and_errors_or_the_end_of_input_stop_it() {
         let mut seen = Vec::new();
         let result: Result<(), String> = for_each_prefetched(
             5,
-            |k| Ok(k * 10),
+            |k| Ok(Some(k * 10)),
             |k, v| {
                 seen.push((k, v));
                 Ok(())
@@ -281,7 +281,7 @@ mod prefetch_tests {
                 if k == 3 {
                     Err(format!("cannot read {k}"))
                 } else {
-                    Ok(k)
+                    Ok(Some(k))
                 }
             },
             |_, _| {
@@ -291,13 +291,34 @@ mod prefetch_tests {
         );
         assert_eq!(failed, Err("cannot read 3".to_string()));
         assert_eq!(worked, 3, "windows 0..3 were worked on before the error");
-        let stopped: Result<(), String> =
-            for_each_prefetched(
-                5,
-                Ok,
-                |k, _| if k == 1 { Err("bad".into()) } else { Ok(()) },
-            );
+        let stopped: Result<(), String> = for_each_prefetched(
+            5,
+            |k| Ok(Some(k)),
+            |k, _| if k == 1 { Err("bad".into()) } else { Ok(()) },
+        );
         assert_eq!(stopped, Err("bad".to_string()));
+        // A load with no window ends the walk after the window before it, and is not called again.
+        let (mut loads, mut ended) = (Vec::new(), Vec::new());
+        let result: Result<(), String> = for_each_prefetched(
+            usize::MAX,
+            |k| {
+                loads.push(k);
+                Ok((k < 3).then_some(k))
+            },
+            |k, _| {
+                ended.push(k);
+                Ok(())
+            },
+        );
+        assert_eq!(result, Ok(()));
+        assert_eq!(ended, vec![0, 1, 2]);
+        assert_eq!(loads, vec![0, 1, 2, 3]);
+        let none: Result<(), String> = for_each_prefetched(
+            4,
+            |_| Ok(None::<usize>),
+            |_, _| panic!("no window to work on"),
+        );
+        assert_eq!(none, Ok(()));
     }
 }
 

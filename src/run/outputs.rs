@@ -43,12 +43,13 @@ pub struct FusedImage<'a> {
 /// that defines the fused map, for the outputs and for whoever needs each point's origin.
 pub fn for_each_fused_image(
     alignment: &Alignment,
-    load: impl FnMut(usize) -> Result<WindowPrediction>,
+    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
     progress: &ProgressBar,
     mut each: impl FnMut(FusedImage<'_>) -> Result<()> + Send,
 ) -> Result<()> {
     progress.set_length(alignment.windows.len() as u64);
     // Each window is read while the previous one is warped.
+    let load = |k| load(k).map(Some);
     for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
         let window = &alignment.windows[k];
         let owned: Vec<usize> = (0..prediction.len())
