@@ -102,6 +102,47 @@ impl Staged {
     }
 }
 
+/// A file of this process's own in the system's temporary folder (`.NAME.tmpPID`), for output
+/// bound for a pipe that cannot be written in one pass (a PLY's vertex count, a LAS header):
+/// removed when dropped.
+#[derive(Debug)]
+pub struct TemporaryFile {
+    path: PathBuf,
+}
+
+impl TemporaryFile {
+    /// Creates `.NAME.tmpPID` in the temporary folder, with a buffered writer to fill it.
+    pub fn create(name: &str) -> Result<(TemporaryFile, BufWriter<fs::File>)> {
+        let path = temporary_sibling(&std::env::temp_dir().join(name));
+        let file = fs::File::create(&path).map_err(|e| Error::io(&path, "cannot create", &e))?;
+        Ok((
+            TemporaryFile { path },
+            BufWriter::with_capacity(1 << 20, file),
+        ))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Copies the file's bytes from `offset` on to `out`.
+    pub fn copy_to(&self, offset: u64, out: &mut dyn Write) -> Result<()> {
+        use std::io::{Seek, SeekFrom};
+        let cannot_read = |e: std::io::Error| Error::io(&self.path, "cannot read back", &e);
+        let mut file = fs::File::open(&self.path).map_err(cannot_read)?;
+        file.seek(SeekFrom::Start(offset)).map_err(cannot_read)?;
+        std::io::copy(&mut file, out)
+            .map(|_| ())
+            .map_err(|e| Error::Failed(format!("cannot write to stdout: {e}")))
+    }
+}
+
+impl Drop for TemporaryFile {
+    fn drop(&mut self) {
+        let _ = fs::remove_file(&self.path);
+    }
+}
+
 /// Refuses an output path that is not a file the rename could put in place of: a folder, or a
 /// device, pipe or socket (`/dev/stdout`, `/dev/null`, a named pipe), which the rename would
 /// replace rather than write to.

@@ -93,21 +93,25 @@ fn default_exports_equal_the_run_outputs_and_repeat_byte_identically() {
     // Without filters, the export re-derives exactly what `talo reconstruct` wrote.
     assert!(read(&dir.join("a/t.tum")) == read(&run_dir().join("trajectory.tum")));
     assert!(read(&dir.join("a/m.ply")) == read(&run_dir().join("map.ply")));
-    // `-` is stdout, the same bytes; a map's vertices wait in a temporary file that is gone after.
+    // `-` is stdout, the same bytes; a map waits in a temporary file that is gone after.
     let out = export(&["--tum", "-"]);
     assert!(out.stdout == read(&dir.join("a/t.tum")));
     let out = export(&["--ply", "-"]);
     assert!(out.stdout == read(&dir.join("a/m.ply")));
+    let out = export(&["--las", "-"]);
+    assert!(out.stdout == read(&dir.join("a/m.las")));
+    export(&["--mcap", s(&dir.join("a/m.mcap"))]);
+    let out = export(&["--mcap", "-", "--tum", s(&dir.join("a/beside.tum"))]);
+    assert!(out.stdout == read(&dir.join("a/m.mcap")));
+    assert!(read(&dir.join("a/beside.tum")) == read(&dir.join("a/t.tum")));
     let left: Vec<_> = std::fs::read_dir(std::env::temp_dir())
         .unwrap()
         .filter_map(|e| e.ok())
-        .filter(|e| {
-            e.file_name()
-                .to_string_lossy()
-                .contains("talo-export-stdout")
-        })
+        .filter(|e| e.file_name().to_string_lossy().contains("talo-stdout"))
         .collect();
     assert!(left.is_empty(), "{left:?}");
+    let twice = talo(&["-q", "export", s(run_dir()), "--las", "-", "--ply", "-"]);
+    assert_eq!(twice.status.code(), Some(2), "{}", describe(&twice));
 }
 
 #[test]

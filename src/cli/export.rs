@@ -1,6 +1,5 @@
 //! `talo export`: its arguments, turned into `talo::export::ExportOptions`.
 
-use std::io::Write;
 use std::path::PathBuf;
 
 use talo::export::{CameraSelection, ExportOptions, FrameRange, PointFilter, Target};
@@ -45,9 +44,9 @@ pub struct ExportArgs {
     #[arg(long, requires = "ply")]
     ply_indices: bool,
     /// LAS 1.4 point cloud (point format 7: RGB and GPS time = frame time, millimetre precision,
-    /// coordinate system noted in a `talo` VLR). Example: --las map.las
+    /// coordinate system noted in a `talo` VLR); `-` for stdout. Example: --las map.las
     #[arg(long, value_name = "FILE")]
-    las: Option<PathBuf>,
+    las: Option<String>,
     /// COLMAP model folder: cameras (PINHOLE), images, points3D (voxelised map), as text or
     /// binary files (--colmap-format). Example: --colmap colmap/
     #[arg(long, value_name = "DIR")]
@@ -67,9 +66,10 @@ pub struct ExportArgs {
     nerfstudio: Option<PathBuf>,
     /// Foxglove recording: per frame at its time, the camera poses (/tf), each camera's image and
     /// calibration, the frame's points (/map) and the trajectory so far; the ground-truth poses as
-    /// a second tree when the scene has them. Open it in Foxglove. Example: --mcap street.mcap
+    /// a second tree when the scene has them. Open it in Foxglove; `-` for stdout. Example: --mcap
+    /// street.mcap
     #[arg(long, value_name = "FILE")]
-    mcap: Option<PathBuf>,
+    mcap: Option<String>,
     /// Cameras: `all`, or names separated by commas. Trajectories: which cameras (default the
     /// reference camera); points: whose points are kept (default all). Example: --cameras FRONT,SIDE_LEFT
     #[arg(long, value_name = "all|NAME,…")]
@@ -121,7 +121,7 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
             )));
         }
     }
-    let stdout_targets = [&args.tum, &args.kitti, &args.ply]
+    let stdout_targets = [&args.tum, &args.kitti, &args.ply, &args.las, &args.mcap]
         .iter()
         .filter(|t| t.as_deref() == Some("-"))
         .count();
@@ -163,11 +163,11 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
         ply: args.ply.as_deref().map(Target::parse),
         ply_ascii: args.ascii,
         ply_indices: args.ply_indices,
-        las: args.las,
+        las: args.las.as_deref().map(Target::parse),
         colmap: args.colmap,
         colmap_format: args.colmap_format,
         nerfstudio: args.nerfstudio,
-        mcap: args.mcap,
+        mcap: args.mcap.as_deref().map(Target::parse),
         cameras: cameras.clone(),
         filter: PointFilter {
             voxel_m: args.voxel,
@@ -180,15 +180,13 @@ pub fn run(args: ExportArgs, quiet: bool) -> talo::Result<()> {
         metric_from_gt: args.metric_from_gt,
     };
     let progress = progress_bar(quiet, "export");
-    let summary = talo::export::export(&args.run_dir, &options, &progress)?;
+    let summary = talo::export::export(
+        &args.run_dir,
+        &options,
+        &progress,
+        &mut std::io::stdout().lock(),
+    )?;
     progress.finish_and_clear();
-    if !summary.stdout.is_empty() {
-        let mut stdout = std::io::stdout().lock();
-        stdout
-            .write_all(&summary.stdout)
-            .and_then(|()| stdout.flush())
-            .map_err(|e| talo::Error::Failed(format!("cannot write to stdout: {e}")))?;
-    }
     if let Some(sim) = &summary.metric_from_gt {
         say(quiet, &format!("--metric-from-gt: scale {:.6}", sim.scale));
     }

@@ -76,7 +76,7 @@ pub struct ExportOptions {
     /// Add `frame` and `camera` index properties to the PLY.
     pub ply_indices: bool,
     /// LAS 1.4 point cloud.
-    pub las: Option<PathBuf>,
+    pub las: Option<Target>,
     /// COLMAP model folder.
     pub colmap: Option<PathBuf>,
     /// Text or binary COLMAP files.
@@ -84,7 +84,7 @@ pub struct ExportOptions {
     /// nerfstudio folder (`transforms.json` and `sparse_pc.ply`).
     pub nerfstudio: Option<PathBuf>,
     /// Foxglove recording (MCAP).
-    pub mcap: Option<PathBuf>,
+    pub mcap: Option<Target>,
     pub cameras: CameraSelection,
     pub filter: PointFilter,
     /// Voxel size for COLMAP's `points3D.txt` and nerfstudio's cloud when `filter.voxel_m` is unset.
@@ -99,8 +99,8 @@ pub struct ExportOptions {
 pub struct ExportSummary {
     /// Files written, in order.
     pub files: Vec<PathBuf>,
-    /// Bytes for stdout (the targets given as `-`), for the caller to print.
-    pub stdout: Vec<u8>,
+    /// Whether an output went to the caller's stdout (its target given as `-`).
+    pub stdout: bool,
     /// Points in the point outputs after filtering.
     pub points: usize,
     /// Poses in the reference trajectory.
@@ -387,12 +387,73 @@ pub fn similarity_to_ground_truth(data: &RunData) -> Result<Sim3> {
 }
 
 /// The outputs made so far: files staged under their temporary names (put in place together by
-/// [`Outputs::commit`], removed if the export fails before), bytes bound for stdout.
+/// [`Outputs::commit`], removed if the export fails before), and the one bound for stdout.
 #[derive(Default)]
 struct Outputs {
     staged: Vec<atomic::Staged>,
     files: Vec<PathBuf>,
-    stdout: Vec<u8>,
+    stdout: Option<ToStdout>,
+}
+
+/// An output bound for stdout, written there by [`Outputs::commit`]: a trajectory's text, or a
+/// map waiting in a temporary file (so that a map bound for a pipe is not held in memory).
+enum ToStdout {
+    Bytes(Vec<u8>),
+    Ply(PlyStream),
+    File(atomic::TemporaryFile),
+}
+
+/// Where a LAS or MCAP output is written as the points come: the staged temporary of its file,
+/// or a temporary file bound for stdout.
+enum FileSink {
+    Staged(atomic::Staged),
+    Stdout(atomic::TemporaryFile),
+}
+
+impl FileSink {
+    /// The sink of `target` (a file claimed in `outputs`), named `name` in the temporary folder
+    /// when bound for stdout.
+    fn create(
+        target: &Target,
+        name: &str,
+        outputs: &mut Outputs,
+    ) -> Result<(FileSink, BufWriter<File>)> {
+        match target {
+            Target::File(path) => {
+                outputs.claim(path)?;
+                let (staged, file) = atomic::Staged::create(path)?;
+                Ok((FileSink::Staged(staged), file))
+            }
+            Target::Stdout => {
+                let (temporary, file) = atomic::TemporaryFile::create(name)?;
+                Ok((FileSink::Stdout(temporary), file))
+            }
+        }
+    }
+
+    /// What errors name: the output's path, or stdout.
+    fn name(&self) -> &Path {
+        match self {
+            FileSink::Staged(staged) => staged.path(),
+            FileSink::Stdout(_) => Path::new("stdout"),
+        }
+    }
+
+    /// Completes the output written through `file`: staged in `outputs`, or bound for stdout.
+    fn finish(self, mut file: BufWriter<File>, outputs: &mut Outputs) -> Result<()> {
+        match self {
+            FileSink::Staged(staged) => {
+                staged.seal(file)?;
+                outputs.staged.push(staged);
+            }
+            FileSink::Stdout(temporary) => {
+                file.flush()
+                    .map_err(|e| Error::io(temporary.path(), "cannot write", &e))?;
+                outputs.stdout = Some(ToStdout::File(temporary));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Outputs {
@@ -404,8 +465,13 @@ impl Outputs {
         write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
     ) -> Result<()> {
         match target {
-            Target::Stdout => write(&mut self.stdout)
-                .map_err(|e| Error::Failed(format!("cannot render the output: {e}"))),
+            Target::Stdout => {
+                let mut bytes = Vec::new();
+                write(&mut bytes)
+                    .map_err(|e| Error::Failed(format!("cannot render the output: {e}")))?;
+                self.stdout = Some(ToStdout::Bytes(bytes));
+                Ok(())
+            }
             Target::File(path) => {
                 self.claim(path)?;
                 self.stage(path, write)
@@ -447,14 +513,22 @@ impl Outputs {
         self.add(target, |w| w.write_all(bytes))
     }
 
-    /// Puts every staged file in place.
-    fn commit(self, summary: &mut ExportSummary) -> Result<()> {
+    /// Puts every staged file in place, then writes the output bound for stdout to `stdout`.
+    fn commit(self, summary: &mut ExportSummary, stdout: &mut dyn Write) -> Result<()> {
         for staged in self.staged {
             staged.commit()?;
         }
         summary.files = self.files;
-        summary.stdout = self.stdout;
-        Ok(())
+        summary.stdout = self.stdout.is_some();
+        match self.stdout {
+            None => return Ok(()),
+            Some(ToStdout::Bytes(bytes)) => {
+                stdout.write_all(&bytes).map_err(cannot_write_stdout)?
+            }
+            Some(ToStdout::Ply(ply)) => ply.write_to(stdout)?,
+            Some(ToStdout::File(temporary)) => temporary.copy_to(0, stdout)?,
+        }
+        stdout.flush().map_err(cannot_write_stdout)
     }
 }
 
@@ -463,8 +537,8 @@ impl Outputs {
 /// grids of `--voxel` and of the COLMAP and nerfstudio clouds gather them.
 struct PointOutputs<'a> {
     ply: Option<(Target, PlyStream)>,
-    las: Option<(atomic::Staged, las::LasStream<BufWriter<File>>)>,
-    mcap: Option<(atomic::Staged, mcap::McapStream<'a, BufWriter<File>>)>,
+    las: Option<(FileSink, las::LasStream<BufWriter<File>>)>,
+    mcap: Option<(FileSink, mcap::McapStream<'a, BufWriter<File>>)>,
     /// `--voxel`: the points of the point outputs, gathered before they are written.
     voxels: Option<VoxelGrid>,
     /// COLMAP's and nerfstudio's cloud, when it is not `voxels`'.
@@ -504,23 +578,19 @@ impl<'a> PointOutputs<'a> {
         };
         let las = match &options.las {
             None => None,
-            Some(path) => {
-                outputs.claim(path)?;
-                let (staged, file) = atomic::Staged::create(path)?;
+            Some(target) => {
+                let (sink, file) = FileSink::create(target, "talo-stdout.las", outputs)?;
                 let stream = las::run_las(file, data, options.metric_from_gt)
-                    .map_err(|why| Error::input(path, why))?;
-                Some((staged, stream))
+                    .map_err(|why| Error::input(sink.name(), why))?;
+                Some((sink, stream))
             }
         };
         let mcap = match &options.mcap {
             None => None,
-            Some(path) => {
-                outputs.claim(path)?;
-                let (staged, file) = atomic::Staged::create(path)?;
-                Some((
-                    staged,
-                    mcap::McapStream::create(file, data, options.metric_from_gt)?,
-                ))
+            Some(target) => {
+                let (sink, file) = FileSink::create(target, "talo-stdout.mcap", outputs)?;
+                let stream = mcap::McapStream::create(file, data, options.metric_from_gt)?;
+                Some((sink, stream))
             }
         };
         let voxel_m = options.filter.voxel_m;
@@ -566,10 +636,10 @@ impl<'a> PointOutputs<'a> {
                 Some(&points.camera),
             ))?;
         }
-        if let Some((staged, las)) = &mut self.las {
+        if let Some((sink, las)) = &mut self.las {
             let data = self.data;
             las.add(points, &|frame| data.timestamp_s(frame))
-                .map_err(|why| Error::input(staged.path(), why))?;
+                .map_err(|why| Error::input(sink.name(), why))?;
         }
         if let Some((_, mcap)) = &mut self.mcap {
             mcap.add(points);
@@ -599,23 +669,17 @@ impl<'a> PointOutputs<'a> {
         }
         let written = voxelised.as_ref().map_or(self.selected, ExportCloud::len);
         if let Some((target, ply)) = self.ply {
-            match &target {
-                Target::Stdout => outputs.add(&target, |out: &mut dyn Write| {
-                    ply.write_to(out).map_err(std::io::Error::other)
-                })?,
+            match target {
+                Target::Stdout => outputs.stdout = Some(ToStdout::Ply(ply)),
                 Target::File(_) => outputs.staged.push(ply.stage()?),
             }
         }
-        if let Some((staged, las)) = self.las {
-            let file = las
-                .finish()
-                .map_err(|why| Error::input(staged.path(), why))?;
-            staged.seal(file)?;
-            outputs.staged.push(staged);
+        if let Some((sink, las)) = self.las {
+            let file = las.finish().map_err(|why| Error::input(sink.name(), why))?;
+            sink.finish(file, outputs)?;
         }
-        if let Some((staged, mcap)) = self.mcap {
-            staged.seal(mcap.finish()?)?;
-            outputs.staged.push(staged);
+        if let Some((sink, mcap)) = self.mcap {
+            sink.finish(mcap.finish()?, outputs)?;
         }
         let model = self.model.map(VoxelGrid::finish);
         if let Some(model_points) = model.as_ref().or(voxelised.as_ref()) {
@@ -635,11 +699,13 @@ impl<'a> PointOutputs<'a> {
     }
 }
 
-/// Exports `run_dir` as `options` say. Nothing is written unless every output could be made.
+/// Exports `run_dir` as `options` say, the output given as `-` (one at most) to `stdout`. Nothing
+/// is written unless every output could be made.
 pub fn export(
     run_dir: &Path,
     options: &ExportOptions,
     progress: &ProgressBar,
+    stdout: &mut dyn Write,
 ) -> Result<ExportSummary> {
     let point_outputs = options.ply.is_some() || options.las.is_some() || options.mcap.is_some();
     let model_outputs = options.colmap.is_some() || options.nerfstudio.is_some();
@@ -696,8 +762,12 @@ pub fn export(
         )?;
         summary.points = points.finish(run_dir, options, &mut outputs)?;
     }
-    outputs.commit(&mut summary)?;
+    outputs.commit(&mut summary, stdout)?;
     Ok(summary)
+}
+
+fn cannot_write_stdout(e: std::io::Error) -> Error {
+    Error::Failed(format!("cannot write to stdout: {e}"))
 }
 
 type TrajectoryRenderer = fn(&RunData, u32) -> Result<Vec<u8>>;

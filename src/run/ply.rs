@@ -289,22 +289,14 @@ enum Vertices {
 /// temporary file of its own, removed when dropped.
 enum VertexFile {
     Staged(atomic::Staged),
-    Temporary(Temporary),
-}
-
-struct Temporary(std::path::PathBuf);
-
-impl Drop for Temporary {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
+    Temporary(atomic::TemporaryFile),
 }
 
 impl VertexFile {
     fn path(&self) -> &Path {
         match self {
             VertexFile::Staged(staged) => staged.temporary(),
-            VertexFile::Temporary(Temporary(path)) => path,
+            VertexFile::Temporary(temporary) => temporary.path(),
         }
     }
 }
@@ -319,11 +311,8 @@ impl PlyStream {
     /// A stream bound for a writer whose vertices wait in a temporary file in the system's
     /// temporary folder (so that a map bound for a pipe is not held in memory either).
     pub fn in_temporary_file(layout: PlyLayout) -> Result<PlyStream> {
-        let path = atomic::temporary_sibling(&std::env::temp_dir().join("talo-ply.vertices"));
-        let file =
-            std::fs::File::create(&path).map_err(|e| Error::io(&path, "cannot create", &e))?;
-        let writer = std::io::BufWriter::with_capacity(1 << 20, file);
-        PlyStream::in_file(VertexFile::Temporary(Temporary(path)), writer, layout)
+        let (temporary, writer) = atomic::TemporaryFile::create("talo-stdout.ply")?;
+        PlyStream::in_file(VertexFile::Temporary(temporary), writer, layout)
     }
 
     fn in_file(
