@@ -88,25 +88,32 @@ impl ThinPlateSpline {
         let origin = centroid(sources);
         let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
         let c: Vec<Vec3> = centres.iter().map(|s| s - origin).collect();
-        let design_data = design_matrix(&p, &c);
-        let design = MatRef::from_column_major_slice(&design_data, n, m + 4);
         let q = Mat::<f64>::from_fn(n, 3, |i, k| targets[i][k]);
         // The normal equations' Gram matrix [Φ | P]ᵀ[Φ | P] is symmetric: only its lower half is
-        // formed (half the flops of the full product, which dominates the fit).
+        // formed (half the flops of the full product, which dominates the fit). The design matrix
+        // is made and multiplied a block of rows at a time, so that it is never held whole (33 MB
+        // for 8,000 control points).
         let par = faer::get_global_parallelism();
         let mut gram = Mat::<f64>::zeros(m + 4, m + 4);
-        triangular::matmul(
-            gram.as_mut(),
-            BlockStructure::TriangularLower,
-            Accum::Replace,
-            design.transpose(),
-            BlockStructure::Rectangular,
-            design,
-            BlockStructure::Rectangular,
-            1.0,
-            par,
-        );
-        let projected = design.transpose() * &q;
+        let mut projected = Mat::<f64>::zeros(m + 4, 3);
+        let mut block = Vec::new();
+        for start in (0..n).step_by(DESIGN_ROWS) {
+            let rows = DESIGN_ROWS.min(n - start);
+            design_matrix(&p[start..start + rows], &c, &mut block);
+            let design = MatRef::from_column_major_slice(&block, rows, m + 4);
+            triangular::matmul(
+                gram.as_mut(),
+                BlockStructure::TriangularLower,
+                Accum::Add,
+                design.transpose(),
+                BlockStructure::Rectangular,
+                design,
+                BlockStructure::Rectangular,
+                1.0,
+                par,
+            );
+            projected += design.transpose() * q.subrows(start, rows);
+        }
         let size = m + 8;
         let system = Mat::<f64>::from_fn(size, size, |i, j| match (i < m + 4, j < m + 4) {
             (true, true) => {
@@ -308,15 +315,19 @@ impl<'a> Kernel<'a> {
     }
 }
 
-/// The design matrix `[Φ | P]` of eq. (7) restricted to the centres `c` (`n × (m + 4)`): `Φ_ij =
-/// φ(‖p_i − c_j‖)` and the affine basis `[1 x y z]` of every point, built column by column in
-/// parallel from the coordinates laid out axis by axis (so that the distance loop vectorises), in
-/// column-major order.
-fn design_matrix(p: &[Vec3], c: &[Vec3]) -> Vec<f64> {
+/// Rows of the design matrix made and multiplied at a time in [`ThinPlateSpline::fit_reduced`]:
+/// 8 MB for 516 columns, and enough rows for the product to run at the speed of a whole one.
+const DESIGN_ROWS: usize = 2048;
+
+/// The design matrix `[Φ | P]` of eq. (7) restricted to the centres `c` (`n × (m + 4)`) into
+/// `data`: `Φ_ij = φ(‖p_i − c_j‖)` and the affine basis `[1 x y z]` of every point, built column
+/// by column in parallel from the coordinates laid out axis by axis (so that the distance loop
+/// vectorises), in column-major order.
+fn design_matrix(p: &[Vec3], c: &[Vec3], data: &mut Vec<f64>) {
     let (n, m) = (p.len(), c.len());
     let axis = |a: usize| p.iter().map(|x| x[a]).collect::<Vec<f64>>();
     let (x, y, z) = (axis(0), axis(1), axis(2));
-    let mut data = vec![0.0; n * (m + 4)];
+    data.resize(n * (m + 4), 0.0);
     data.par_chunks_mut(n.max(1))
         .enumerate()
         .for_each(|(j, column)| match j.checked_sub(m) {
@@ -330,7 +341,6 @@ fn design_matrix(p: &[Vec3], c: &[Vec3]) -> Vec<f64> {
             Some(0) => column.fill(1.0),
             Some(a) => column.copy_from_slice([&x, &y, &z][a - 1]),
         });
-    data
 }
 
 /// `[1, x, y, z]` component `k`.
