@@ -33,7 +33,7 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
         .collect();
     let tracks: Vec<&[Observation]> = observed
         .iter()
-        .map(|&(track, _)| pool.tracks[track as usize].observations.as_slice())
+        .map(|&(track, _)| pool.track(track).observations.as_slice())
         .collect();
     // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations (weighted
     // by their ranges); tracks of two observations are scored against the MAD pooled over the

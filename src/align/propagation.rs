@@ -11,10 +11,13 @@
 //! window the track came from): exactly consistent windows then observe a control point at exactly
 //! the same place, and otherwise the offset is carried to first order.
 
+use std::collections::HashMap;
+use std::hash::BuildHasherDefault;
+
 use rayon::prelude::*;
 
 use super::placed::{Overlap, Placed, View};
-use crate::geom::Vec3;
+use crate::geom::{CellHasher, Vec3};
 
 /// One observation of a control point: the window, the image in it, the pixel (`v·W + u`), the
 /// point's position in the world as that window predicts it (registered and scaled, undeformed),
@@ -41,7 +44,11 @@ pub struct Track {
 /// observation per window.
 #[derive(Default)]
 pub struct ControlPool {
-    pub tracks: Vec<Track>,
+    /// The tracks not yet forgotten, by id: the pool holds the tracks of the submaps not yet final,
+    /// however long the drive.
+    tracks: HashMap<u32, Track, BuildHasherDefault<CellHasher>>,
+    /// Tracks made so far (the next one's id).
+    created: u32,
     /// Tracks with an observation in the newest window.
     alive: Vec<u32>,
     /// Per window, the tracks observed in it.
@@ -49,11 +56,21 @@ pub struct ControlPool {
 }
 
 impl ControlPool {
+    /// Track `id`, which is not forgotten.
+    pub fn track(&self, id: u32) -> &Track {
+        &self.tracks[&id]
+    }
+
+    /// Tracks made so far, forgotten ones included.
+    pub fn created(&self) -> usize {
+        self.created as usize
+    }
+
     /// Every observation in `window`, with its track id.
     pub fn observations_in(&self, window: usize) -> impl Iterator<Item = (u32, &Observation)> {
         let tracks = self.by_window.get(window).map_or(&[][..], Vec::as_slice);
         tracks.iter().filter_map(move |&t| {
-            self.tracks[t as usize]
+            self.track(t)
                 .observations
                 .iter()
                 .find(|o| o.window as usize == window)
@@ -67,32 +84,29 @@ impl ControlPool {
         let tracks = self.by_window.get(window).map_or(&[][..], Vec::as_slice);
         tracks
             .iter()
-            .filter_map(|&t| self.tracks[t as usize].observations.last())
+            .filter_map(|&t| self.track(t).observations.last())
             .map(|o| o.window as usize)
             .max()
     }
 
-    /// Forgets submap `window` once it is final and every earlier one was retired: the
-    /// observations of its tracks seen in no later window (those tracks' earlier windows are
-    /// retired too) and its list of tracks. The tracks keep their ids.
+    /// Forgets submap `window` once it is final and every earlier one was retired: its tracks seen
+    /// in no later window (those tracks' earlier windows are retired too) and its list of tracks.
+    /// The other tracks keep their ids.
     pub fn retire(&mut self, window: usize) {
         let Some(tracks) = self.by_window.get_mut(window).map(std::mem::take) else {
             return;
         };
         for t in tracks {
-            let track = &mut self.tracks[t as usize];
-            if track
-                .observations
-                .last()
-                .is_some_and(|o| o.window as usize <= window)
-            {
-                track.observations = Vec::new();
+            let ended =
+                (self.track(t).observations.last()).is_some_and(|o| o.window as usize <= window);
+            if ended {
+                self.tracks.remove(&t);
             }
         }
     }
 
     fn record(&mut self, track: u32, observation: Observation, step: usize) {
-        let t = &mut self.tracks[track as usize];
+        let t = self.tracks.get_mut(&track).expect("a track not forgotten");
         let position = t
             .observations
             .partition_point(|o| o.window < observation.window);
@@ -124,7 +138,8 @@ impl ControlPool {
             .alive
             .par_iter()
             .map(|&track| {
-                let last = self.tracks[track as usize]
+                let last = self
+                    .track(track)
                     .observations
                     .iter()
                     .rev()
@@ -161,11 +176,15 @@ impl ControlPool {
     pub fn add_tracks(&mut self, points: Vec<[Observation; 2]>, step: usize) -> Vec<u32> {
         let mut ids = Vec::with_capacity(points.len());
         for observations in points {
-            let id = self.tracks.len() as u32;
-            self.tracks.push(Track {
-                observations: Vec::new(),
-                changed_at: step,
-            });
+            let id = self.created;
+            self.created += 1;
+            self.tracks.insert(
+                id,
+                Track {
+                    observations: Vec::new(),
+                    changed_at: step,
+                },
+            );
             for o in observations {
                 self.record(id, o, step);
             }
@@ -197,7 +216,8 @@ impl ControlPool {
         let matches: Vec<Option<(u32, Observation)>> = tracks
             .par_iter()
             .map(|&track| {
-                let first = self.tracks[track as usize]
+                let first = self
+                    .track(track)
                     .observations
                     .iter()
                     .find(|o| o.window as usize == previous.index)?;
@@ -263,14 +283,11 @@ mod tests {
         assert_eq!(pool.newest_window_seen_from(1), Some(3));
         assert_eq!(pool.newest_window_seen_from(7), None);
         pool.retire(0);
-        assert_eq!(
-            pool.tracks[ended as usize].observations.len(),
-            2,
-            "ends in window 1"
-        );
+        assert_eq!(pool.track(ended).observations.len(), 2, "ends in window 1");
         pool.retire(1);
-        assert!(pool.tracks[ended as usize].observations.is_empty());
-        assert_eq!(pool.tracks[going_on as usize].observations.len(), 3);
+        assert!(!pool.tracks.contains_key(&ended), "forgotten");
+        assert_eq!(pool.track(going_on).observations.len(), 3);
+        assert_eq!((pool.tracks.len(), pool.created()), (1, 2));
         assert_eq!(
             pool.observations_in(1).count(),
             0,
@@ -299,7 +316,7 @@ mod tests {
         );
         let continued = first
             .iter()
-            .filter(|&&t| pool.tracks[t as usize].observations.len() == 3)
+            .filter(|&&t| pool.track(t).observations.len() == 3)
             .count();
         assert_eq!(continued, occupied.len());
         let new = pool.add_tracks(
@@ -309,13 +326,13 @@ mod tests {
         pool.propagate_backward(&new, &windows[0], &windows[1], &overlap_01, cell, 7, 2);
         let back = new
             .iter()
-            .filter(|&&t| pool.tracks[t as usize].observations[0].window == 0)
+            .filter(|&&t| pool.track(t).observations[0].window == 0)
             .count();
         assert!(
             back > 0,
             "new control points are observed in the window before"
         );
-        for track in &pool.tracks {
+        for track in pool.tracks.values() {
             let o = &track.observations;
             assert!(o.windows(2).all(|w| w[0].window < w[1].window));
             // Exact windows observe a control point at the same place in every window.
@@ -334,7 +351,7 @@ mod tests {
                 .collect();
             let expected = pool
                 .tracks
-                .iter()
+                .values()
                 .filter(|t| t.observations.iter().any(|o| o.window as usize == w))
                 .count();
             assert_eq!(observed.len(), expected);

@@ -250,7 +250,7 @@ pub fn align_talo(
         })?;
     }
     stats.control_cell = cell.unwrap_or(0.0);
-    stats.control_points = pool.tracks.len();
+    stats.control_points = pool.created();
 
     let alignment = Alignment {
         method: "talo".into(),
@@ -273,7 +273,7 @@ struct Fitted {
 fn stale(pool: &ControlPool, submap: usize, fitted: &Fitted) -> bool {
     let changed = pool
         .observations_in(submap)
-        .map(|(t, _)| pool.tracks[t as usize].changed_at)
+        .map(|(t, _)| pool.track(t).changed_at)
         .max();
     fitted
         .after_window
