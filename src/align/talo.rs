@@ -79,6 +79,7 @@ pub fn align_talo(
     on_event: &mut OnEvent<'_>,
 ) -> Result<Outcome> {
     let mut pool = ControlPool::default();
+    // The previous window and, until the backward propagation, the one before it.
     let mut recent: VecDeque<Placed> = VecDeque::new();
     let mut previous_overlap: Option<Overlap> = None;
     let mut cell = None;
@@ -158,6 +159,11 @@ pub fn align_talo(
             (window_stats.propagated, window_stats.created) = (occupied.len(), created.len());
             previous_overlap = Some(overlap);
         }
+        // The window before the previous one served the backward propagation only: its pointmaps
+        // go now, not after the refits, while the next window is being read.
+        if recent.len() == 2 {
+            recent.pop_front();
+        }
         window_stats.align_ms = started.elapsed().as_secs_f64() * 1e3;
         stats.windows.push(window_stats);
         windows.push(WindowAlignment {
@@ -216,9 +222,6 @@ pub fn align_talo(
             retired += 1;
         }
         recent.push_back(window);
-        if recent.len() > 2 {
-            recent.pop_front();
-        }
         progress.inc(1);
         Ok(())
     })?;
