@@ -125,12 +125,10 @@ impl TemporaryFile {
         &self.path
     }
 
-    /// Copies the file's bytes from `offset` on to `out`.
-    pub fn copy_to(&self, offset: u64, out: &mut dyn Write) -> Result<()> {
-        use std::io::{Seek, SeekFrom};
-        let cannot_read = |e: std::io::Error| Error::io(&self.path, "cannot read back", &e);
-        let mut file = fs::File::open(&self.path).map_err(cannot_read)?;
-        file.seek(SeekFrom::Start(offset)).map_err(cannot_read)?;
+    /// Copies the file's bytes to `out` (stdout).
+    pub fn copy_to(&self, out: &mut dyn Write) -> Result<()> {
+        let mut file = fs::File::open(&self.path)
+            .map_err(|e| Error::io(&self.path, "cannot read back", &e))?;
         std::io::copy(&mut file, out)
             .map(|_| ())
             .map_err(|e| Error::Failed(format!("cannot write to stdout: {e}")))

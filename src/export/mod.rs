@@ -526,7 +526,7 @@ impl Outputs {
                 stdout.write_all(&bytes).map_err(cannot_write_stdout)?
             }
             Some(ToStdout::Ply(ply)) => ply.write_to(stdout)?,
-            Some(ToStdout::File(temporary)) => temporary.copy_to(0, stdout)?,
+            Some(ToStdout::File(temporary)) => temporary.copy_to(stdout)?,
         }
         stdout.flush().map_err(cannot_write_stdout)
     }
