@@ -355,33 +355,73 @@ fn without_latency(line: &str) -> serde_json::Value {
     value
 }
 
+/// The simulator settings and `--stream` of the `--follow` tests and their batch runs.
+const FOLLOW_COMMON: [&str; 5] = [
+    "--simulate",
+    "case3",
+    "--network-size",
+    "112x70",
+    "--stream",
+];
+
+/// `talo reconstruct SCENE -o RUN_DIR` with [`FOLLOW_COMMON`], `--follow` and `extra`, its
+/// stdout and stderr piped.
+fn follow(scene: &Path, run_dir: &Path, extra: &[&str]) -> std::process::Child {
+    use std::process::{Command, Stdio};
+    Command::new(env!("CARGO_BIN_EXE_talo"))
+        .args(["-q", "reconstruct", scene.to_str().unwrap(), "-o"])
+        .arg(run_dir)
+        .args(FOLLOW_COMMON)
+        .arg("--follow")
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// The stream lines (without latency) of a batch run of `scene` into `run_dir` with
+/// [`FOLLOW_COMMON`] and `extra`.
+fn batch_stream(scene: &Path, run_dir: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
+    let mut args = vec![
+        "-q",
+        "reconstruct",
+        scene.to_str().unwrap(),
+        "-o",
+        run_dir.to_str().unwrap(),
+    ];
+    args.extend(FOLLOW_COMMON);
+    args.extend_from_slice(extra);
+    let output = talo(&args);
+    assert!(output.status.success(), "{}", describe(&output));
+    String::from_utf8(output.stdout)
+        .unwrap()
+        .lines()
+        .map(without_latency)
+        .collect()
+}
+
+/// Asserts that the followed run's trajectory, map and alignment are the batch run's, byte for
+/// byte.
+fn assert_outputs_equal(followed: &Path, batch: &Path) {
+    for file in ["trajectory.tum", "map.ply", "alignment.json"] {
+        assert!(
+            std::fs::read(followed.join(file)).unwrap() == std::fs::read(batch.join(file)).unwrap(),
+            "{file} of the followed run is the batch run's"
+        );
+    }
+}
+
 #[test]
 fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_aligned() {
     use std::io::BufRead;
-    use std::process::{Command, Stdio};
-    use std::time::Duration;
     let full = scene("mono", "follow-stop");
     let dir = full.parent().unwrap();
     let growing = dir.join("growing");
     let write_frames = growing_copy(&full, &growing);
     let (followed, batch) = (dir.join("followed"), dir.join("batch"));
-    let common = [
-        "--simulate",
-        "case3",
-        "--network-size",
-        "112x70",
-        "--stream",
-    ];
     write_frames(7);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_talo"))
-        .args(["-q", "reconstruct", growing.to_str().unwrap(), "-o"])
-        .arg(&followed)
-        .args(common)
-        .arg("--follow")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = follow(&growing, &followed, &[]);
     let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut streamed = Vec::new();
     for _ in 0..3 {
@@ -390,7 +430,7 @@ fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_alig
         streamed.push(without_latency(&line));
     }
     // Windows 0–2 (frames 0–5) are aligned; window 3 waits for frame 7, which never comes.
-    std::thread::sleep(Duration::from_millis(300));
+    std::thread::sleep(std::time::Duration::from_millis(300));
     // SAFETY: kill only sends a signal to the child, which is still running (it waits for frames).
     assert_eq!(
         unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) },
@@ -406,33 +446,13 @@ fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_alig
         stderr.contains("--follow was stopped after window 2: the run holds its 6 frames"),
         "{stderr}"
     );
-    let mut args = vec![
-        "-q",
-        "reconstruct",
-        full.to_str().unwrap(),
-        "-o",
-        batch.to_str().unwrap(),
-        "--frames",
-        "0..6",
-    ];
-    args.extend(common);
-    let by_batch = talo(&args);
-    assert!(by_batch.status.success(), "{}", describe(&by_batch));
-    let batch_lines: Vec<serde_json::Value> = String::from_utf8(by_batch.stdout)
-        .unwrap()
-        .lines()
-        .map(without_latency)
-        .collect();
+    // The run is that of the 6 frames its windows hold.
     assert_eq!(
-        streamed, batch_lines,
+        streamed,
+        batch_stream(&full, &batch, &["--frames", "0..6"]),
         "the streamed windows are the batch run's"
     );
-    for file in ["trajectory.tum", "map.ply", "alignment.json"] {
-        assert!(
-            std::fs::read(followed.join(file)).unwrap() == std::fs::read(batch.join(file)).unwrap(),
-            "{file} of the stopped run is that of a batch run of its 6 frames"
-        );
-    }
+    assert_outputs_equal(&followed, &batch);
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(followed.join("run.json")).unwrap()).unwrap();
     assert_eq!(manifest["frames"].as_array().unwrap().len(), 6);
@@ -447,29 +467,13 @@ fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_alig
 #[test]
 fn follow_aligns_a_growing_scene_as_its_frames_arrive_and_equals_a_batch_run() {
     use std::io::BufRead;
-    use std::process::{Command, Stdio};
     use std::time::Duration;
     let full = scene("waymo5", "follow");
     let dir = full.parent().unwrap();
     let growing = dir.join("growing");
     let write_frames = growing_copy(&full, &growing);
     let (followed, batch) = (dir.join("followed"), dir.join("batch"));
-    let common = [
-        "--simulate",
-        "case3",
-        "--network-size",
-        "112x70",
-        "--stream",
-    ];
-    let mut child = Command::new(env!("CARGO_BIN_EXE_talo"))
-        .args(["-q", "reconstruct", growing.to_str().unwrap(), "-o"])
-        .arg(&followed)
-        .args(common)
-        .args(["--follow", "--until-frames", "10"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = follow(&growing, &followed, &["--until-frames", "10"]);
     // talo waits for the manifest; the lines come through a channel as they are printed.
     std::thread::sleep(Duration::from_millis(300));
     let (sender, lines) = std::sync::mpsc::channel();
@@ -496,46 +500,19 @@ fn follow_aligns_a_growing_scene_as_its_frames_arrive_and_equals_a_batch_run() {
     assert!(output.status.success(), "{}", describe(&output));
     let mut streamed = vec![first];
     streamed.extend(lines.try_iter());
-    let mut args = vec![
-        "-q",
-        "reconstruct",
-        full.to_str().unwrap(),
-        "-o",
-        batch.to_str().unwrap(),
-    ];
-    args.extend(common);
-    let by_batch = talo(&args);
-    assert!(by_batch.status.success(), "{}", describe(&by_batch));
-    let batch_lines: Vec<serde_json::Value> = String::from_utf8(by_batch.stdout)
-        .unwrap()
-        .lines()
-        .map(without_latency)
-        .collect();
     let followed_lines: Vec<serde_json::Value> =
         streamed.iter().map(|l| without_latency(l)).collect();
     assert_eq!(followed_lines.len(), 5, "10 frames, 2 new per window");
     assert_eq!(
-        followed_lines, batch_lines,
+        followed_lines,
+        batch_stream(&full, &batch, &[]),
         "the streamed windows are the batch run's"
     );
-    for file in ["trajectory.tum", "map.ply", "alignment.json"] {
-        assert!(
-            std::fs::read(followed.join(file)).unwrap() == std::fs::read(batch.join(file)).unwrap(),
-            "{file} of the followed run is the batch run's"
-        );
-    }
+    assert_outputs_equal(&followed, &batch);
     // Following without an end, a scene whose frames are rewritten instead of appended is
     // refused, naming its manifest.
     write_frames(6);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_talo"))
-        .args(["-q", "reconstruct", growing.to_str().unwrap(), "-o"])
-        .arg(dir.join("rewritten"))
-        .args(common)
-        .arg("--follow")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = follow(&growing, &dir.join("rewritten"), &[]);
     let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut line = String::new();
     stdout.read_line(&mut line).unwrap();
