@@ -9,15 +9,6 @@ use std::path::{Path, PathBuf};
 
 use common::{describe, python, python_has, scratch, talo};
 
-fn run(args: &[&str]) {
-    let output = talo(args);
-    assert!(
-        output.status.success(),
-        "talo {args:?}\n{}",
-        describe(&output)
-    );
-}
-
 /// A small seeded scene of `rig` (10 frames, 160×96), in a folder of the test `test`'s own.
 fn scene(rig: &str, test: &str) -> PathBuf {
     let dir = scratch(&format!("align-{test}-{rig}")).join("scene");
@@ -30,7 +21,8 @@ fn scene(rig: &str, test: &str) -> PathBuf {
     dir
 }
 
-fn reconstruct(scene: &Path, run_dir: &Path, extra: &[&str]) {
+/// `talo -q reconstruct SCENE -o RUN_DIR EXTRA…`, which must succeed; its output.
+fn reconstruct(scene: &Path, run_dir: &Path, extra: &[&str]) -> std::process::Output {
     let mut args = vec![
         "-q",
         "reconstruct",
@@ -39,7 +31,13 @@ fn reconstruct(scene: &Path, run_dir: &Path, extra: &[&str]) {
         run_dir.to_str().unwrap(),
     ];
     args.extend_from_slice(extra);
-    run(&args);
+    let output = talo(&args);
+    assert!(
+        output.status.success(),
+        "talo {args:?}\n{}",
+        describe(&output)
+    );
+    output
 }
 
 fn metrics(run_dir: &Path) -> serde_json::Value {
@@ -383,17 +381,7 @@ fn follow(scene: &Path, run_dir: &Path, extra: &[&str]) -> std::process::Child {
 /// The stream lines (without latency) of a batch run of `scene` into `run_dir` with
 /// [`FOLLOW_COMMON`] and `extra`.
 fn batch_stream(scene: &Path, run_dir: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
-    let mut args = vec![
-        "-q",
-        "reconstruct",
-        scene.to_str().unwrap(),
-        "-o",
-        run_dir.to_str().unwrap(),
-    ];
-    args.extend(FOLLOW_COMMON);
-    args.extend_from_slice(extra);
-    let output = talo(&args);
-    assert!(output.status.success(), "{}", describe(&output));
+    let output = reconstruct(scene, run_dir, &[&FOLLOW_COMMON[..], extra].concat());
     String::from_utf8(output.stdout)
         .unwrap()
         .lines()
