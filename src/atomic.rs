@@ -124,15 +124,6 @@ impl TemporaryFile {
     pub fn path(&self) -> &Path {
         &self.path
     }
-
-    /// Copies the file's bytes to `out` (stdout).
-    pub fn copy_to(&self, out: &mut dyn Write) -> Result<()> {
-        let mut file = fs::File::open(&self.path)
-            .map_err(|e| Error::io(&self.path, "cannot read back", &e))?;
-        std::io::copy(&mut file, out)
-            .map(|_| ())
-            .map_err(|e| Error::Failed(format!("cannot write to stdout: {e}")))
-    }
 }
 
 impl Drop for TemporaryFile {

@@ -526,7 +526,12 @@ impl Outputs {
                 stdout.write_all(&bytes).map_err(cannot_write_stdout)?
             }
             Some(ToStdout::Ply(ply)) => ply.write_to(stdout)?,
-            Some(ToStdout::File(temporary)) => temporary.copy_to(stdout)?,
+            Some(ToStdout::File(temporary)) => {
+                let path = temporary.path();
+                let mut file =
+                    File::open(path).map_err(|e| Error::io(path, "cannot read back", &e))?;
+                std::io::copy(&mut file, stdout).map_err(cannot_write_stdout)?;
+            }
         }
         stdout.flush().map_err(cannot_write_stdout)
     }
