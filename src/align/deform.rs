@@ -169,19 +169,39 @@ pub fn farthest_point_sample(points: &[Vec3], count: usize) -> Vec<Vec3> {
         // the largest distance and the last point at it are found: three passes without a branch
         // carried from one point to the next, which vectorise (twice as fast as one pass that
         // tracks the farthest point on the way).
-        let (cx, cy, cz) = (x[last], y[last], z[last]);
-        for (((d, &px), &py), &pz) in nearest.iter_mut().zip(&x).zip(&y).zip(&z) {
-            let (dx, dy, dz) = (px - cx, py - cy, pz - cz);
-            *d = d.min(dx * dx + dy * dy + dz * dz);
-        }
-        let farthest = nearest
-            .iter()
-            .fold(f64::NEG_INFINITY, |m, &d| if d > m { d } else { m });
+        let farthest = lower_distances(&mut nearest, [&x, &y, &z], [x[last], y[last], z[last]]);
         let next = nearest.iter().rposition(|&d| d == farthest).unwrap_or(0);
         taken.push(points[next]);
         last = next;
     }
     taken
+}
+
+/// Lowers each squared distance `nearest[i]` to the squared distance from point `i` (coordinates
+/// `axes`) to `taken` where that is smaller, and returns the largest; compiled for AVX2 too (the
+/// same bits).
+fn lower_distances(nearest: &mut [f64], axes: [&[f64]; 3], taken: [f64; 3]) -> f64 {
+    #[inline(always)]
+    fn lower(nearest: &mut [f64], [x, y, z]: [&[f64]; 3], [cx, cy, cz]: [f64; 3]) -> f64 {
+        for (((d, &px), &py), &pz) in nearest.iter_mut().zip(x).zip(y).zip(z) {
+            let (dx, dy, dz) = (px - cx, py - cy, pz - cz);
+            *d = d.min(dx * dx + dy * dy + dz * dz);
+        }
+        nearest
+            .iter()
+            .fold(f64::NEG_INFINITY, |m, &d| if d > m { d } else { m })
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn lower_avx2(nearest: &mut [f64], axes: [&[f64]; 3], taken: [f64; 3]) -> f64 {
+        lower(nearest, axes, taken)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if crate::geom::avx2() {
+        // SAFETY: the processor runs AVX2, which the function is compiled for.
+        return unsafe { lower_avx2(nearest, axes, taken) };
+    }
+    lower(nearest, axes, taken)
 }
 
 #[cfg(test)]

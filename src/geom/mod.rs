@@ -29,6 +29,15 @@ pub type Mat4 = nalgebra::Matrix4<f64>;
 /// A 4×4 matrix as it is stored in files: row-major, `rows[r][c]`.
 pub type Rows4 = [[f64; 4]; 4];
 
+/// Whether the processor runs AVX2 (four doubles an instruction, against SSE2's two), for the few
+/// hot loops compiled a second time for it: a release build targets baseline x86-64, so that it
+/// runs on every x86-64 machine. The two builds of a loop give the same bits (no operation is
+/// fused or reordered).
+#[cfg(target_arch = "x86_64")]
+pub fn avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
 #[cfg(test)]
 pub(crate) mod testing {
     //! Seeded random rotations and points for the property tests.

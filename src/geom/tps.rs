@@ -8,7 +8,7 @@ use faer::prelude::*;
 use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 
-use super::Vec3;
+use super::{CellMap, Vec3};
 
 /// A fitted thin-plate spline in the frame of its control points.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -200,52 +200,79 @@ impl ThinPlateSpline {
         y
     }
 
-    /// Applies the spline to `points` (xyz triples, in place) through its values on a lattice of
-    /// spacing `spacing` over their bounding box: the spline is evaluated only at the corners of
-    /// occupied cells and interpolated trilinearly (exact for the affine part). The spacing grows
-    /// if the lattice would exceed `max_nodes`.
-    pub fn apply_on_lattice(&self, points: &mut [f32], spacing: f64, max_nodes: usize) {
-        if points.is_empty() {
-            return;
-        }
-        let lattice = Lattice::covering(points, spacing, max_nodes);
-        let mut needed = vec![false; lattice.nodes()];
-        for p in points.chunks_exact(3) {
-            let (base, _) = lattice.locate(p);
-            for corner in 0..8 {
-                needed[lattice.index(base, corner)] = true;
-            }
-        }
+    /// Applies the spline to every cloud of `clouds` (xyz triples, in place) through its values on
+    /// a lattice of spacing `spacing` anchored at the origin (nodes `spacing·[i, j, k]`): the
+    /// spline is evaluated at the corners of the cells that hold a point, once for each such node
+    /// however many clouds need it, and interpolated trilinearly (exact for the affine part). A
+    /// point's move depends on the point and its own cloud's lattice only, never on the clouds
+    /// deformed with it. A cloud whose bounding box would span more than `max_nodes` nodes gets a
+    /// coarser lattice: its spacing grows by a quarter until it fits.
+    pub fn apply_on_lattice(&self, clouds: &mut [&mut [f32]], spacing: f64, max_nodes: usize) {
         let kernel = Kernel::new(self);
-        let displacement: Vec<[f32; 3]> = (0..lattice.nodes())
-            .into_par_iter()
-            .with_min_len(256)
-            .map(|i| {
-                if !needed[i] {
-                    return [0.0; 3];
+        // The displacement at each node evaluated so far, by lattice level.
+        let mut evaluated: Vec<CellMap<[f32; 3]>> = Vec::new();
+        for points in clouds.iter_mut() {
+            let lattice = Lattice::covering(points, spacing, max_nodes);
+            // Each point's cell (the index of its first node) and position in it.
+            let located: Vec<(usize, [f32; 3])> = points
+                .par_chunks_exact(3)
+                .with_min_len(1024)
+                .map(|p| {
+                    let (cell, fraction) = lattice.locate(p);
+                    (lattice.index(cell, 0), fraction.map(|f| f as f32))
+                })
+                .collect();
+            let corners = lattice.corner_offsets();
+            let mut needed = vec![false; lattice.nodes()];
+            for &(first, _) in &located {
+                for offset in corners {
+                    needed[first + offset] = true;
                 }
-                let x = lattice.position(i);
-                (kernel.apply(&x) - x).map(|v| v as f32).into()
-            })
-            .collect();
-        let corners: [usize; 8] = std::array::from_fn(|corner| lattice.index([0; 3], corner));
-        points.par_chunks_exact_mut(3).for_each(|p| {
-            let (base, fraction) = lattice.locate(p);
-            let first = lattice.index(base, 0);
-            let [fx, fy, fz] = fraction.map(|f| f as f32);
-            let d: [[f32; 3]; 8] =
-                std::array::from_fn(|corner| displacement[first + corners[corner]]);
-            let lerp = |a: [f32; 3], b: [f32; 3], t: f32| -> [f32; 3] {
-                std::array::from_fn(|k| a[k] + t * (b[k] - a[k]))
-            };
-            // Along x (corner bit 0), then y (bit 1), then z (bit 2).
-            let x: [[f32; 3]; 4] = std::array::from_fn(|c| lerp(d[2 * c], d[2 * c + 1], fx));
-            let y = [lerp(x[0], x[1], fy), lerp(x[2], x[3], fy)];
-            let moved = lerp(y[0], y[1], fz);
-            for k in 0..3 {
-                p[k] += moved[k];
             }
-        });
+            if evaluated.len() <= lattice.level {
+                evaluated.resize_with(lattice.level + 1, CellMap::default);
+            }
+            let known = &mut evaluated[lattice.level];
+            let new: Vec<[i64; 3]> = (0..needed.len())
+                .filter(|&i| needed[i])
+                .map(|i| lattice.node(i))
+                .filter(|node| !known.contains_key(node))
+                .collect();
+            let values: Vec<[f32; 3]> = new
+                .par_iter()
+                .with_min_len(64)
+                .map(|&node| {
+                    let x = lattice.position(node);
+                    (kernel.apply(&x) - x).map(|v| v as f32).into()
+                })
+                .collect();
+            known.extend(new.into_iter().zip(values));
+            let displacement: Vec<[f32; 3]> = (0..needed.len())
+                .map(|i| match needed[i] {
+                    true => known[&lattice.node(i)],
+                    false => [0.0; 3],
+                })
+                .collect();
+            points
+                .par_chunks_exact_mut(3)
+                .with_min_len(1024)
+                .zip(&located)
+                .for_each(|(p, &(first, [fx, fy, fz]))| {
+                    let d: [[f32; 3]; 8] =
+                        std::array::from_fn(|corner| displacement[first + corners[corner]]);
+                    let lerp = |a: [f32; 3], b: [f32; 3], t: f32| -> [f32; 3] {
+                        std::array::from_fn(|k| a[k] + t * (b[k] - a[k]))
+                    };
+                    // Along x (corner bit 0), then y (bit 1), then z (bit 2).
+                    let x: [[f32; 3]; 4] =
+                        std::array::from_fn(|c| lerp(d[2 * c], d[2 * c + 1], fx));
+                    let y = [lerp(x[0], x[1], fy), lerp(x[2], x[3], fy)];
+                    let moved = lerp(y[0], y[1], fz);
+                    for k in 0..3 {
+                        p[k] += moved[k];
+                    }
+                });
+        }
     }
 
     /// Applies the spline exactly to every point (xyz triples, in place).
@@ -282,8 +309,25 @@ impl<'a> Kernel<'a> {
         }
     }
 
-    /// `F(x)`, equal to [`ThinPlateSpline::apply`] up to the order of the kernel sum.
+    /// `F(x)`, equal to [`ThinPlateSpline::apply`] up to the order of the kernel sum; the same
+    /// bits whether or not the processor runs AVX2.
     fn apply(&self, x: &Vec3) -> Vec3 {
+        #[cfg(target_arch = "x86_64")]
+        if super::avx2() {
+            // SAFETY: the processor runs AVX2, which the function is compiled for.
+            return unsafe { self.apply_avx2(x) };
+        }
+        self.sum(x)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn apply_avx2(&self, x: &Vec3) -> Vec3 {
+        self.sum(x)
+    }
+
+    #[inline(always)]
+    fn sum(&self, x: &Vec3) -> Vec3 {
         let a = &self.spline.affine;
         let affine = Vec3::from(a[0])
             + Vec3::from(a[1]) * x.x
@@ -331,16 +375,33 @@ fn design_matrix(p: &[Vec3], c: &[Vec3], data: &mut Vec<f64>) {
     data.par_chunks_mut(n.max(1))
         .enumerate()
         .for_each(|(j, column)| match j.checked_sub(m) {
-            None => {
-                let centre = c[j];
-                for (i, value) in column.iter_mut().enumerate() {
-                    let (dx, dy, dz) = (x[i] - centre.x, y[i] - centre.y, z[i] - centre.z);
-                    *value = phi((dx * dx + dy * dy + dz * dz).sqrt());
-                }
-            }
+            None => kernel_column(column, [&x, &y, &z], &c[j]),
             Some(0) => column.fill(1.0),
             Some(a) => column.copy_from_slice([&x, &y, &z][a - 1]),
         });
+}
+
+/// `φ(‖p_i − centre‖)` of every point `p_i`, its coordinates `axes`, into `column`; compiled for
+/// AVX2 too (the same bits).
+fn kernel_column(column: &mut [f64], axes: [&[f64]; 3], centre: &Vec3) {
+    #[inline(always)]
+    fn fill(column: &mut [f64], [x, y, z]: [&[f64]; 3], centre: &Vec3) {
+        for (((value, &px), &py), &pz) in column.iter_mut().zip(x).zip(y).zip(z) {
+            let (dx, dy, dz) = (px - centre.x, py - centre.y, pz - centre.z);
+            *value = phi((dx * dx + dy * dy + dz * dz).sqrt());
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn fill_avx2(column: &mut [f64], axes: [&[f64]; 3], centre: &Vec3) {
+        fill(column, axes, centre)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if super::avx2() {
+        // SAFETY: the processor runs AVX2, which the function is compiled for.
+        return unsafe { fill_avx2(column, axes, centre) };
+    }
+    fill(column, axes, centre)
 }
 
 /// `[1, x, y, z]` component `k`.
@@ -369,13 +430,16 @@ fn check_spread(points: &[Vec3]) -> Result<(), TpsError> {
     Ok(())
 }
 
-/// A regular lattice of nodes `origin + spacing·[i, j, k]`.
+/// The nodes `spacing·[i, j, k]` over a cloud's bounding box: `counts` of them along each axis
+/// from node `first`, so that every point lies in a cell of the box.
 struct Lattice {
-    origin: Vec3,
-    spacing: f64,
+    first: [i64; 3],
     counts: [usize; 3],
+    spacing: f64,
     /// `1 / spacing`.
     per_spacing: f64,
+    /// How many times the spacing asked for grew by a quarter to fit the node budget.
+    level: usize,
 }
 
 impl Lattice {
@@ -386,18 +450,29 @@ impl Lattice {
             lo = lo.inf(&p);
             hi = hi.sup(&p);
         }
-        let extent = hi - lo;
-        let counts_for = |h: f64| extent.map(|e| (e / h).floor() as usize + 2);
-        let mut spacing = spacing.max(extent.max() * 1e-6).max(f64::MIN_POSITIVE);
-        while counts_for(spacing).iter().product::<usize>() > max_nodes.max(8) {
-            spacing *= 1.25;
+        if points.is_empty() {
+            (lo, hi) = (Vec3::zeros(), Vec3::zeros());
         }
-        let c = counts_for(spacing);
+        // Node counts in floating point, so that a box far too fine for the budget cannot
+        // overflow them.
+        let counts_for = |per_spacing: f64| {
+            Vec3::from_fn(|a, _| {
+                (hi[a] * per_spacing).floor() - (lo[a] * per_spacing).floor() + 2.0
+            })
+        };
+        let (mut spacing, mut level) = (spacing.max(f64::MIN_POSITIVE), 0);
+        while counts_for(1.0 / spacing).product() > max_nodes.max(8) as f64 {
+            spacing *= 1.25;
+            level += 1;
+        }
+        let per_spacing = 1.0 / spacing;
+        let counts = counts_for(per_spacing);
         Lattice {
-            origin: lo,
+            first: std::array::from_fn(|a| (lo[a] * per_spacing).floor() as i64),
+            counts: std::array::from_fn(|a| counts[a] as usize),
             spacing,
-            counts: [c.x, c.y, c.z],
-            per_spacing: 1.0 / spacing,
+            per_spacing,
+            level,
         }
     }
 
@@ -405,31 +480,48 @@ impl Lattice {
         self.counts.iter().product()
     }
 
-    /// The cell holding `p` and the position of `p` in it, each coordinate in [0, 1].
+    /// The cell holding `p` (its first node, counted from [`Self::first`]) and the position of
+    /// `p` in it, each coordinate in [0, 1]: both from `p / spacing` alone, so that a point has
+    /// the same fractions in every lattice of one spacing.
     fn locate(&self, p: &[f32]) -> ([usize; 3], [f64; 3]) {
-        let mut base = [0usize; 3];
+        let mut cell = [0usize; 3];
         let mut fraction = [0f64; 3];
         for a in 0..3 {
-            let t = (p[a] as f64 - self.origin[a]) * self.per_spacing;
-            // The conversion truncates and saturates: the floor of t, 0 below 0 (and for NaN).
-            let cell = (t as usize).min(self.counts[a] - 2);
-            base[a] = cell;
-            fraction[a] = (t - cell as f64).clamp(0.0, 1.0);
+            let t = p[a] as f64 * self.per_spacing;
+            // The floor of t by a conversion, which truncates toward zero (saturating, and taking
+            // NaN to 0): far cheaper than `f64::floor` on baseline x86-64, which calls libm.
+            let truncated = t as i64;
+            let node = truncated - i64::from((truncated as f64) > t);
+            // The clamp keeps the cell in the box.
+            cell[a] = (node - self.first[a]).clamp(0, self.counts[a] as i64 - 2) as usize;
+            fraction[a] = (t - node as f64).clamp(0.0, 1.0);
         }
-        (base, fraction)
+        (cell, fraction)
     }
 
-    /// Node index of corner `corner` (bit a = +1 along axis a) of the cell at `base`.
-    fn index(&self, base: [usize; 3], corner: usize) -> usize {
-        let [i, j, k] = std::array::from_fn(|a| base[a] + (corner >> a & 1));
+    /// Node index of corner `corner` (bit a = +1 along axis a) of the cell at `cell`.
+    fn index(&self, cell: [usize; 3], corner: usize) -> usize {
+        let [i, j, k] = std::array::from_fn(|a| cell[a] + (corner >> a & 1));
         (k * self.counts[1] + j) * self.counts[0] + i
     }
 
-    fn position(&self, index: usize) -> Vec3 {
-        let i = index % self.counts[0];
-        let j = index / self.counts[0] % self.counts[1];
-        let k = index / (self.counts[0] * self.counts[1]);
-        self.origin + Vec3::new(i as f64, j as f64, k as f64) * self.spacing
+    /// The offset of each of a cell's eight corners from its first node's index.
+    fn corner_offsets(&self) -> [usize; 8] {
+        std::array::from_fn(|corner| self.index([0; 3], corner))
+    }
+
+    /// Node `index`'s integer coordinates `[i, j, k]`, the same in every lattice of its spacing.
+    fn node(&self, index: usize) -> [i64; 3] {
+        let local = [
+            index % self.counts[0],
+            index / self.counts[0] % self.counts[1],
+            index / (self.counts[0] * self.counts[1]),
+        ];
+        std::array::from_fn(|a| self.first[a] + local[a] as i64)
+    }
+
+    fn position(&self, node: [i64; 3]) -> Vec3 {
+        Vec3::new(node[0] as f64, node[1] as f64, node[2] as f64) * self.spacing
     }
 }
 
@@ -614,7 +706,7 @@ mod tests {
             .flat_map(|p| [p.x as f32, p.y as f32, p.z as f32])
             .collect();
         let (mut on_lattice, mut exact) = (points.clone(), points.clone());
-        spline.apply_on_lattice(&mut on_lattice, 0.1, 1 << 22);
+        spline.apply_on_lattice(&mut [&mut on_lattice], 0.1, 1 << 22);
         spline.apply_exact(&mut exact);
         let worst = on_lattice
             .iter()
@@ -632,7 +724,7 @@ mod tests {
             ],
             ..ThinPlateSpline::identity()
         };
-        affine.apply_on_lattice(&mut shifted, 0.7, 1 << 20);
+        affine.apply_on_lattice(&mut [&mut shifted], 0.7, 1 << 20);
         for (p, q) in points.chunks_exact(3).zip(shifted.chunks_exact(3)) {
             assert!(
                 (q[0] - p[0] - 1.0).abs() < 1e-4
@@ -640,6 +732,36 @@ mod tests {
                     && (q[2] - p[2] - 3.0).abs() < 1e-4
             );
         }
+    }
+
+    #[test]
+    fn a_cloud_moves_on_the_lattice_as_it_would_alone() {
+        let sources = cloud(51, 100);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
+        let flat = |seed, n, offset: f64| -> Vec<f32> {
+            cloud(seed, n)
+                .iter()
+                .flat_map(|p| [(p.x + offset) as f32, p.y as f32, p.z as f32])
+                .collect()
+        };
+        // Overlapping clouds, and one so large for the budget that its lattice is coarser.
+        let (a, b, wide) = (flat(52, 500, 0.0), flat(53, 500, 0.3), flat(54, 50, 0.0));
+        let mut wide = wide;
+        wide.extend([40.0, 40.0, 40.0]);
+        let budget = 1 << 16;
+        let alone: Vec<Vec<f32>> = [&a, &b, &wide]
+            .iter()
+            .map(|points| {
+                let mut points = points.to_vec();
+                spline.apply_on_lattice(&mut [&mut points], 0.1, budget);
+                points
+            })
+            .collect();
+        let (mut a, mut b, mut wide) = (a, b, wide);
+        spline.apply_on_lattice(&mut [&mut a, &mut b, &mut wide], 0.1, budget);
+        assert_eq!([a, b, wide].to_vec(), alone);
+        assert!(Lattice::covering(&alone[2], 0.1, budget).level > 0);
     }
 
     #[test]
@@ -651,6 +773,30 @@ mod tests {
         for p in cloud(51, 100) {
             assert!((kernel.apply(&p) - spline.apply(&p)).norm() < 1e-10);
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_builds_give_the_plain_bits() {
+        if !crate::geom::avx2() {
+            return;
+        }
+        let sources = cloud(55, 203);
+        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
+        let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
+        let kernel = Kernel::new(&spline);
+        for p in cloud(56, 100) {
+            // SAFETY: the processor runs AVX2.
+            assert_eq!(unsafe { kernel.apply_avx2(&p) }, kernel.sum(&p));
+        }
+        let axis = |a: usize| sources.iter().map(|p| p[a]).collect::<Vec<f64>>();
+        let (x, y, z) = (axis(0), axis(1), axis(2));
+        let (mut plain, mut avx2) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        kernel_column(&mut avx2, [&x, &y, &z], &sources[7]);
+        for (value, p) in plain.iter_mut().zip(&sources) {
+            *value = phi((p - sources[7]).norm());
+        }
+        assert_eq!(plain, avx2);
     }
 
     #[test]

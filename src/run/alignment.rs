@@ -361,7 +361,7 @@ impl WindowAlignment {
         lattice_spacing: f64,
     ) -> (Vec<f32>, Vec<u32>) {
         let (mut points, kept) = self.placed_points(prediction, s);
-        deform(&mut points, self.tps.as_ref(), lattice_spacing);
+        deform(&mut [&mut points], self.tps.as_ref(), lattice_spacing);
         (points, kept)
     }
 
@@ -400,29 +400,33 @@ impl WindowAlignment {
         (points, kept)
     }
 
-    /// [`Self::world_points`] of each of `images`, in their order, the images worked on in
-    /// parallel.
+    /// [`Self::world_points`] of each of `images`, in their order: the images placed in
+    /// parallel, then deformed together (the lattice nodes they share evaluated once).
     pub fn world_points_of(
         &self,
         prediction: &WindowPrediction,
         images: &[usize],
         lattice_spacing: f64,
     ) -> Vec<(Vec<f32>, Vec<u32>)> {
-        images
+        let mut placed: Vec<(Vec<f32>, Vec<u32>)> = images
             .par_iter()
-            .map(|&s| self.world_points(prediction, s, lattice_spacing))
-            .collect()
+            .map(|&s| self.placed_points(prediction, s))
+            .collect();
+        let mut clouds: Vec<&mut [f32]> =
+            placed.iter_mut().map(|(p, _)| p.as_mut_slice()).collect();
+        deform(&mut clouds, self.tps.as_ref(), lattice_spacing);
+        placed
     }
 }
 
-/// Applies `tps` to placed points (xyz triples, in place) through a lattice of spacing
-/// `lattice_spacing`, or exactly where it is 0.
-pub fn deform(points: &mut [f32], tps: Option<&ThinPlateSpline>, lattice_spacing: f64) {
+/// Applies `tps` to clouds of placed points (xyz triples, in place) through a lattice of spacing
+/// `lattice_spacing`, or exactly where it is 0: each point moves as it would alone.
+pub fn deform(clouds: &mut [&mut [f32]], tps: Option<&ThinPlateSpline>, lattice_spacing: f64) {
     match tps {
         Some(tps) if lattice_spacing > 0.0 => {
-            tps.apply_on_lattice(points, lattice_spacing, LATTICE_MAX_NODES)
+            tps.apply_on_lattice(clouds, lattice_spacing, LATTICE_MAX_NODES)
         }
-        Some(tps) => tps.apply_exact(points),
+        Some(tps) => clouds.iter_mut().for_each(|points| tps.apply_exact(points)),
         None => {}
     }
 }
@@ -476,7 +480,7 @@ fn check_rigid(field: &str, T: &Rows4) -> std::result::Result<(), String> {
     Ok(())
 }
 
-/// Upper bound on the lattice a window's deformation is evaluated on.
+/// Upper bound on the nodes of the lattice one image is deformed through.
 pub const LATTICE_MAX_NODES: usize = 1 << 24;
 
 #[cfg(test)]

@@ -200,9 +200,9 @@ impl RunOutputs {
         let images = PlacedImage::load(&path);
         let _ = std::fs::remove_file(&path);
         let mut images = images.map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-        images
-            .par_iter_mut()
-            .for_each(|image| deform(&mut image.points, tps, lattice_spacing));
+        let mut clouds: Vec<&mut [f32]> =
+            images.iter_mut().map(|i| i.points.as_mut_slice()).collect();
+        deform(&mut clouds, tps, lattice_spacing);
         for image in &images {
             self.map.extend(
                 image
