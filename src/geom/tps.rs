@@ -208,6 +208,12 @@ impl ThinPlateSpline {
     /// deformed with it. A cloud whose bounding box would span more than `max_nodes` nodes gets a
     /// coarser lattice: its spacing grows by a quarter until it fits.
     pub fn apply_on_lattice(&self, clouds: &mut [&mut [f32]], spacing: f64, max_nodes: usize) {
+        // On a thread of rayon's pool, so that a caller outside it (the map's writer, beside the
+        // alignment) queues for the pool once, not at each of the parallel steps below.
+        rayon::scope(|_| self.apply_on_lattice_in_pool(clouds, spacing, max_nodes));
+    }
+
+    fn apply_on_lattice_in_pool(&self, clouds: &mut [&mut [f32]], spacing: f64, max_nodes: usize) {
         let kernel = Kernel::new(self);
         // The displacement at each node evaluated so far, by lattice level.
         let mut evaluated: Vec<CellMap<[f32; 3]>> = Vec::new();
