@@ -68,7 +68,7 @@ impl ThinPlateSpline {
             (false, false) => 0.0,
         });
         let rhs = Mat::<f64>::from_fn(n + 4, 3, |i, c| if i < n { targets[i][c] } else { 0.0 });
-        let solution = system.partial_piv_lu().solve(&rhs);
+        let solution = system.lblt(faer::Side::Lower).solve(&rhs);
         Self::from_solution(&p, origin, &solution, n)
     }
 
@@ -145,7 +145,7 @@ impl ThinPlateSpline {
             3,
             |i, k| if i < m + 4 { projected[(i, k)] } else { 0.0 },
         );
-        let solution = system.partial_piv_lu().solve(&rhs);
+        let solution = system.lblt(faer::Side::Lower).solve(&rhs);
         Self::from_solution(&c, origin, &solution, m)
     }
 
