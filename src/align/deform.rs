@@ -177,12 +177,12 @@ pub fn farthest_point_sample(points: &[Vec3], count: usize) -> Vec<Vec3> {
     taken
 }
 
-/// Lowers each squared distance `nearest[i]` to the squared distance from point `i` (coordinates
-/// `axes`) to `taken` where that is smaller, and returns the largest; compiled for AVX2 too (the
-/// same bits).
-fn lower_distances(nearest: &mut [f64], axes: [&[f64]; 3], taken: [f64; 3]) -> f64 {
-    #[inline(always)]
-    fn lower(nearest: &mut [f64], [x, y, z]: [&[f64]; 3], [cx, cy, cz]: [f64; 3]) -> f64 {
+crate::geom::with_avx2! {
+    baseline lower_distances_baseline;
+    /// Lowers each squared distance `nearest[i]` to the squared distance from point `i`
+    /// (coordinates `axes`) to `taken` where that is smaller, and returns the largest.
+    fn lower_distances(nearest: &mut [f64], axes: [&[f64]; 3], taken: [f64; 3]) -> f64 {
+        let ([x, y, z], [cx, cy, cz]) = (axes, taken);
         for (((d, &px), &py), &pz) in nearest.iter_mut().zip(x).zip(y).zip(z) {
             let (dx, dy, dz) = (px - cx, py - cy, pz - cz);
             *d = d.min(dx * dx + dy * dy + dz * dz);
@@ -191,17 +191,6 @@ fn lower_distances(nearest: &mut [f64], axes: [&[f64]; 3], taken: [f64; 3]) -> f
             .iter()
             .fold(f64::NEG_INFINITY, |m, &d| if d > m { d } else { m })
     }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn lower_avx2(nearest: &mut [f64], axes: [&[f64]; 3], taken: [f64; 3]) -> f64 {
-        lower(nearest, axes, taken)
-    }
-    #[cfg(target_arch = "x86_64")]
-    if crate::geom::avx2() {
-        // SAFETY: the processor runs AVX2, which the function is compiled for.
-        return unsafe { lower_avx2(nearest, axes, taken) };
-    }
-    lower(nearest, axes, taken)
 }
 
 #[cfg(test)]
@@ -246,6 +235,25 @@ mod tests {
                 assert!(a.index == b.index || (a.distance - b.distance).abs() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn the_avx2_build_of_the_sampling_pass_gives_the_baseline_bits() {
+        let axis = |a: usize| -> Vec<f64> {
+            (0..999)
+                .map(|i| ((i * (a + 3)) as f64 * 0.37).sin() * 20.0)
+                .collect()
+        };
+        let (x, y, z) = (axis(0), axis(1), axis(2));
+        let mut built: Vec<f64> = x.iter().map(|v| v.abs() * 3.0).collect();
+        let mut baseline = built.clone();
+        let taken = [1.5, -2.0, 0.25];
+        let farthest = lower_distances(&mut built, [&x, &y, &z], taken);
+        assert_eq!(
+            farthest,
+            lower_distances_baseline(&mut baseline, [&x, &y, &z], taken)
+        );
+        assert_eq!(built, baseline);
     }
 
     #[test]

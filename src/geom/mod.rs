@@ -38,6 +38,36 @@ pub fn avx2() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
 }
 
+/// Defines `fn name(args) -> output { body }` compiled twice, for baseline x86-64 and for AVX2,
+/// the second called where the processor runs it ([`avx2`]); the body is also the function
+/// `baseline`, as a release build compiles it, for the tests that compare the two.
+macro_rules! with_avx2 {
+    (
+        baseline $baseline:ident;
+        $(#[$doc:meta])*
+        fn $name:ident($($arg:ident: $type:ty),* $(,)?) -> $output:ty $body:block
+    ) => {
+        #[inline(always)]
+        fn $baseline($($arg: $type),*) -> $output $body
+
+        $(#[$doc])*
+        fn $name($($arg: $type),*) -> $output {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            fn avx2($($arg: $type),*) -> $output {
+                $baseline($($arg),*)
+            }
+            #[cfg(target_arch = "x86_64")]
+            if $crate::geom::avx2() {
+                // SAFETY: the processor runs AVX2, which `avx2` is compiled for.
+                return unsafe { avx2($($arg),*) };
+            }
+            $baseline($($arg),*)
+        }
+    };
+}
+pub(crate) use with_avx2;
+
 #[cfg(test)]
 pub(crate) mod testing {
     //! Seeded random rotations and points for the property tests.

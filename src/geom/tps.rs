@@ -315,32 +315,23 @@ impl<'a> Kernel<'a> {
         }
     }
 
-    /// `F(x)`, equal to [`ThinPlateSpline::apply`] up to the order of the kernel sum; the same
-    /// bits whether or not the processor runs AVX2.
+    /// `F(x)`, equal to [`ThinPlateSpline::apply`] up to the order of the kernel sum.
     fn apply(&self, x: &Vec3) -> Vec3 {
-        #[cfg(target_arch = "x86_64")]
-        if super::avx2() {
-            // SAFETY: the processor runs AVX2, which the function is compiled for.
-            return unsafe { self.apply_avx2(x) };
-        }
-        self.sum(x)
+        kernel_sum(self, x)
     }
+}
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn apply_avx2(&self, x: &Vec3) -> Vec3 {
-        self.sum(x)
-    }
-
-    #[inline(always)]
-    fn sum(&self, x: &Vec3) -> Vec3 {
-        let a = &self.spline.affine;
+super::with_avx2! {
+    baseline kernel_sum_baseline;
+    /// [`Kernel::apply`].
+    fn kernel_sum(kernel: &Kernel<'_>, x: &Vec3) -> Vec3 {
+        let a = &kernel.spline.affine;
         let affine = Vec3::from(a[0])
             + Vec3::from(a[1]) * x.x
             + Vec3::from(a[2]) * x.y
             + Vec3::from(a[3]) * x.z;
-        let [cx, cy, cz] = &self.centre;
-        let [wx, wy, wz] = &self.weight;
+        let [cx, cy, cz] = &kernel.centre;
+        let [wx, wy, wz] = &kernel.weight;
         let split = cx.len() / LANES * LANES;
         let mut sum = [[0.0f64; LANES]; 3];
         for start in (0..split).step_by(LANES) {
@@ -387,27 +378,16 @@ fn design_matrix(p: &[Vec3], c: &[Vec3], data: &mut Vec<f64>) {
         });
 }
 
-/// `φ(‖p_i − centre‖)` of every point `p_i`, its coordinates `axes`, into `column`; compiled for
-/// AVX2 too (the same bits).
-fn kernel_column(column: &mut [f64], axes: [&[f64]; 3], centre: &Vec3) {
-    #[inline(always)]
-    fn fill(column: &mut [f64], [x, y, z]: [&[f64]; 3], centre: &Vec3) {
+super::with_avx2! {
+    baseline kernel_column_baseline;
+    /// `φ(‖p_i − centre‖)` of every point `p_i`, its coordinates `axes`, into `column`.
+    fn kernel_column(column: &mut [f64], axes: [&[f64]; 3], centre: &Vec3) -> () {
+        let [x, y, z] = axes;
         for (((value, &px), &py), &pz) in column.iter_mut().zip(x).zip(y).zip(z) {
             let (dx, dy, dz) = (px - centre.x, py - centre.y, pz - centre.z);
             *value = phi((dx * dx + dy * dy + dz * dz).sqrt());
         }
     }
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn fill_avx2(column: &mut [f64], axes: [&[f64]; 3], centre: &Vec3) {
-        fill(column, axes, centre)
-    }
-    #[cfg(target_arch = "x86_64")]
-    if super::avx2() {
-        // SAFETY: the processor runs AVX2, which the function is compiled for.
-        return unsafe { fill_avx2(column, axes, centre) };
-    }
-    fill(column, axes, centre)
 }
 
 /// `[1, x, y, z]` component `k`.
@@ -781,28 +761,21 @@ mod tests {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
     #[test]
-    fn the_avx2_builds_give_the_plain_bits() {
-        if !crate::geom::avx2() {
-            return;
-        }
+    fn the_avx2_builds_give_the_baseline_bits() {
         let sources = cloud(55, 203);
         let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
         let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
         let kernel = Kernel::new(&spline);
         for p in cloud(56, 100) {
-            // SAFETY: the processor runs AVX2.
-            assert_eq!(unsafe { kernel.apply_avx2(&p) }, kernel.sum(&p));
+            assert_eq!(kernel_sum(&kernel, &p), kernel_sum_baseline(&kernel, &p));
         }
         let axis = |a: usize| sources.iter().map(|p| p[a]).collect::<Vec<f64>>();
         let (x, y, z) = (axis(0), axis(1), axis(2));
-        let (mut plain, mut avx2) = (vec![0.0; x.len()], vec![0.0; x.len()]);
-        kernel_column(&mut avx2, [&x, &y, &z], &sources[7]);
-        for (value, p) in plain.iter_mut().zip(&sources) {
-            *value = phi((p - sources[7]).norm());
-        }
-        assert_eq!(plain, avx2);
+        let (mut baseline, mut built) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        kernel_column(&mut built, [&x, &y, &z], &sources[7]);
+        kernel_column_baseline(&mut baseline, [&x, &y, &z], &sources[7]);
+        assert_eq!(built, baseline);
     }
 
     #[test]
