@@ -184,6 +184,53 @@ print(v.count, ' '.join(p.name + ':' + str(v.data.dtype[p.name]) for p in v.prop
 print(int(v['frame'].min()), int(v['frame'].max()), sorted(set(int(c) for c in v['camera'])))
 "#;
 
+/// The vertex records of a binary PLY written with `--ply-indices` (27 bytes each: xyz, rgb,
+/// confidence, frame, camera), with each one's frame and camera.
+fn indexed_vertices(bytes: &[u8]) -> Vec<(&[u8], u32, u32)> {
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
+    bytes[end..]
+        .chunks_exact(27)
+        .map(|v| {
+            let index = |at: usize| u32::from_le_bytes(v[at..at + 4].try_into().unwrap());
+            (v, index(19), index(23))
+        })
+        .collect()
+}
+
+#[test]
+fn filtered_exports_hold_the_very_points_of_the_whole_map() {
+    // The deformation evaluates the spline on lattice nodes shared by a window's images; a point
+    // must move as it would alone, so a subset of the images gives the same bytes for each point.
+    let dir = scratch("export-subset");
+    let (whole, part) = (dir.join("whole.ply"), dir.join("part.ply"));
+    export(&["--ply", s(&whole), "--ply-indices"]);
+    export(&[
+        "--ply",
+        s(&part),
+        "--ply-indices",
+        "--frames",
+        "2..6",
+        "--cameras",
+        "FRONT,SIDE_LEFT",
+    ]);
+    let (whole, part) = (read(&whole), read(&part));
+    let (whole, part) = (indexed_vertices(&whole), indexed_vertices(&part));
+    let kept: std::collections::HashSet<(u32, u32)> =
+        part.iter().map(|&(_, f, c)| (f, c)).collect();
+    assert_eq!(kept.len(), 4 * 2, "frames 2..6 of two cameras: {kept:?}");
+    let of_whole: Vec<&[u8]> = whole
+        .iter()
+        .filter(|(_, f, c)| kept.contains(&(*f, *c)))
+        .map(|(v, _, _)| *v)
+        .collect();
+    assert!(of_whole.len() < whole.len() / 3);
+    assert!(of_whole == part.iter().map(|(v, _, _)| *v).collect::<Vec<_>>());
+}
+
 #[test]
 fn ply_is_binary_with_a_golden_header_or_ascii_with_indices_and_plyfile_reads_both() {
     let dir = scratch("export-ply");
