@@ -750,24 +750,16 @@ mod tests {
         assert!(Lattice::covering(&alone[2], 0.1, budget).level > 0);
     }
 
+    /// The kernel sum of every build: the vectorised one equals the plain sum up to its order, and
+    /// its AVX2 build gives the baseline build's bits, as do the design matrix's columns.
     #[test]
-    fn the_vectorised_kernel_sum_equals_the_plain_one() {
+    fn the_vectorised_kernel_sum_equals_the_plain_one_in_every_build() {
         let sources = cloud(50, 203);
         let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
         let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
         let kernel = Kernel::new(&spline);
         for p in cloud(51, 100) {
             assert!((kernel.apply(&p) - spline.apply(&p)).norm() < 1e-10);
-        }
-    }
-
-    #[test]
-    fn the_avx2_builds_give_the_baseline_bits() {
-        let sources = cloud(55, 203);
-        let targets: Vec<Vec3> = sources.iter().map(smooth_warp).collect();
-        let spline = ThinPlateSpline::fit_exact(&sources, &targets, 1e-3).unwrap();
-        let kernel = Kernel::new(&spline);
-        for p in cloud(56, 100) {
             assert_eq!(kernel_sum(&kernel, &p), kernel_sum_baseline(&kernel, &p));
         }
         let axis = |a: usize| sources.iter().map(|p| p[a]).collect::<Vec<f64>>();
