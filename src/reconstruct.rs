@@ -21,10 +21,12 @@ use crate::model::simulated::{SimulatedModel, SimulatedSettings};
 use crate::model::{WindowInput, WindowModel};
 use crate::run::{
     AlignmentRecord, CacheKey, ModelRecord, RunManifest, RunOutputs, ScheduleRecord, Timings,
-    WINDOWS_DIR, WindowCache, WindowFile, WindowRecord,
+    WINDOWS_DIR, WindowCache, WindowRecord,
 };
 use crate::scene::{Scene, validate_scene};
-use crate::window::{self, ScaleKind, Schedule, ScheduleOptions, Window, WindowPrediction};
+use crate::window::{
+    self, ScaleKind, Schedule, ScheduleOptions, Window, WindowFile, WindowPrediction,
+};
 
 /// Where the window predictions come from.
 #[derive(Clone, Debug, PartialEq)]
@@ -788,9 +790,10 @@ impl Predictor {
         };
         check_resolution(first, &made.record, &source)?;
         let writing = Instant::now();
-        match &made.imported {
-            Some(bytes) => cache.import_prediction(window.index, &source, bytes)?,
-            None => cache.write_prediction(window.index, &made.prediction)?,
+        if made.imported {
+            cache.import_prediction(window.index, &source)?;
+        } else {
+            cache.write_prediction(window.index, &made.prediction)?;
         }
         let record = WindowRecord {
             write_s: writing.elapsed().as_secs_f64(),
@@ -865,8 +868,8 @@ fn onnx_model(settings: &OnnxSettings, _run_dir: &Path) -> Result<Box<dyn Window
 struct Made {
     prediction: WindowPrediction,
     record: WindowRecord,
-    /// The bytes of the file an imported prediction was read from.
-    imported: Option<Vec<u8>>,
+    /// Whether the prediction was imported from a file, rather than made.
+    imported: bool,
 }
 
 fn run_model(
@@ -893,7 +896,7 @@ fn run_model(
             intrinsics: output.intrinsics,
             ..record(window, &output.prediction, read_s, model_s, output.truth)
         },
-        imported: None,
+        imported: false,
         prediction: output.prediction,
     })
 }
@@ -910,9 +913,7 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
         ));
     }
     let reading = Instant::now();
-    let bytes =
-        std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-    let prediction = window::decode_prediction(&path, &bytes)?;
+    let (prediction, _) = window::read_window_file(&path, None)?;
     prediction.check_images(window).map_err(|why| {
         Error::input(
             &path,
@@ -923,7 +924,7 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
     Ok(Made {
         record: record(window, &prediction, read_s, 0.0, None),
         prediction,
-        imported: Some(bytes),
+        imported: true,
     })
 }
 

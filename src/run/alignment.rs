@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use twox_hash::XxHash3_64;
 
 use super::WINDOWS_DIR;
 use crate::atomic;
@@ -17,8 +16,7 @@ use crate::geom::{
     is_rotation,
 };
 use crate::window::{
-    WindowPrediction, decode_known_prediction, decode_poses, decode_prediction, read_poses,
-    window_file_name,
+    WindowFile, WindowPrediction, decode_poses, read_poses, read_window_file, window_file_name,
 };
 
 /// The alignment state's file name inside a run folder.
@@ -58,27 +56,6 @@ pub struct WindowAlignment {
     /// the files its alignment read; absent in files of older talos, which are refused.
     #[serde(default)]
     pub file: Option<WindowFile>,
-}
-
-/// The identity of a window's cache file.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct WindowFile {
-    /// Its size, bytes.
-    pub bytes: u64,
-    /// XXH3-64 of its bytes, 16 lowercase hex digits; empty in the files of talos that hashed
-    /// with FNV-1a, which are refused.
-    #[serde(default)]
-    pub xxh3_64: String,
-}
-
-impl WindowFile {
-    /// The identity of a file's `bytes`.
-    pub fn of(bytes: &[u8]) -> WindowFile {
-        WindowFile {
-            bytes: bytes.len() as u64,
-            xxh3_64: format!("{:016x}", XxHash3_64::oneshot(bytes)),
-        }
-    }
 }
 
 /// A camera's rig transform.
@@ -126,12 +103,11 @@ impl Alignment {
     /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
     /// the alignment state was made from (a different size or hash), naming both files.
     pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
-        let (path, bytes, recorded) = self.window_bytes(run_dir, k)?;
-        if recorded {
-            decode_known_prediction(&path, &bytes)
-        } else {
-            decode_prediction(&path, &bytes)
-        }
+        let path = window_path(run_dir, k);
+        let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());
+        let (prediction, found) = read_window_file(&path, recorded)?;
+        self.check_file(run_dir, k, &path, &found)?;
+        Ok(prediction)
     }
 
     /// [`Alignment::read_window`] of the images and poses alone ([`decode_poses`]): what the
@@ -144,26 +120,25 @@ impl Alignment {
         k: usize,
         checked: bool,
     ) -> Result<WindowPrediction> {
+        let path = window_path(run_dir, k);
         if !checked {
-            return read_poses(&window_path(run_dir, k));
+            return read_poses(&path);
         }
-        let (path, bytes, _) = self.window_bytes(run_dir, k)?;
+        let bytes =
+            std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
+        self.check_file(run_dir, k, &path, &WindowFile::of(&bytes))?;
         decode_poses(&path, &bytes)
     }
 
-    /// The bytes of window `k`'s file, checked against the size and hash the alignment recorded,
-    /// and whether it recorded them.
-    fn window_bytes(&self, run_dir: &Path, k: usize) -> Result<(PathBuf, Vec<u8>, bool)> {
-        let path = window_path(run_dir, k);
-        let bytes =
-            std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-        let found = WindowFile::of(&bytes);
+    /// Refuses window `k`'s file `found` at `path` unless it is the one the alignment recorded
+    /// (where it recorded one).
+    fn check_file(&self, run_dir: &Path, k: usize, path: &Path, found: &WindowFile) -> Result<()> {
         let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());
         if let Some(recorded) = recorded
-            && recorded != &found
+            && recorded != found
         {
             return Err(Error::input(
-                &path,
+                path,
                 format!(
                     "{} bytes with XXH3 {}, but {} recorded windows[{k}] as {} bytes with XXH3 {} (the window file changed after the alignment; re-run `talo reconstruct`)",
                     found.bytes,
@@ -174,7 +149,7 @@ impl Alignment {
                 ),
             ));
         }
-        Ok((path, bytes, recorded.is_some()))
+        Ok(())
     }
 
     /// Whether every number is one talo can have written, the field and the reason if not: the

@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::{ModelRecord, WindowFile, WindowRecord};
+use super::{ModelRecord, WindowRecord};
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::window::{self, Window, WindowPrediction};
+use crate::window::{self, Window, WindowFile, WindowPrediction};
 
 /// The cache folder inside a run folder.
 pub const WINDOWS_DIR: &str = "windows";
@@ -144,14 +144,7 @@ impl WindowCache {
         known: Option<&WindowFile>,
     ) -> Result<(WindowPrediction, WindowFile)> {
         let path = self.prediction_path(window.index);
-        let bytes =
-            std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-        let file = WindowFile::of(&bytes);
-        let prediction = if known == Some(&file) {
-            window::decode_known_prediction(&path, &bytes)?
-        } else {
-            window::decode_prediction(&path, &bytes)?
-        };
+        let (prediction, file) = window::read_window_file(&path, known)?;
         prediction
             .check_images(window)
             .map_err(|why| Error::input(&path, why))?;
@@ -164,15 +157,17 @@ impl WindowCache {
         window::write_prediction(&self.prediction_path(k), prediction)
     }
 
-    /// Places the imported file `source`, already read (as `bytes`) and validated, as window `k`'s
-    /// prediction: hard-linked where the file system allows, so that no bytes are copied, else a
-    /// copy of `bytes`. Any valid window file is a valid cache file, so it is kept as it is.
-    pub fn import_prediction(&self, k: usize, source: &Path, bytes: &[u8]) -> Result<()> {
+    /// Places the imported file `source`, already validated, as window `k`'s prediction:
+    /// hard-linked where the file system allows, so that no bytes are copied, else copied. Any
+    /// valid window file is a valid cache file, so it is kept as it is.
+    pub fn import_prediction(&self, k: usize, source: &Path) -> Result<()> {
         let path = self.prediction_path(k);
         if atomic::link_file(source, &path).is_ok() {
             return Ok(());
         }
-        atomic::write_bytes(&path, bytes)
+        let mut file = std::fs::File::open(source)
+            .map_err(|e| Error::input(source, format!("cannot read: {e}")))?;
+        atomic::write_file(&path, |out| std::io::copy(&mut file, out).map(drop))
     }
 
     /// Writes window `k`'s record atomically, after its prediction.

@@ -7,9 +7,7 @@ mod outputs;
 pub mod ply;
 pub mod tum;
 
-pub use alignment::{
-    ALIGNMENT, Alignment, LATTICE_MAX_NODES, RigCamera, WindowAlignment, WindowFile,
-};
+pub use alignment::{ALIGNMENT, Alignment, LATTICE_MAX_NODES, RigCamera, WindowAlignment};
 pub use cache::{CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache, for_each_prefetched};
 pub use outputs::{FusedImage, RunOutputs, for_each_fused_image};
 

@@ -7,8 +7,8 @@ mod schedule;
 mod truth;
 
 pub use npz::{
-    ARRAYS, ROTATION_TOLERANCE, decode_known_prediction, decode_poses, decode_prediction,
-    read_poses, read_prediction, window_file_name, write_prediction,
+    ARRAYS, ROTATION_TOLERANCE, WindowFile, decode_poses, read_poses, read_prediction,
+    read_window_file, window_file_name, write_prediction,
 };
 pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,

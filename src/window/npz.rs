@@ -4,13 +4,17 @@
 //! shape, dtype and value checked, so that predictions made elsewhere can be imported safely.
 
 use std::borrow::Cow;
-use std::io::{Cursor, Read, Seek, Write};
+use std::fs::File;
+use std::hash::Hasher as _;
+use std::io::{BufReader, Cursor, Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use npyz::WriterBuilder as _;
 use npyz::zip::write::FileOptions;
 use npyz::zip::{CompressionMethod, DateTime, ZipArchive, ZipWriter};
 use npyz::{DType, Endianness, NpyFile, Order, TypeChar};
+use serde::{Deserialize, Serialize};
+use twox_hash::XxHash3_64;
 
 use super::WindowPrediction;
 use crate::atomic;
@@ -37,18 +41,14 @@ pub fn window_file_name(k: usize) -> String {
     format!("w{k:05}.npz")
 }
 
-/// Writes `prediction` to `path` atomically. A prediction whose arrays disagree in size is a bug
-/// of the model that made it (exit 1).
+/// Writes `prediction` to `path` atomically, streamed into the file. A prediction whose arrays
+/// disagree in size, or with an index beyond int32, is a bug of the model that made it (exit 1).
 pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()> {
-    atomic::write_bytes(path, &encode_prediction(path, prediction)?)
-}
-
-/// The bytes [`write_prediction`] writes to `path` (named in the errors).
-fn encode_prediction(path: &Path, prediction: &WindowPrediction) -> Result<Vec<u8>> {
-    prediction
-        .check_sizes()
-        .map_err(|why| Error::Failed(format!("{}: not written: {why}", path.display())))?;
-    encode(prediction).map_err(|e| Error::Failed(format!("{}: cannot encode: {e}", path.display())))
+    let not_written =
+        |why: String| Error::Failed(format!("{}: not written: {why}", path.display()));
+    prediction.check_sizes().map_err(not_written)?;
+    let indices = Indices::of(prediction).map_err(not_written)?;
+    atomic::stage_owned(path, |file| encode(prediction, &indices, file))?.commit()
 }
 
 /// Reads and validates a window prediction. Every problem is an input error (exit 2) naming the
@@ -56,12 +56,327 @@ fn encode_prediction(path: &Path, prediction: &WindowPrediction) -> Result<Vec<u
 /// non-positive focal lengths, negative or non-finite confidences, non-finite confident points.
 /// Points of pixels with confidence 0 are not used by talo; non-finite ones are set to 0.
 pub fn read_prediction(path: &Path) -> Result<WindowPrediction> {
-    let bytes = std::fs::read(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
-    decode_prediction(path, &bytes)
+    read_window_file(path, None).map(|(prediction, _)| prediction)
 }
 
+/// The identity of a window file: what `alignment.json` records of the file each window was
+/// aligned from, so that re-deriving the outputs from another file is refused.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WindowFile {
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// XXH3-64 of its bytes, 16 lowercase hex digits; empty in the files of talos that hashed
+    /// with FNV-1a, which are refused.
+    #[serde(default)]
+    pub xxh3_64: String,
+}
+
+impl WindowFile {
+    /// The identity of a file's `bytes`.
+    pub fn of(bytes: &[u8]) -> WindowFile {
+        WindowFile::hashed(bytes.len() as u64, XxHash3_64::oneshot(bytes))
+    }
+
+    fn hashed(bytes: u64, xxh3_64: u64) -> WindowFile {
+        WindowFile {
+            bytes,
+            xxh3_64: format!("{xxh3_64:016x}"),
+        }
+    }
+}
+
+/// [`read_prediction`] with the identity of the file read. The arrays' CRC-32s are checked unless
+/// the file is `known` (read and checked before: the same size and hash).
+///
+/// The file is read once, front to back, and hashed as it is read. The values of the pixel arrays
+/// (`points`, `conf`, `rgb`), where they are stored as talo and `numpy.savez` write them
+/// (uncompressed, little-endian, C order), are read straight into the prediction's arrays: the
+/// file's bytes are never in memory whole beside them. Any other file is read whole and decoded by
+/// [`decode_prediction`].
+pub fn read_window_file(
+    path: &Path,
+    known: Option<&WindowFile>,
+) -> Result<(WindowPrediction, WindowFile)> {
+    let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
+    let mut file = File::open(path).map_err(cannot)?;
+    let size = file.metadata().map_err(cannot)?.len();
+    let Some(values) = locate_values(BufReader::new(&mut file), size) else {
+        file.seek(SeekFrom::Start(0)).map_err(cannot)?;
+        let mut bytes = Vec::new();
+        file.read_to_end(&mut bytes).map_err(cannot)?;
+        let found = WindowFile::of(&bytes);
+        let prediction = if known == Some(&found) {
+            decode_known_prediction(path, &bytes)?
+        } else {
+            decode_prediction(path, &bytes)?
+        };
+        return Ok((prediction, found));
+    };
+
+    let mut arrays = ValueArrays::for_values(&values);
+    file.seek(SeekFrom::Start(0)).map_err(cannot)?;
+    let (mut rest, hash) = read_through(&mut file, &values, &mut arrays).map_err(cannot)?;
+    let found = WindowFile::hashed(rest.len, hash);
+    // Where the arrays lie was found before this pass: the bytes read in it must say the same.
+    let size = rest.len;
+    if locate_values(&mut rest, size).as_ref() != Some(&values) {
+        return Err(Error::input(
+            path,
+            "the file changed while it was read (read it again)",
+        ));
+    }
+    if known != Some(&found) {
+        for v in &values {
+            let mut crc = crc32fast::Hasher::new();
+            crc.update(rest.slice(v.member_start, v.start));
+            crc.update(arrays.bytes_of(v.name));
+            if crc.finalize() != v.crc32 {
+                return Err(Error::input(
+                    path,
+                    format!(
+                        "array `{}`: cannot read: its CRC-32 does not match its data (a damaged file)",
+                        v.name
+                    ),
+                ));
+            }
+        }
+    }
+    let mut archive = ZipArchive::new(rest)
+        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    let images = decode_images(path, &mut archive)?;
+    let shape = |name: &str| {
+        values
+            .iter()
+            .find(|v| v.name == name)
+            .map(|v| v.shape.clone())
+    };
+    let ValueArrays { points, conf, rgb } = arrays;
+    let points = (shape("points").unwrap_or_default(), points);
+    let conf = (shape("conf").unwrap_or_default(), conf);
+    let rgb = shape("rgb").map(|shape| (shape, rgb));
+    let prediction = checked_pixels(path, images, points, conf, rgb)?;
+    Ok((prediction, found))
+}
+
+/// Where the values of a pixel array lie in its window file, stored uncompressed, little-endian
+/// and in C order; its `.npy` header before them is read as the rest of the file is.
+#[derive(Clone, Debug, PartialEq)]
+struct Values {
+    name: &'static str,
+    /// Where the array's `.npy` bytes start, and their CRC-32.
+    member_start: u64,
+    crc32: u32,
+    /// Where its values start, and their bytes.
+    start: u64,
+    len: u64,
+    shape: Vec<usize>,
+}
+
+/// The pixel arrays' values in the zip file `reader` of `size` bytes, in file order; `None` where
+/// one of them is missing or not stored as [`Values`] says (then the whole file is decoded, which
+/// reads any such array or names what is wrong with it).
+fn locate_values(reader: impl Read + Seek, size: u64) -> Option<Vec<Values>> {
+    let little_endian_host = cfg!(target_endian = "little");
+    let mut archive = ZipArchive::new(reader).ok()?;
+    let mut values = Vec::new();
+    for (name, type_char, bytes) in [
+        ("points", TypeChar::Float, 4),
+        ("conf", TypeChar::Float, 4),
+        ("rgb", TypeChar::Uint, 1),
+    ] {
+        let member = npyz::npz::file_name_from_array_name(name);
+        if name == "rgb" && !archive.file_names().any(|n| n == member) {
+            continue;
+        }
+        let mut entry = archive.by_name(&member).ok()?;
+        if entry.compression() != CompressionMethod::Stored {
+            return None;
+        }
+        let header = npy_header(&mut entry)?;
+        let npy = NpyFile::new(header.as_slice()).ok()?;
+        let DType::Plain(dtype) = npy.dtype() else {
+            return None;
+        };
+        let little = bytes == 1 || (dtype.endianness() != Endianness::Big && little_endian_host);
+        let start = entry.data_start() + header.len() as u64;
+        let len = entry.size().checked_sub(header.len() as u64)?;
+        let fits = (dtype.type_char(), dtype.size_field()) == (type_char, bytes)
+            && little
+            && npy.order() == Order::C
+            && npy.len().checked_mul(bytes) == Some(len)
+            && start.checked_add(len).is_some_and(|end| end <= size);
+        if !fits {
+            return None;
+        }
+        values.push(Values {
+            name,
+            member_start: entry.data_start(),
+            crc32: entry.crc32(),
+            start,
+            len,
+            shape: dims(&npy),
+        });
+    }
+    values.sort_by_key(|v| v.start);
+    let apart = values
+        .windows(2)
+        .all(|w| w[0].start + w[0].len <= w[1].start);
+    apart.then_some(values)
+}
+
+/// The `.npy` header at the start of `reader` (magic string, version, length, header text).
+fn npy_header(reader: &mut impl Read) -> Option<Vec<u8>> {
+    let mut header = vec![0u8; 8];
+    reader.read_exact(&mut header).ok()?;
+    if &header[..6] != b"\x93NUMPY" {
+        return None;
+    }
+    let length_bytes = if header[6] == 1 { 2 } else { 4 };
+    let mut length = [0u8; 4];
+    reader.read_exact(&mut length[..length_bytes]).ok()?;
+    header.extend_from_slice(&length[..length_bytes]);
+    let length = u32::from_le_bytes(length) as u64;
+    let before = header.len();
+    reader.take(length).read_to_end(&mut header).ok()?;
+    (header.len() - before == length as usize).then_some(header)
+}
+
+/// The pixel arrays a window file's values are read into.
+struct ValueArrays {
+    points: Vec<f32>,
+    conf: Vec<f32>,
+    rgb: Vec<u8>,
+}
+
+impl ValueArrays {
+    /// Zeroed arrays of the sizes of `values`.
+    fn for_values(values: &[Values]) -> ValueArrays {
+        let len = |name: &str| values.iter().find(|v| v.name == name).map_or(0, |v| v.len);
+        ValueArrays {
+            points: vec![0.0; len("points") as usize / 4],
+            conf: vec![0.0; len("conf") as usize / 4],
+            rgb: vec![0; len("rgb") as usize],
+        }
+    }
+
+    /// The bytes of the array named `name`.
+    fn bytes_of(&self, name: &str) -> &[u8] {
+        match name {
+            "points" => bytemuck::cast_slice(&self.points),
+            "conf" => bytemuck::cast_slice(&self.conf),
+            _ => &self.rgb,
+        }
+    }
+
+    fn bytes_of_mut(&mut self, name: &str) -> &mut [u8] {
+        match name {
+            "points" => bytemuck::cast_slice_mut(&mut self.points),
+            "conf" => bytemuck::cast_slice_mut(&mut self.conf),
+            _ => &mut self.rgb,
+        }
+    }
+}
+
+/// A file's bytes other than its pixel arrays' values, each part at its offset: what the zip
+/// reader needs of the file, read through [`Read`] and [`Seek`]. Reading the values left out is
+/// an error.
+#[derive(Default)]
+struct KeptBytes {
+    /// The file's length so far.
+    len: u64,
+    /// Each part's offset and bytes, in file order.
+    parts: Vec<(u64, Vec<u8>)>,
+    /// The reading position.
+    at: u64,
+}
+
+impl KeptBytes {
+    fn push(&mut self, bytes: Vec<u8>) {
+        let len = bytes.len() as u64;
+        self.parts.push((self.len, bytes));
+        self.len += len;
+    }
+
+    fn skip(&mut self, len: u64) {
+        self.len += len;
+    }
+
+    /// The part holding the byte at `at`, and where `at` is in it.
+    fn part(&self, at: u64) -> Option<(&[u8], usize)> {
+        let k = self
+            .parts
+            .partition_point(|(start, _)| *start <= at)
+            .checked_sub(1)?;
+        let (start, bytes) = &self.parts[k];
+        let i = (at - start) as usize;
+        (i < bytes.len()).then_some((bytes.as_slice(), i))
+    }
+
+    /// The bytes from `start` to `end`, when one part holds them all (else none).
+    fn slice(&self, start: u64, end: u64) -> &[u8] {
+        self.part(start)
+            .and_then(|(bytes, i)| bytes.get(i..i + (end - start) as usize))
+            .unwrap_or_default()
+    }
+}
+
+impl Read for KeptBytes {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if self.at >= self.len || buf.is_empty() {
+            return Ok(0);
+        }
+        let Some((bytes, i)) = self.part(self.at) else {
+            return Err(std::io::Error::other(
+                "reads the values of a pixel array, which are read apart",
+            ));
+        };
+        let n = buf.len().min(bytes.len() - i);
+        buf[..n].copy_from_slice(&bytes[i..i + n]);
+        self.at += n as u64;
+        Ok(n)
+    }
+}
+
+impl Seek for KeptBytes {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        let at = match to {
+            SeekFrom::Start(at) => Some(at),
+            SeekFrom::End(by) => self.len.checked_add_signed(by),
+            SeekFrom::Current(by) => self.at.checked_add_signed(by),
+        };
+        self.at = at.ok_or_else(|| std::io::Error::other("seeks before the start"))?;
+        Ok(self.at)
+    }
+}
+
+/// Reads `file` from its start to its end, hashing every byte (XXH3-64): the `values` straight
+/// into `arrays`, a mebibyte at a time (hashed while they are in the cache), everything else kept.
+fn read_through(
+    file: &mut File,
+    values: &[Values],
+    arrays: &mut ValueArrays,
+) -> std::io::Result<(KeptBytes, u64)> {
+    let mut hasher = XxHash3_64::with_seed(0);
+    let mut kept = KeptBytes::default();
+    for v in values {
+        let mut gap = vec![0u8; (v.start - kept.len) as usize];
+        file.read_exact(&mut gap)?;
+        hasher.write(&gap);
+        kept.push(gap);
+        for chunk in arrays.bytes_of_mut(v.name).chunks_mut(1 << 20) {
+            file.read_exact(chunk)?;
+            hasher.write(chunk);
+        }
+        kept.skip(v.len);
+    }
+    let mut tail = Vec::new();
+    file.read_to_end(&mut tail)?;
+    hasher.write(&tail);
+    kept.push(tail);
+    Ok((kept, hasher.finish()))
+}
 /// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
-pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
+fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     decode(
         path,
         InPlace {
@@ -74,7 +389,7 @@ pub fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> 
 /// [`decode_prediction`] of bytes known to be those of a file decoded before, by a hash of the
 /// whole file that matched: the arrays' CRC-32s are not computed again (their values are still
 /// validated).
-pub fn decode_known_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
+fn decode_known_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     decode(
         path,
         InPlace {
@@ -205,9 +520,27 @@ fn decode_pixels(
     images: Images,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
+    let points = read_f32(archive, Some(file), "points").map_err(|why| bad("points", why))?;
+    let conf = read_f32(archive, Some(file), "conf").map_err(|why| bad("conf", why))?;
+    let rgb = if archive.file_names().any(|n| n == "rgb.npy") {
+        Some(read_u8(archive, Some(file), "rgb").map_err(|why| bad("rgb", why))?)
+    } else {
+        None
+    };
+    checked_pixels(path, images, points, conf, rgb)
+}
+
+/// The prediction of `images` with the pixel arrays read from the file `path`, each (shape,
+/// values), their shapes and values checked.
+fn checked_pixels(
+    path: &Path,
+    images: Images,
+    (shape, mut points): (Vec<usize>, Vec<f32>),
+    (conf_shape, conf): (Vec<usize>, Vec<f32>),
+    rgb: Option<(Vec<usize>, Vec<u8>)>,
+) -> Result<WindowPrediction> {
+    let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
     let s = images.frame.len();
-    let (shape, mut points) =
-        read_f32(archive, Some(file), "points").map_err(|why| bad("points", why))?;
     let (height, width) = match shape[..] {
         [n, h, w, 3] if n == s && h > 0 && w > 0 => (h, w),
         _ => {
@@ -217,8 +550,7 @@ fn decode_pixels(
             ));
         }
     };
-    let (shape, conf) = read_f32(archive, Some(file), "conf").map_err(|why| bad("conf", why))?;
-    expect_shape("conf", &shape, &[s, height, width]).map_err(|why| bad("conf", why))?;
+    expect_shape("conf", &conf_shape, &[s, height, width]).map_err(|why| bad("conf", why))?;
     // Branch-free passes that vectorise; the pixel at fault is searched only when there is one.
     let admissible = |c: &f32| (*c >= 0.0) & (*c < f32::INFINITY);
     if !all_of(&conf, admissible)
@@ -252,12 +584,12 @@ fn decode_pixels(
         }
     }
 
-    let rgb = if archive.file_names().any(|n| n == "rgb.npy") {
-        let (shape, rgb) = read_u8(archive, Some(file), "rgb").map_err(|why| bad("rgb", why))?;
-        expect_shape("rgb", &shape, &[s, height, width, 3]).map_err(|why| bad("rgb", why))?;
-        Some(rgb)
-    } else {
-        None
+    let rgb = match rgb {
+        Some((shape, rgb)) => {
+            expect_shape("rgb", &shape, &[s, height, width, 3]).map_err(|why| bad("rgb", why))?;
+            Some(rgb)
+        }
+        None => None,
     };
 
     let Images {
@@ -279,25 +611,36 @@ fn decode_pixels(
     })
 }
 
-fn encode(p: &WindowPrediction) -> std::io::Result<Vec<u8>> {
+/// The image indices of a prediction as a window file holds them (int32).
+struct Indices {
+    frame: Vec<i32>,
+    camera: Vec<i32>,
+}
+
+impl Indices {
+    fn of(p: &WindowPrediction) -> std::result::Result<Indices, String> {
+        let int32 = |name: &str, values: &[u32]| {
+            values
+                .iter()
+                .map(|&v| {
+                    i32::try_from(v).map_err(|_| {
+                        format!("array `{name}` has the value {v} (expected at most {MAX_INDEX}, as int32)")
+                    })
+                })
+                .collect::<std::result::Result<Vec<i32>, String>>()
+        };
+        Ok(Indices {
+            frame: int32("frame", &p.frame)?,
+            camera: int32("camera", &p.camera)?,
+        })
+    }
+}
+
+/// Writes the window file of `p` (with its `indices`) to `out`.
+fn encode<W: Write + Seek>(p: &WindowPrediction, indices: &Indices, out: W) -> std::io::Result<W> {
     let s = p.len() as u64;
     let (h, w) = (p.height as u64, p.width as u64);
-    let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
-    let int32 = |name: &str, values: &[u32]| {
-        values
-            .iter()
-            .map(|&v| {
-                i32::try_from(v).map_err(|_| {
-                    std::io::Error::new(
-                        std::io::ErrorKind::InvalidInput,
-                        format!("array `{name}` has the value {v} (expected at most {MAX_INDEX}, as int32)"),
-                    )
-                })
-            })
-            .collect::<std::io::Result<Vec<i32>>>()
-    };
-    let frame = int32("frame", &p.frame)?;
-    let camera = int32("camera", &p.camera)?;
+    let mut zip = ZipWriter::new(out);
     let k: Vec<f64> =
         p.K.iter()
             .flat_map(|m| (0..9).map(move |i| m[(i / 3, i % 3)]))
@@ -310,8 +653,8 @@ fn encode(p: &WindowPrediction) -> std::io::Result<Vec<u8>> {
             (0..16).map(move |i| m[(i / 4, i % 4)])
         })
         .collect();
-    add_array(&mut zip, "frame", &[s], &frame)?;
-    add_array(&mut zip, "camera", &[s], &camera)?;
+    add_array(&mut zip, "frame", &[s], &indices.frame)?;
+    add_array(&mut zip, "camera", &[s], &indices.camera)?;
     add_array(&mut zip, "K", &[s, 3, 3], &k)?;
     add_array(&mut zip, "T_window_from_camera", &[s, 4, 4], &t)?;
     add_array(&mut zip, "points", &[s, h, w, 3], &p.points)?;
@@ -319,35 +662,42 @@ fn encode(p: &WindowPrediction) -> std::io::Result<Vec<u8>> {
     if let Some(rgb) = &p.rgb {
         add_array(&mut zip, "rgb", &[s, h, w, 3], rgb)?;
     }
-    Ok(zip.finish()?.into_inner())
+    Ok(zip.finish()?)
 }
 
-fn add_array<T: Element>(
-    zip: &mut ZipWriter<Cursor<Vec<u8>>>,
+fn add_array<T: Element, W: Write + Seek>(
+    zip: &mut ZipWriter<W>,
     name: &str,
     shape: &[u64],
     data: &[T],
 ) -> std::io::Result<()> {
-    // npyz writes the header; the values follow as one little-endian block.
-    let mut npy = Vec::with_capacity(128 + std::mem::size_of_val(data));
+    // npyz writes the header; the values follow as one little-endian block, a piece at a time.
+    let mut header = Vec::new();
     let dtype = DType::Plain(T::DTYPE.parse().map_err(std::io::Error::other)?);
     npyz::WriteOptions::new_header_only()
         .dtype(dtype)
         .shape(shape)
-        .writer(&mut npy)
+        .writer(&mut header)
         .write_header_only()?;
-    for &value in data {
-        value.put_le(&mut npy);
-    }
+    let len = header.len() + std::mem::size_of_val(data);
     // A fixed entry time (zip's epoch, 1980-01-01), not the clock: the same prediction is the same
     // bytes, so `alignment.json`'s hashes of the cache files do not change when a rerun rewrites
     // a window.
     let options = FileOptions::default()
         .compression_method(CompressionMethod::Stored)
         .last_modified_time(DateTime::default())
-        .large_file(npy.len() as u64 >= u32::MAX as u64);
+        .large_file(len as u64 >= u32::MAX as u64);
     zip.start_file(npyz::npz::file_name_from_array_name(name), options)?;
-    zip.write_all(&npy)
+    zip.write_all(&header)?;
+    let mut piece = Vec::with_capacity(1 << 16);
+    for values in data.chunks((1 << 16) / std::mem::size_of::<T>()) {
+        piece.clear();
+        for &value in values {
+            value.put_le(&mut piece);
+        }
+        zip.write_all(&piece)?;
+    }
+    Ok(())
 }
 
 /// The element types of the arrays, with their little-endian numpy type strings.
@@ -435,7 +785,7 @@ fn type_of(npy: &Npy<'_>) -> Option<(TypeChar, u64)> {
     }
 }
 
-fn dims(npy: &Npy<'_>) -> Vec<usize> {
+fn dims<R: Read>(npy: &NpyFile<R>) -> Vec<usize> {
     npy.shape().iter().map(|&d| d as usize).collect()
 }
 
@@ -683,6 +1033,13 @@ mod tests {
         }
     }
 
+    fn encoded(p: &WindowPrediction) -> Vec<u8> {
+        let indices = Indices::of(p).unwrap();
+        encode(p, &indices, Cursor::new(Vec::new()))
+            .unwrap()
+            .into_inner()
+    }
+
     fn scratch(name: &str) -> std::path::PathBuf {
         let dir = std::env::temp_dir().join(format!("talo-npz-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
@@ -719,7 +1076,7 @@ mod tests {
     #[test]
     fn a_damaged_array_is_refused_by_its_checksum() {
         let prediction = example(2, 3, 5);
-        let mut bytes = encode(&prediction).unwrap();
+        let mut bytes = encoded(&prediction);
         let path = Path::new("w00000.npz");
         assert_eq!(decode_prediction(path, &bytes).unwrap(), prediction);
         // Points are 0.25 apart from -7: the value 0.5 (the 31st) exists in the file once.
@@ -735,13 +1092,76 @@ mod tests {
         let known = decode_known_prediction(path, &bytes).unwrap();
         assert_ne!(known.points, prediction.points);
         assert_eq!(known.conf, prediction.conf);
+        // Read from the file in one pass: the same, the hash as of the whole file.
+        let dir = scratch("damaged");
+        let file = dir.join("w00000.npz");
+        std::fs::write(&file, &bytes).unwrap();
+        let error = read_window_file(&file, None).unwrap_err().to_string();
+        assert!(
+            error.contains("array `points`") && error.contains("CRC-32"),
+            "{error}"
+        );
+        let damaged = WindowFile::of(&bytes);
+        let (read, identity) = read_window_file(&file, Some(&damaged)).unwrap();
+        assert_eq!((read, identity), (known, damaged));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_window_file_read_in_one_pass_is_what_decoding_it_whole_gives() {
+        let dir = scratch("one-pass");
+        let path = dir.join(window_file_name(0));
+        let mut prediction = example(3, 4, 7);
+        for rgb in [true, false] {
+            if !rgb {
+                prediction.rgb = None;
+            }
+            write_prediction(&path, &prediction).unwrap();
+            let bytes = std::fs::read(&path).unwrap();
+            let whole = (
+                decode_prediction(&path, &bytes).unwrap(),
+                WindowFile::of(&bytes),
+            );
+            assert_eq!(read_window_file(&path, None).unwrap(), whole);
+            assert_eq!(read_window_file(&path, Some(&whole.1)).unwrap(), whole);
+            assert_eq!(whole.0, prediction);
+        }
+        // An array stored otherwise (float64 confidences here) is decoded from the whole file.
+        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
+        let options = FileOptions::default().compression_method(CompressionMethod::Stored);
+        for name in ["frame", "camera", "K", "T_window_from_camera", "points"] {
+            let (member, data) = member_of(&encoded(&prediction), name);
+            zip.start_file(member, options).unwrap();
+            zip.write_all(&data).unwrap();
+        }
+        let conf: Vec<f64> = prediction.conf.iter().map(|&c| c as f64).collect();
+        add_array(&mut zip, "conf", &[3, 4, 7], &conf).unwrap();
+        let bytes = zip.finish().unwrap().into_inner();
+        std::fs::write(&path, &bytes).unwrap();
+        assert!(locate_values(Cursor::new(bytes.as_slice()), bytes.len() as u64).is_none());
+        let (read, identity) = read_window_file(&path, None).unwrap();
+        assert_eq!((read, identity), (prediction, WindowFile::of(&bytes)));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The name and `.npy` bytes of array `name` in the window file `bytes`.
+    fn member_of(bytes: &[u8], name: &str) -> (String, Vec<u8>) {
+        let mut archive = ZipArchive::new(Cursor::new(bytes)).unwrap();
+        let member = npyz::npz::file_name_from_array_name(name);
+        let mut data = Vec::new();
+        archive
+            .by_name(&member)
+            .unwrap()
+            .read_to_end(&mut data)
+            .unwrap();
+        (member, data)
     }
 
     #[test]
     fn bad_values_are_refused_at_their_pixel_and_unused_non_finite_points_zeroed() {
         let path = Path::new("w00000.npz");
         let decode = |prediction: &WindowPrediction| {
-            decode_prediction(path, &encode(prediction).unwrap()).map_err(|e| e.to_string())
+            decode_prediction(path, &encoded(prediction)).map_err(|e| e.to_string())
         };
         // Image 1, row 2, column 4 of 2 images of 3×5 pixels.
         let at = 15 + 2 * 5 + 4;
