@@ -7,7 +7,7 @@ mod schedule;
 mod truth;
 
 pub use npz::{
-    ARRAYS, ROTATION_TOLERANCE, WindowFile, decode_poses, read_poses, read_prediction,
+    ARRAYS, ROTATION_TOLERANCE, WindowFile, decode_poses, read_poses, read_prediction, read_window,
     read_window_file, window_file_name, write_prediction,
 };
 pub use schedule::{

@@ -87,23 +87,33 @@ impl WindowFile {
 
 /// [`read_prediction`] with the identity of the file read. The arrays' CRC-32s are checked unless
 /// the file is `known` (read and checked before: the same size and hash).
+pub fn read_window_file(
+    path: &Path,
+    known: Option<&WindowFile>,
+) -> Result<(WindowPrediction, WindowFile)> {
+    let file = File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    read_window(path, file, known)
+}
+
+/// [`read_window_file`] of the window file `path` (named in the errors) as `reader` gives it.
 ///
 /// The file is read once, front to back, and hashed as it is read. The values of the pixel arrays
 /// (`points`, `conf`, `rgb`), where they are stored as talo and `numpy.savez` write them
 /// (uncompressed, little-endian, C order), are read straight into the prediction's arrays: the
 /// file's bytes are never in memory whole beside them. Any other file is read whole and decoded by
 /// [`decode_prediction`].
-pub fn read_window_file(
+pub fn read_window(
     path: &Path,
+    mut reader: impl Read + Seek,
     known: Option<&WindowFile>,
 ) -> Result<(WindowPrediction, WindowFile)> {
     let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
-    let mut file = File::open(path).map_err(cannot)?;
-    let size = file.metadata().map_err(cannot)?.len();
-    let Some(values) = locate_values(BufReader::new(&mut file), size) else {
-        file.seek(SeekFrom::Start(0)).map_err(cannot)?;
+    let size = reader.seek(SeekFrom::End(0)).map_err(cannot)?;
+    reader.rewind().map_err(cannot)?;
+    let Some(values) = locate_values(BufReader::new(&mut reader), size) else {
+        reader.rewind().map_err(cannot)?;
         let mut bytes = Vec::new();
-        file.read_to_end(&mut bytes).map_err(cannot)?;
+        reader.read_to_end(&mut bytes).map_err(cannot)?;
         let found = WindowFile::of(&bytes);
         let prediction = if known == Some(&found) {
             decode_known_prediction(path, &bytes)?
@@ -114,8 +124,8 @@ pub fn read_window_file(
     };
 
     let mut arrays = ValueArrays::for_values(&values);
-    file.seek(SeekFrom::Start(0)).map_err(cannot)?;
-    let (mut rest, hash) = read_through(&mut file, &values, &mut arrays).map_err(cannot)?;
+    reader.rewind().map_err(cannot)?;
+    let (mut rest, hash) = read_through(&mut reader, &values, &mut arrays).map_err(cannot)?;
     let found = WindowFile::hashed(rest.len, hash);
     // Where the arrays lie was found before this pass: the bytes read in it must say the same.
     let size = rest.len;
@@ -349,10 +359,10 @@ impl Seek for KeptBytes {
     }
 }
 
-/// Reads `file` from its start to its end, hashing every byte (XXH3-64): the `values` straight
+/// Reads `file` to its end, hashing every byte (XXH3-64): the `values` straight
 /// into `arrays`, a mebibyte at a time (hashed while they are in the cache), everything else kept.
 fn read_through(
-    file: &mut File,
+    file: &mut impl Read,
     values: &[Values],
     arrays: &mut ValueArrays,
 ) -> std::io::Result<(KeptBytes, u64)> {
