@@ -6,5 +6,5 @@ use std::path::Path;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = talo::window::decode_prediction(Path::new("w00000.npz"), data);
+    let _ = talo::window::read_window(Path::new("w00000.npz"), std::io::Cursor::new(data), None);
 });
