@@ -16,7 +16,7 @@ use crate::geom::{
     is_rotation,
 };
 use crate::window::{
-    WindowFile, WindowPrediction, decode_poses, read_poses, read_window_file, window_file_name,
+    WindowFile, WindowPrediction, read_poses, read_poses_hashed, read_window_file, window_file_name,
 };
 
 /// The alignment state's file name inside a run folder.
@@ -110,7 +110,7 @@ impl Alignment {
         Ok(prediction)
     }
 
-    /// [`Alignment::read_window`] of the images and poses alone ([`decode_poses`]): what the
+    /// [`Alignment::read_window`] of the images and poses alone ([`read_poses`]): what the
     /// trajectories are made from. Unless `checked`, only the file's per-image arrays are read
     /// and the file is not checked against the alignment: for a caller that reads every window
     /// with [`Alignment::read_window`] afterwards (which checks it) before it writes anything.
@@ -124,10 +124,9 @@ impl Alignment {
         if !checked {
             return read_poses(&path);
         }
-        let bytes =
-            std::fs::read(&path).map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-        self.check_file(run_dir, k, &path, &WindowFile::of(&bytes))?;
-        decode_poses(&path, &bytes)
+        let (poses, found) = read_poses_hashed(&path)?;
+        self.check_file(run_dir, k, &path, &found)?;
+        Ok(poses)
     }
 
     /// Refuses window `k`'s file `found` at `path` unless it is the one the alignment recorded

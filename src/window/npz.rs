@@ -423,22 +423,38 @@ struct InPlace<'a> {
     check_crc: bool,
 }
 
-/// The window's images and poses without its pixels: the prediction at no resolution
-/// (`height = width = 0`, no points, confidences or colours), checked as [`decode_prediction`]
-/// checks them. What the trajectories need, without decoding the pointmaps.
-pub fn decode_poses(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
-    Ok(without_pixels(decode_images(
-        path,
-        &mut open_archive(path, bytes)?,
-    )?))
+/// The window's images and poses in the file `path` without its pixels: the prediction at no
+/// resolution (`height = width = 0`, no points, confidences or colours), checked as
+/// [`read_prediction`] checks them. What the trajectories need, reading only the file's per-image
+/// arrays (a few kilobytes), not the pointmaps.
+pub fn read_poses(path: &Path) -> Result<WindowPrediction> {
+    let file = File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    poses_of(path, file)
 }
 
-/// [`decode_poses`] of the file `path`, reading only its per-image arrays (a few kilobytes), not
-/// the whole file.
-pub fn read_poses(path: &Path) -> Result<WindowPrediction> {
-    let file =
-        std::fs::File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
-    let mut archive = ZipArchive::new(std::io::BufReader::new(file))
+/// [`read_poses`] with the identity of the whole file, which is hashed in one pass through it
+/// (never held in memory whole).
+pub fn read_poses_hashed(path: &Path) -> Result<(WindowPrediction, WindowFile)> {
+    let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
+    let mut file = File::open(path).map_err(cannot)?;
+    let mut hasher = XxHash3_64::with_seed(0);
+    let mut piece = vec![0u8; 1 << 20];
+    let mut bytes = 0;
+    loop {
+        let read = file.read(&mut piece).map_err(cannot)?;
+        if read == 0 {
+            break;
+        }
+        hasher.write(&piece[..read]);
+        bytes += read as u64;
+    }
+    file.rewind().map_err(cannot)?;
+    let found = WindowFile::hashed(bytes, hasher.finish());
+    Ok((poses_of(path, file)?, found))
+}
+
+fn poses_of(path: &Path, file: File) -> Result<WindowPrediction> {
+    let mut archive = ZipArchive::new(BufReader::new(file))
         .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
     Ok(without_pixels(decode_images(path, &mut archive)?))
 }
@@ -1070,7 +1086,8 @@ mod tests {
         write_prediction(&path, &prediction).unwrap();
         assert_eq!(read_prediction(&path).unwrap().rgb, None);
         // The poses alone: the same images and poses, no pixels.
-        let poses = decode_poses(&path, &std::fs::read(&path).unwrap()).unwrap();
+        let (poses, identity) = read_poses_hashed(&path).unwrap();
+        assert_eq!(identity, WindowFile::of(&std::fs::read(&path).unwrap()));
         assert_eq!(read_poses(&path).unwrap(), poses);
         let no_pixels = WindowPrediction {
             height: 0,
