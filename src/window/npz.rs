@@ -25,6 +25,9 @@ use crate::geom::{Mat3, Mat4, Rigid3, is_rotation};
 /// 1) that reading accepts; f32 round-off of a rotation stays far below it.
 pub const ROTATION_TOLERANCE: f64 = 1e-4;
 
+/// What an array whose CRC-32 does not match its bytes is refused with.
+const DAMAGED: &str = "cannot read: its CRC-32 does not match its data (a damaged file)";
+
 /// The names of the arrays, in file order.
 pub const ARRAYS: [&str; 7] = [
     "frame",
@@ -141,13 +144,7 @@ pub fn read_window(
             crc.update(rest.slice(v.member_start, v.start));
             crc.update(arrays.bytes_of(v.name));
             if crc.finalize() != v.crc32 {
-                return Err(Error::input(
-                    path,
-                    format!(
-                        "array `{}`: cannot read: its CRC-32 does not match its data (a damaged file)",
-                        v.name
-                    ),
-                ));
+                return Err(Error::input(path, format!("array `{}`: {DAMAGED}", v.name)));
             }
         }
     }
@@ -359,8 +356,8 @@ impl Seek for KeptBytes {
     }
 }
 
-/// Reads `file` to its end, hashing every byte (XXH3-64): the `values` straight
-/// into `arrays`, a mebibyte at a time (hashed while they are in the cache), everything else kept.
+/// Reads `file` to its end, hashing every byte (XXH3-64): the `values` straight into `arrays`, a
+/// mebibyte at a time (hashed while they are in the cache), everything else kept.
 fn read_through(
     file: &mut impl Read,
     values: &[Values],
@@ -385,6 +382,7 @@ fn read_through(
     kept.push(tail);
     Ok((kept, hasher.finish()))
 }
+
 /// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
 fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     decode(
@@ -779,9 +777,7 @@ fn open_array<'a>(
                 .and_then(|end| file.bytes.get(start..end))
                 .ok_or("cannot read: its data runs past the end of the file")?;
             if file.check_crc && crc32fast::hash(data) != entry.crc32() {
-                return Err(
-                    "cannot read: its CRC-32 does not match its data (a damaged file)".into(),
-                );
+                return Err(DAMAGED.into());
             }
             Some(data)
         }
