@@ -321,39 +321,102 @@ impl<'a> Kernel<'a> {
     }
 }
 
-super::with_avx2! {
-    baseline kernel_sum_baseline;
-    /// [`Kernel::apply`].
-    fn kernel_sum(kernel: &Kernel<'_>, x: &Vec3) -> Vec3 {
-        let a = &kernel.spline.affine;
-        let affine = Vec3::from(a[0])
-            + Vec3::from(a[1]) * x.x
-            + Vec3::from(a[2]) * x.y
-            + Vec3::from(a[3]) * x.z;
-        let [cx, cy, cz] = &kernel.centre;
-        let [wx, wy, wz] = &kernel.weight;
-        let split = cx.len() / LANES * LANES;
-        let mut sum = [[0.0f64; LANES]; 3];
-        for start in (0..split).step_by(LANES) {
-            let range = start..start + LANES;
-            let (cx, cy, cz) = (&cx[range.clone()], &cy[range.clone()], &cz[range.clone()]);
-            let (wx, wy, wz) = (&wx[range.clone()], &wy[range.clone()], &wz[range]);
-            for l in 0..LANES {
-                let (dx, dy, dz) = (x.x - cx[l], x.y - cy[l], x.z - cz[l]);
-                let r = phi((dx * dx + dy * dy + dz * dz).sqrt());
-                sum[0][l] += wx[l] * r;
-                sum[1][l] += wy[l] * r;
-                sum[2][l] += wz[l] * r;
+/// [`Kernel::apply`]: the affine part plus the kernel sum, its first `LANES · ⌊m / LANES⌋` terms
+/// accumulated lane by lane ([`lane_sums`]), the lanes then added in order, then the rest.
+fn kernel_sum(kernel: &Kernel<'_>, x: &Vec3) -> Vec3 {
+    let a = &kernel.spline.affine;
+    let affine =
+        Vec3::from(a[0]) + Vec3::from(a[1]) * x.x + Vec3::from(a[2]) * x.y + Vec3::from(a[3]) * x.z;
+    let [cx, cy, cz] = &kernel.centre;
+    let [wx, wy, wz] = &kernel.weight;
+    let split = cx.len() / LANES * LANES;
+    let sum = lane_sums(kernel, x, split);
+    let mut bent = Vec3::from_fn(|k, _| sum[k].iter().sum());
+    for j in split..cx.len() {
+        let (dx, dy, dz) = (x.x - cx[j], x.y - cy[j], x.z - cz[j]);
+        let r = phi((dx * dx + dy * dy + dz * dz).sqrt());
+        bent += Vec3::new(wx[j], wy[j], wz[j]) * r;
+    }
+    affine + bent
+}
+
+/// The kernel sum's terms of the centres before `split` (a multiple of `LANES`), centre `j` in
+/// lane `j mod LANES`, per axis of the weights: with AVX2 where the processor has it (the same
+/// operations in the same order, so the same bits; the compiler's own vectorisation of this loop
+/// shuffles the lanes and runs at less than half the speed of the square roots).
+fn lane_sums(kernel: &Kernel<'_>, x: &Vec3, split: usize) -> [[f64; LANES]; 3] {
+    #[cfg(target_arch = "x86_64")]
+    if super::avx2() {
+        // SAFETY: the processor runs AVX2.
+        return unsafe { lane_sums_avx2(kernel, x, split) };
+    }
+    lane_sums_portable(kernel, x, split)
+}
+
+fn lane_sums_portable(kernel: &Kernel<'_>, x: &Vec3, split: usize) -> [[f64; LANES]; 3] {
+    let [cx, cy, cz] = &kernel.centre;
+    let [wx, wy, wz] = &kernel.weight;
+    let mut sum = [[0.0f64; LANES]; 3];
+    for start in (0..split).step_by(LANES) {
+        let range = start..start + LANES;
+        let (cx, cy, cz) = (&cx[range.clone()], &cy[range.clone()], &cz[range.clone()]);
+        let (wx, wy, wz) = (&wx[range.clone()], &wy[range.clone()], &wz[range]);
+        for l in 0..LANES {
+            let (dx, dy, dz) = (x.x - cx[l], x.y - cy[l], x.z - cz[l]);
+            let r = phi((dx * dx + dy * dy + dz * dz).sqrt());
+            sum[0][l] += wx[l] * r;
+            sum[1][l] += wy[l] * r;
+            sum[2][l] += wz[l] * r;
+        }
+    }
+    sum
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lane_sums_avx2(kernel: &Kernel<'_>, x: &Vec3, split: usize) -> [[f64; LANES]; 3] {
+    use std::arch::x86_64::*;
+    const HALF: usize = LANES / 2;
+    let [cx, cy, cz] = &kernel.centre;
+    let [wx, wy, wz] = &kernel.weight;
+    let n = cx.len();
+    assert!(split <= n && [cy, cz, wx, wy, wz].iter().all(|v| v.len() == n));
+    let load = |values: &[f64], i: usize| {
+        // SAFETY: i + HALF ≤ split ≤ the slice's length (asserted above).
+        unsafe { _mm256_loadu_pd(values.as_ptr().add(i)) }
+    };
+    let (px, py, pz) = (
+        _mm256_set1_pd(x.x),
+        _mm256_set1_pd(x.y),
+        _mm256_set1_pd(x.z),
+    );
+    let mut sum = [[_mm256_setzero_pd(); 2]; 3];
+    for start in (0..split).step_by(LANES) {
+        for (h, i) in [start, start + HALF].into_iter().enumerate() {
+            let dx = _mm256_sub_pd(px, load(cx, i));
+            let dy = _mm256_sub_pd(py, load(cy, i));
+            let dz = _mm256_sub_pd(pz, load(cz, i));
+            let squared = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            // φ(r) = r.
+            let r = _mm256_sqrt_pd(squared);
+            for (k, w) in [wx, wy, wz].into_iter().enumerate() {
+                sum[k][h] = _mm256_add_pd(sum[k][h], _mm256_mul_pd(load(w, i), r));
             }
         }
-        let mut bent = Vec3::from_fn(|k, _| sum[k].iter().sum());
-        for j in split..cx.len() {
-            let (dx, dy, dz) = (x.x - cx[j], x.y - cy[j], x.z - cz[j]);
-            let r = phi((dx * dx + dy * dy + dz * dz).sqrt());
-            bent += Vec3::new(wx[j], wy[j], wz[j]) * r;
-        }
-        affine + bent
     }
+    let mut lanes = [[0.0f64; LANES]; 3];
+    for (out, halves) in lanes.iter_mut().zip(sum) {
+        let (low, high) = out.split_at_mut(HALF);
+        // SAFETY: each half holds HALF = 4 doubles.
+        unsafe {
+            _mm256_storeu_pd(low.as_mut_ptr(), halves[0]);
+            _mm256_storeu_pd(high.as_mut_ptr(), halves[1]);
+        }
+    }
+    lanes
 }
 
 /// Rows of the design matrix made and multiplied at a time in [`ThinPlateSpline::fit_reduced`]:
@@ -760,7 +823,11 @@ mod tests {
         let kernel = Kernel::new(&spline);
         for p in cloud(51, 100) {
             assert!((kernel.apply(&p) - spline.apply(&p)).norm() < 1e-10);
-            assert_eq!(kernel_sum(&kernel, &p), kernel_sum_baseline(&kernel, &p));
+            let split = spline.centres.len() / LANES * LANES;
+            assert_eq!(
+                lane_sums(&kernel, &p, split),
+                lane_sums_portable(&kernel, &p, split)
+            );
         }
         let axis = |a: usize| sources.iter().map(|p| p[a]).collect::<Vec<f64>>();
         let (x, y, z) = (axis(0), axis(1), axis(2));
