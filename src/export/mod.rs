@@ -31,6 +31,7 @@ use crate::run::ply::{PlyLayout, PlyStream, PointCloud, ply_vertices};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
+use crate::window::WindowPrediction;
 
 /// Where an output goes: a file, or stdout (`-`) for the formats that allow it.
 #[derive(Clone, Debug, PartialEq)]
@@ -140,6 +141,24 @@ impl ExportCloud {
 
     pub fn is_empty(&self) -> bool {
         self.frame.is_empty()
+    }
+
+    /// Empties the cloud, keeping its memory, and makes room for `n` points with colours and
+    /// confidences.
+    fn clear_for(&mut self, n: usize) {
+        let cloud = &mut self.cloud;
+        cloud.positions.clear();
+        cloud.positions.reserve(n);
+        let rgb = cloud.rgb.get_or_insert_with(Vec::new);
+        rgb.clear();
+        rgb.reserve(n);
+        let confidence = cloud.confidence.get_or_insert_with(Vec::new);
+        confidence.clear();
+        confidence.reserve(n);
+        self.frame.clear();
+        self.frame.reserve(n);
+        self.camera.clear();
+        self.camera.reserve(n);
     }
 
     /// Appends one point.
@@ -259,67 +278,87 @@ pub fn open_run(run_dir: &Path, points_follow: bool) -> Result<RunData> {
 /// Re-derives the run's points window by window and hands `each` those `filter` admits (all but
 /// `voxel_m`, which the point outputs apply), in the ground-truth world after
 /// `--metric-from-gt`, with the last frame the window owns: no later window has points of it or
-/// of an earlier frame. One window's points are held at a time.
+/// of an earlier frame. Three steps overlap: window `k + 1` is read while window `k`'s points are
+/// made and window `k − 1`'s are handed to `each` (on a thread of its own); two windows' points
+/// are held at a time, in memory kept from one window to the next.
 pub fn for_each_window_points(
     run_dir: &Path,
     data: &RunData,
     filter: &PointFilter,
     progress: &ProgressBar,
-    mut each: impl FnMut(ExportCloud, u32) -> Result<()> + Send,
+    mut each: impl FnMut(&ExportCloud, u32) -> Result<()> + Send,
 ) -> Result<()> {
     let alignment = &data.alignment;
     let keep_camera = filter.camera_indices(&data.scene, &data.cameras)?;
     progress.set_length(alignment.windows.len() as u64);
-    // Each window is read while the previous one is warped and written.
-    let load = |k| alignment.read_window(run_dir, k).map(Some);
-    crate::run::for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
-        let mut window = alignment.windows[k].clone();
-        if let Some(p) = filter.min_conf_percentile {
-            window.confidence_threshold = crate::align::confidence_threshold(&prediction.conf, p);
-        }
-        let pixels = prediction.height * prediction.width;
-        let owned =
-            (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]));
-        let images: Vec<usize> = owned
-            .clone()
-            .filter(|&s| {
-                filter.frames.contains(prediction.frame[s])
-                    && keep_camera.contains(&prediction.camera[s])
-            })
-            .collect();
-        let warped = window.world_points_of(&prediction, &images, alignment.lattice_spacing);
-        let mut points =
-            ExportCloud::with_capacity(warped.iter().map(|(_, kept)| kept.len()).sum());
-        for (s, (world, kept)) in images.into_iter().zip(warped) {
-            let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
-            let T_camera_from_window = prediction.T_window_from_camera[s].inverse();
-            let offset = s * pixels;
-            for (p, &i) in world.chunks_exact(3).zip(&kept) {
-                let j = offset + i as usize;
-                if let Some(max_depth_m) = filter.max_depth_m {
-                    let q = &prediction.points[3 * j..3 * j + 3];
-                    let depth_m = window.scale
-                        * T_camera_from_window
-                            .transform_point(&Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64))
-                            .z;
-                    if depth_m.is_nan() || depth_m > max_depth_m {
-                        continue;
-                    }
+    crate::run::for_each_prefetched_in_steps(
+        alignment.windows.len(),
+        |k| alignment.read_window(run_dir, k).map(Some),
+        |k, prediction, (points, last_frame): &mut (ExportCloud, u32)| {
+            *last_frame = window_points(data, filter, &keep_camera, k, &prediction, points);
+            Ok(())
+        },
+        |_, (points, last_frame)| {
+            each(points, *last_frame)?;
+            progress.inc(1);
+            Ok(())
+        },
+    )
+}
+
+/// The points of window `k` (its `prediction`) that `filter` admits from the cameras
+/// `keep_camera`, into `points`; the last frame the window owns.
+fn window_points(
+    data: &RunData,
+    filter: &PointFilter,
+    keep_camera: &[u32],
+    k: usize,
+    prediction: &WindowPrediction,
+    points: &mut ExportCloud,
+) -> u32 {
+    let alignment = &data.alignment;
+    let mut window = alignment.windows[k].clone();
+    if let Some(p) = filter.min_conf_percentile {
+        window.confidence_threshold = crate::align::confidence_threshold(&prediction.conf, p);
+    }
+    let pixels = prediction.height * prediction.width;
+    let owned =
+        (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]));
+    let images: Vec<usize> = owned
+        .clone()
+        .filter(|&s| {
+            filter.frames.contains(prediction.frame[s])
+                && keep_camera.contains(&prediction.camera[s])
+        })
+        .collect();
+    let warped = window.world_points_of(prediction, &images, alignment.lattice_spacing);
+    points.clear_for(warped.iter().map(|(_, kept)| kept.len()).sum());
+    for (s, (world, kept)) in images.into_iter().zip(warped) {
+        let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
+        let T_camera_from_window = prediction.T_window_from_camera[s].inverse();
+        let offset = s * pixels;
+        for (p, &i) in world.chunks_exact(3).zip(&kept) {
+            let j = offset + i as usize;
+            if let Some(max_depth_m) = filter.max_depth_m {
+                let q = &prediction.points[3 * j..3 * j + 3];
+                let depth_m = window.scale
+                    * T_camera_from_window
+                        .transform_point(&Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64))
+                        .z;
+                if depth_m.is_nan() || depth_m > max_depth_m {
+                    continue;
                 }
-                let rgb = prediction.colour(j);
-                let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                let position = data
-                    .T_gt_from_world
-                    .as_ref()
-                    .map_or(position, |sim| sim.transform_point(&position));
-                points.push(position, rgb, prediction.conf[j], frame, camera);
             }
+            let rgb = prediction.colour(j);
+            let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let position = data
+                .T_gt_from_world
+                .as_ref()
+                .map_or(position, |sim| sim.transform_point(&position));
+            points.push(position, rgb, prediction.conf[j], frame, camera);
         }
-        let last_frame = owned.map(|s| prediction.frame[s]).max().unwrap_or(0);
-        each(points, last_frame)?;
-        progress.inc(1);
-        Ok(())
-    })
+    }
+    owned.map(|s| prediction.frame[s]).max().unwrap_or(0)
 }
 
 /// Cameras the scene has no calibration for (`unknown.intrinsics`, e.g. an ingested video) get the
@@ -615,15 +654,15 @@ impl<'a> PointOutputs<'a> {
     }
 
     /// Takes one window's points, whose frames end at `last_frame`.
-    fn add(&mut self, batch: ExportCloud, last_frame: u32) -> Result<()> {
+    fn add(&mut self, batch: &ExportCloud, last_frame: u32) -> Result<()> {
         self.selected += batch.len();
         if let Some(model) = &mut self.model {
-            model.add(&batch);
+            model.add(batch);
         }
         match &mut self.voxels {
-            Some(voxels) => voxels.add(&batch),
+            Some(voxels) => voxels.add(batch),
             None => {
-                self.write(&batch)?;
+                self.write(batch)?;
                 if let Some((_, mcap)) = &mut self.mcap {
                     mcap.log_through(last_frame)?;
                 }

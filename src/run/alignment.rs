@@ -349,12 +349,13 @@ impl WindowAlignment {
         let affine = M.fixed_view::<3, 4>(0, 0).into_owned();
         let scale = self.scale as f32;
         let pixels = prediction.height * prediction.width;
-        let mut points = Vec::new();
-        let mut kept = Vec::new();
-        for i in 0..pixels {
-            if prediction.conf[s * pixels + i] >= self.confidence_threshold
-                && prediction.conf[s * pixels + i] > 0.0
-            {
+        let conf = &prediction.conf[s * pixels..(s + 1) * pixels];
+        let placed = |c: f32| c >= self.confidence_threshold && c > 0.0;
+        let count = conf.iter().filter(|&&c| placed(c)).count();
+        let mut points = Vec::with_capacity(3 * count);
+        let mut kept = Vec::with_capacity(count);
+        for (i, &c) in conf.iter().enumerate() {
+            if placed(c) {
                 let p = &prediction.points[3 * (s * pixels + i)..3 * (s * pixels + i) + 3];
                 let p = Vec3::new(
                     (p[0] * scale) as f64,

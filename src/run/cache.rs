@@ -209,6 +209,46 @@ pub fn for_each_prefetched<T: Send, E: Send>(
     Ok(())
 }
 
+/// [`for_each_prefetched`] with the work on each window in two steps that overlap too:
+/// `make(k, window, &mut item)` fills an item, which `take(k, &item)` then uses on a thread of its
+/// own while the next window is made (and the one after read). At most two items are made, then
+/// filled again, so that their memory is kept. Stops at the first error of any step.
+pub fn for_each_prefetched_in_steps<T: Send, I: Default + Send, E: Send>(
+    count: usize,
+    mut load: impl FnMut(usize) -> std::result::Result<Option<T>, E>,
+    mut make: impl FnMut(usize, T, &mut I) -> std::result::Result<(), E> + Send,
+    mut take: impl FnMut(usize, &I) -> std::result::Result<(), E> + Send,
+) -> std::result::Result<(), E> {
+    std::thread::scope(|scope| {
+        let (hand_over, handed) = std::sync::mpsc::sync_channel::<(usize, I)>(0);
+        let (give_back, given_back) = std::sync::mpsc::channel::<I>();
+        let taking = scope.spawn(move || {
+            for (k, item) in handed {
+                take(k, &item)?;
+                // Refused only once the making has ended.
+                let _ = give_back.send(item);
+            }
+            Ok(())
+        });
+        // The making owns the channels' other ends, and drops them when it ends. `None`: the
+        // taking stopped, at the error it returns.
+        let made = for_each_prefetched(
+            count,
+            |k| load(k).map_err(Some),
+            move |k, window| {
+                let mut item = given_back.try_recv().unwrap_or_default();
+                make(k, window, &mut item).map_err(Some)?;
+                hand_over.send((k, item)).map_err(|_| None)
+            },
+        );
+        let taken = taking
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        taken?;
+        made.map_err(|e| e.expect("the making is refused only after an error of the taking"))
+    })
+}
+
 /// `path: found → wanted` for every leaf where two JSON values differ.
 fn differences(found: &serde_json::Value, wanted: &serde_json::Value) -> Vec<String> {
     fn walk(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
@@ -254,7 +294,7 @@ fn brief(value: &serde_json::Value) -> String {
 
 #[cfg(test)]
 mod prefetch_tests {
-    use super::for_each_prefetched;
+    use super::{for_each_prefetched, for_each_prefetched_in_steps};
 
     #[test]
     fn every_window_is_worked_on_once_in_order_and_errors_or_the_end_of_input_stop_it() {
@@ -314,6 +354,70 @@ mod prefetch_tests {
             |_, _| panic!("no window to work on"),
         );
         assert_eq!(none, Ok(()));
+    }
+
+    #[test]
+    fn windows_made_and_taken_in_steps_are_taken_in_order_in_at_most_two_items() {
+        let (mut taken, mut made) = (Vec::new(), 0);
+        let result: Result<(), String> = for_each_prefetched_in_steps(
+            6,
+            |k| Ok(Some(k * 10)),
+            |k, v, item: &mut Vec<usize>| {
+                // A new item is empty; a reused one holds an earlier window, already taken.
+                assert!(item.is_empty() || item[0] < k, "{item:?} for {k}");
+                made += usize::from(item.capacity() == 0);
+                item.clear();
+                item.extend([k, v]);
+                Ok(())
+            },
+            |k, item| {
+                taken.push((k, item.clone()));
+                Ok(())
+            },
+        );
+        assert_eq!(result, Ok(()));
+        let expected: Vec<(usize, Vec<usize>)> = (0..6).map(|k| (k, vec![k, k * 10])).collect();
+        assert_eq!(taken, expected);
+        assert!((1..=2).contains(&made), "{made} items made for 6 windows");
+        // An error of any step is returned, and the others stop.
+        for failing in 0..3 {
+            let (mut loads, mut makes, mut takes) = (0, 0, 0);
+            let fails = |step: usize, k: usize| failing == step && k == 4;
+            let result: Result<(), String> = for_each_prefetched_in_steps(
+                100,
+                |k| {
+                    loads += 1;
+                    if fails(0, k) {
+                        Err(format!("load {k}"))
+                    } else {
+                        Ok(Some(k))
+                    }
+                },
+                |k, _, _: &mut ()| {
+                    makes += 1;
+                    if fails(1, k) {
+                        Err(format!("make {k}"))
+                    } else {
+                        Ok(())
+                    }
+                },
+                |k, _| {
+                    takes += 1;
+                    if fails(2, k) {
+                        Err(format!("take {k}"))
+                    } else {
+                        Ok(())
+                    }
+                },
+            );
+            let step = ["load", "make", "take"][failing];
+            assert_eq!(result, Err(format!("{step} 4")));
+            // Each step is at most two windows ahead of the one after it.
+            assert!(
+                loads <= 7 && makes <= 6 && takes <= 5,
+                "{step}: {loads} {makes} {takes}"
+            );
+        }
     }
 }
 

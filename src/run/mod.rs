@@ -8,7 +8,10 @@ pub mod ply;
 pub mod tum;
 
 pub use alignment::{ALIGNMENT, Alignment, LATTICE_MAX_NODES, RigCamera, WindowAlignment};
-pub use cache::{CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache, for_each_prefetched};
+pub use cache::{
+    CACHE_KEY, CacheKey, WINDOWS_DIR, WindowCache, for_each_prefetched,
+    for_each_prefetched_in_steps,
+};
 pub use outputs::{FusedImage, RunOutputs, for_each_fused_image};
 
 use std::path::{Path, PathBuf};
