@@ -331,32 +331,49 @@ fn window_points(
                 && keep_camera.contains(&prediction.camera[s])
         })
         .collect();
-    let warped = window.world_points_of(prediction, &images, alignment.lattice_spacing);
-    points.clear_for(warped.iter().map(|(_, kept)| kept.len()).sum());
-    for (s, (world, kept)) in images.into_iter().zip(warped) {
-        let (frame, camera) = (prediction.frame[s], prediction.camera[s]);
-        let T_camera_from_window = prediction.T_window_from_camera[s].inverse();
-        let offset = s * pixels;
-        for (p, &i) in world.chunks_exact(3).zip(&kept) {
-            let j = offset + i as usize;
-            if let Some(max_depth_m) = filter.max_depth_m {
-                let q = &prediction.points[3 * j..3 * j + 3];
-                let depth_m = window.scale
-                    * T_camera_from_window
-                        .transform_point(&Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64))
-                        .z;
-                if depth_m.is_nan() || depth_m > max_depth_m {
-                    continue;
+    let mut warped = window.world_points_of(prediction, &images, alignment.lattice_spacing);
+    if let Some(max_depth_m) = filter.max_depth_m {
+        for (&s, (world, kept)) in images.iter().zip(&mut warped) {
+            let T_camera_from_window = prediction.T_window_from_camera[s].inverse();
+            let near = |i: u32| {
+                let q = &prediction.points[3 * (s * pixels + i as usize)..][..3];
+                let q = Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64);
+                let depth_m = window.scale * T_camera_from_window.transform_point(&q).z;
+                depth_m <= max_depth_m
+            };
+            let mut admitted = 0;
+            for n in 0..kept.len() {
+                if near(kept[n]) {
+                    kept[admitted] = kept[n];
+                    world.copy_within(3 * n..3 * n + 3, 3 * admitted);
+                    admitted += 1;
                 }
             }
-            let rgb = prediction.colour(j);
-            let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            let position = data
-                .T_gt_from_world
-                .as_ref()
-                .map_or(position, |sim| sim.transform_point(&position));
-            points.push(position, rgb, prediction.conf[j], frame, camera);
+            kept.truncate(admitted);
+            world.truncate(3 * admitted);
         }
+    }
+    points.clear_for(warped.iter().map(|(_, kept)| kept.len()).sum());
+    for (s, (world, kept)) in images.into_iter().zip(warped) {
+        let pixel = |i: &u32| s * pixels + *i as usize;
+        let cloud = &mut points.cloud;
+        cloud.positions.extend(world.chunks_exact(3).map(|p| {
+            let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            data.T_gt_from_world
+                .as_ref()
+                .map_or(position, |sim| sim.transform_point(&position))
+        }));
+        let rgb = cloud.rgb.get_or_insert_with(Vec::new);
+        rgb.extend(kept.iter().map(|i| prediction.colour(pixel(i))));
+        let confidence = cloud.confidence.get_or_insert_with(Vec::new);
+        confidence.extend(kept.iter().map(|i| prediction.conf[pixel(i)]));
+        let n = kept.len();
+        points
+            .frame
+            .extend(std::iter::repeat_n(prediction.frame[s], n));
+        points
+            .camera
+            .extend(std::iter::repeat_n(prediction.camera[s], n));
     }
     owned.map(|s| prediction.frame[s]).max().unwrap_or(0)
 }
