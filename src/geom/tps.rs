@@ -230,9 +230,14 @@ impl ThinPlateSpline {
                 .collect();
             let corners = lattice.corner_offsets();
             let mut needed = vec![false; lattice.nodes()];
+            // Neighbouring points mostly share a cell: its corners are marked once per run.
+            let mut previous = None;
             for &(first, _) in &located {
-                for offset in corners {
-                    needed[first + offset] = true;
+                if previous != Some(first) {
+                    for offset in corners {
+                        needed[first + offset] = true;
+                    }
+                    previous = Some(first);
                 }
             }
             if evaluated.len() <= lattice.level {
@@ -240,6 +245,8 @@ impl ThinPlateSpline {
             }
             let known = &mut evaluated[lattice.level];
             let new: Vec<[i64; 3]> = (0..needed.len())
+                .into_par_iter()
+                .with_min_len(4096)
                 .filter(|&i| needed[i])
                 .map(|i| lattice.node(i))
                 .filter(|node| !known.contains_key(node))
@@ -254,6 +261,8 @@ impl ThinPlateSpline {
                 .collect();
             known.extend(new.into_iter().zip(values));
             let displacement: Vec<[f32; 3]> = (0..needed.len())
+                .into_par_iter()
+                .with_min_len(4096)
                 .map(|i| match needed[i] {
                     true => known[&lattice.node(i)],
                     false => [0.0; 3],
