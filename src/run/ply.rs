@@ -301,6 +301,10 @@ impl VertexFile {
     }
 }
 
+/// Vertices [`PlyStream::extend`] formats before it writes them: a buffer that stays in the
+/// processor's cache (442 KB of binary vertices with colours, confidences and indices).
+const VERTICES_AT_A_TIME: usize = 16_384;
+
 impl PlyStream {
     /// A stream that becomes the file `path`: its vertices wait in `path`'s staged temporary.
     pub fn beside(path: &Path, layout: PlyLayout) -> Result<PlyStream> {
@@ -348,21 +352,24 @@ impl PlyStream {
         }
     }
 
-    /// Appends `points` (the properties the layout lacks are ignored).
+    /// Appends `points` (the properties the layout lacks are ignored), formatted and written
+    /// [`VERTICES_AT_A_TIME`] at a time.
     pub fn extend(&mut self, points: impl Iterator<Item = PlyVertex>) -> Result<()> {
-        self.buffer.clear();
         let layout = self.layout;
-        if layout.ascii {
-            let (_, element) = header(0, layout);
-            let writer = Writer::<PlyVertex>::new();
-            for point in points {
-                writer
-                    .write_ascii_element(&mut self.buffer, &point, &element)
-                    .map_err(cannot_write)?;
+        let ascii = layout
+            .ascii
+            .then(|| (Writer::<PlyVertex>::new(), header(0, layout).1));
+        let mut points = points.peekable();
+        while points.peek().is_some() {
+            self.buffer.clear();
+            for point in points.by_ref().take(VERTICES_AT_A_TIME) {
                 self.count += 1;
-            }
-        } else {
-            for point in points {
+                if let Some((writer, element)) = &ascii {
+                    writer
+                        .write_ascii_element(&mut self.buffer, &point, element)
+                        .map_err(cannot_write)?;
+                    continue;
+                }
                 for x in point.position {
                     self.buffer.extend_from_slice(&(x as f32).to_le_bytes());
                 }
@@ -377,18 +384,15 @@ impl PlyStream {
                     self.buffer.extend_from_slice(&point.frame.to_le_bytes());
                     self.buffer.extend_from_slice(&point.camera.to_le_bytes());
                 }
-                self.count += 1;
+            }
+            match &mut self.vertices {
+                Vertices::File { file, writer, .. } => writer
+                    .write_all(&self.buffer)
+                    .map_err(|e| Error::io(file.path(), "cannot write", &e))?,
+                Vertices::Memory(bytes) => bytes.extend_from_slice(&self.buffer),
             }
         }
-        match &mut self.vertices {
-            Vertices::File { file, writer, .. } => writer
-                .write_all(&self.buffer)
-                .map_err(|e| Error::io(file.path(), "cannot write", &e)),
-            Vertices::Memory(bytes) => {
-                bytes.extend_from_slice(&self.buffer);
-                Ok(())
-            }
-        }
+        Ok(())
     }
 
     /// Writes the file to `out`: the header, then the vertices. From their temporary file into a
