@@ -85,13 +85,17 @@ fn weights<'a>(
 /// The MAD pooled over `tracks` (each a track's observations): the median distance of an
 /// observation to its track's coordinate-wise median, over the tracks with 3 or more observations
 /// (those whose own median resists one outlier); 0 when there are none.
-pub fn pooled_mad<'a>(tracks: impl IntoIterator<Item = &'a [Observation]>) -> f64 {
-    let mut distances = Vec::new();
-    for track in tracks.into_iter().filter(|t| t.len() >= 3) {
-        let positions: Vec<Vec3> = track.iter().map(|o| o.position).collect();
-        let median = coordinate_median(&positions);
-        distances.extend(positions.iter().map(|p| (p - median).norm()));
-    }
+pub fn pooled_mad(tracks: &[&[Observation]]) -> f64 {
+    // Collected in parallel: the median does not depend on the distances' order.
+    let mut distances: Vec<f64> = tracks
+        .par_iter()
+        .filter(|t| t.len() >= 3)
+        .flat_map_iter(|track| {
+            let positions: Vec<Vec3> = track.iter().map(|o| o.position).collect();
+            let median = coordinate_median(&positions);
+            positions.into_iter().map(move |p| (p - median).norm())
+        })
+        .collect();
     if distances.is_empty() {
         0.0
     } else {
@@ -290,7 +294,7 @@ mod tests {
                     .collect()
             })
             .collect();
-        let pooled = pooled_mad(tracks.iter().map(Vec::as_slice));
+        let pooled = pooled_mad(&tracks.iter().map(Vec::as_slice).collect::<Vec<_>>());
         assert!((pooled - 0.1).abs() < 0.03, "pooled MAD {pooled}");
         let a = Vec3::new(0.0, 0.0, 0.0);
         let near = Vec3::new(0.3, 0.0, 0.0);
@@ -312,7 +316,7 @@ mod tests {
             "longer tracks keep their own MAD: {longer}"
         );
         assert_eq!(
-            pooled_mad([&seen(&[a, outlier])[..]]),
+            pooled_mad(&[&seen(&[a, outlier])[..]]),
             0.0,
             "two-observation tracks do not set the pooled MAD"
         );

@@ -38,9 +38,9 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
     // Eq. (5): each track's canonical position, a MAD-filtered mean of its observations (weighted
     // by their ranges); tracks of two observations are scored against the MAD pooled over the
     // submap's longer tracks.
-    let pooled = pooled_mad(tracks.iter().copied());
+    let pooled = pooled_mad(&tracks);
     let (sources, canonical): (Vec<Vec3>, Vec<Vec3>) = observed
-        .iter()
+        .par_iter()
         .zip(&tracks)
         .filter_map(|(&(_, source), observations)| {
             canonical_position(observations, config.mad_threshold, pooled).map(|c| (source, c))
