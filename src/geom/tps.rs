@@ -114,32 +114,24 @@ impl ThinPlateSpline {
             );
             projected += design.transpose() * q.subrows(start, rows);
         }
+        // Only the lower triangle, which the factorisation reads, column by column as stored.
         let size = m + 8;
-        let system = Mat::<f64>::from_fn(size, size, |i, j| match (i < m + 4, j < m + 4) {
-            (true, true) => {
-                gram[(i.max(j), i.min(j))]
-                    - if i < m && j < m {
-                        lambda * phi((c[i] - c[j]).norm())
-                    } else {
-                        0.0
-                    }
-            }
-            (true, false) => {
-                if i < m {
-                    affine_basis(&c[i], j - m - 4)
+        let mut system = Mat::<f64>::zeros(size, size);
+        for j in 0..m + 4 {
+            for i in j..m + 4 {
+                let bending = if i < m && j < m {
+                    lambda * phi((c[i] - c[j]).norm())
                 } else {
                     0.0
+                };
+                system[(i, j)] = gram[(i, j)] - bending;
+            }
+            if j < m {
+                for k in 0..4 {
+                    system[(m + 4 + k, j)] = affine_basis(&c[j], k);
                 }
             }
-            (false, true) => {
-                if j < m {
-                    affine_basis(&c[j], i - m - 4)
-                } else {
-                    0.0
-                }
-            }
-            (false, false) => 0.0,
-        });
+        }
         let rhs = Mat::<f64>::from_fn(
             size,
             3,
