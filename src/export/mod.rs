@@ -293,7 +293,12 @@ pub fn for_each_window_points(
     progress.set_length(alignment.windows.len() as u64);
     crate::run::for_each_prefetched_in_steps(
         alignment.windows.len(),
-        |k| alignment.read_window(run_dir, k).map(Some),
+        |k| {
+            // The window's own frames alone, unless `--min-conf` ranks the confidences of all.
+            let owned = &alignment.windows[k].owned_frames;
+            let wanted = |frame, _| filter.min_conf_percentile.is_some() || owned.contains(&frame);
+            alignment.read_window_images(run_dir, k, &wanted).map(Some)
+        },
         |k, prediction, (points, last_frame): &mut (ExportCloud, u32)| {
             *last_frame = window_points(data, filter, &keep_camera, k, &prediction, points);
             Ok(())

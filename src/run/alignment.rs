@@ -16,7 +16,8 @@ use crate::geom::{
     is_rotation,
 };
 use crate::window::{
-    WindowFile, WindowPrediction, read_poses, read_poses_hashed, read_window_file, window_file_name,
+    WindowFile, WindowPrediction, read_poses, read_poses_hashed, read_window_images,
+    window_file_name,
 };
 
 /// The alignment state's file name inside a run folder.
@@ -103,9 +104,22 @@ impl Alignment {
     /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
     /// the alignment state was made from (a different size or hash), naming both files.
     pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
+        self.read_window_images(run_dir, k, &|_, _| true)
+    }
+
+    /// [`Alignment::read_window`] of the images `wanted(frame, camera)` picks alone
+    /// ([`read_window_images`]).
+    pub fn read_window_images(
+        &self,
+        run_dir: &Path,
+        k: usize,
+        wanted: &dyn Fn(u32, u32) -> bool,
+    ) -> Result<WindowPrediction> {
         let path = window_path(run_dir, k);
         let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());
-        let (prediction, found) = read_window_file(&path, recorded)?;
+        let file = std::fs::File::open(&path)
+            .map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
+        let (prediction, found) = read_window_images(&path, file, recorded, wanted)?;
         self.check_file(run_dir, k, &path, &found)?;
         Ok(prediction)
     }

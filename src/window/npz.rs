@@ -107,8 +107,22 @@ pub fn read_window_file(
 /// [`decode_prediction`].
 pub fn read_window(
     path: &Path,
+    reader: impl Read + Seek,
+    known: Option<&WindowFile>,
+) -> Result<(WindowPrediction, WindowFile)> {
+    read_window_images(path, reader, known, &|_, _| true)
+}
+
+/// [`read_window`] of the images `wanted(frame, camera)` picks alone: the file is still read and
+/// hashed whole, but only those images' pixels are kept. Where the file is `known`, the other
+/// images' values go through a small buffer, never into memory whole; otherwise (and where the
+/// file turns out not to be the one known) every array is read and checked, and the images picked
+/// afterwards.
+pub fn read_window_images(
+    path: &Path,
     mut reader: impl Read + Seek,
     known: Option<&WindowFile>,
+    wanted: &dyn Fn(u32, u32) -> bool,
 ) -> Result<(WindowPrediction, WindowFile)> {
     let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
     let size = reader.seek(SeekFrom::End(0)).map_err(cannot)?;
@@ -123,12 +137,30 @@ pub fn read_window(
         } else {
             decode_prediction(path, &bytes)?
         };
-        return Ok((prediction, found));
+        return Ok((picked(prediction, wanted), found));
+    };
+    // The images picked, from the per-image arrays (a few kilobytes), where the file is known and
+    // every pixel array is split by image; `None` keeps them all.
+    let picks = match known {
+        Some(_) => {
+            reader.rewind().map_err(cannot)?;
+            let mut archive = ZipArchive::new(BufReader::new(&mut reader))
+                .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+            let images = decode_images(path, &mut archive)?;
+            let s = images.frame.len();
+            let picks: Vec<bool> = (0..s)
+                .map(|i| wanted(images.frame[i], images.camera[i]))
+                .collect();
+            let split = values.iter().all(|v| v.shape.first() == Some(&s));
+            (split && picks.contains(&false)).then_some(picks)
+        }
+        None => None,
     };
 
-    let mut arrays = ValueArrays::for_values(&values);
+    let mut arrays = ValueArrays::for_values(&values, picks.as_deref());
     reader.rewind().map_err(cannot)?;
-    let (mut rest, hash) = read_through(&mut reader, &values, &mut arrays).map_err(cannot)?;
+    let (mut rest, hash) =
+        read_through(&mut reader, &values, &mut arrays, picks.as_deref()).map_err(cannot)?;
     let found = WindowFile::hashed(rest.len, hash);
     // Where the arrays lie was found before this pass: the bytes read in it must say the same.
     let size = rest.len;
@@ -137,6 +169,13 @@ pub fn read_window(
             path,
             "the file changed while it was read (read it again)",
         ));
+    }
+    if picks.is_some() && known != Some(&found) {
+        // Not the file known: its arrays' CRC-32s cannot be checked from the images kept.
+        drop(arrays);
+        reader.rewind().map_err(cannot)?;
+        let (prediction, found) = read_window(path, reader, None)?;
+        return Ok((picked(prediction, wanted), found));
     }
     if known != Some(&found) {
         for v in &values {
@@ -161,8 +200,92 @@ pub fn read_window(
     let points = (shape("points").unwrap_or_default(), points);
     let conf = (shape("conf").unwrap_or_default(), conf);
     let rgb = shape("rgb").map(|shape| (shape, rgb));
+    let Some(picks) = picks else {
+        let prediction = checked_pixels(path, images, points, conf, rgb)?;
+        return Ok((picked(prediction, wanted), found));
+    };
+    // The arrays hold the images picked alone: their shapes say so.
+    fn fewer<T>(kept: usize, (mut shape, values): (Vec<usize>, Vec<T>)) -> (Vec<usize>, Vec<T>) {
+        shape[0] = kept;
+        (shape, values)
+    }
+    let kept = picks.iter().filter(|&&p| p).count();
+    let images = picked_images(images, &picks);
+    let (points, conf) = (fewer(kept, points), fewer(kept, conf));
+    let rgb = rgb.map(|rgb| fewer(kept, rgb));
     let prediction = checked_pixels(path, images, points, conf, rgb)?;
     Ok((prediction, found))
+}
+
+/// `images` of the images `picks` keeps.
+fn picked_images(images: Images, picks: &[bool]) -> Images {
+    fn keep<T>(values: Vec<T>, picks: &[bool]) -> Vec<T> {
+        values
+            .into_iter()
+            .zip(picks)
+            .filter_map(|(v, &p)| p.then_some(v))
+            .collect()
+    }
+    Images {
+        frame: keep(images.frame, picks),
+        camera: keep(images.camera, picks),
+        K: keep(images.K, picks),
+        T_window_from_camera: keep(images.T_window_from_camera, picks),
+    }
+}
+
+/// `prediction` of the images `wanted(frame, camera)` picks (the same prediction when it picks
+/// every image).
+fn picked(prediction: WindowPrediction, wanted: &dyn Fn(u32, u32) -> bool) -> WindowPrediction {
+    let picks: Vec<bool> = (0..prediction.len())
+        .map(|i| wanted(prediction.frame[i], prediction.camera[i]))
+        .collect();
+    if !picks.contains(&false) {
+        return prediction;
+    }
+    let pixels = prediction.height * prediction.width;
+    let of = |values: &[f32], per_pixel: usize| -> Vec<f32> {
+        let per_image = pixels * per_pixel;
+        let chunks = values.chunks_exact(per_image).zip(&picks);
+        chunks
+            .filter(|(_, p)| **p)
+            .flat_map(|(c, _)| c)
+            .copied()
+            .collect()
+    };
+    let rgb = prediction.rgb.as_ref().map(|rgb| {
+        let chunks = rgb.chunks_exact(3 * pixels).zip(&picks);
+        chunks
+            .filter(|(_, p)| **p)
+            .flat_map(|(c, _)| c)
+            .copied()
+            .collect()
+    });
+    let Images {
+        frame,
+        camera,
+        K,
+        T_window_from_camera,
+    } = picked_images(
+        Images {
+            frame: prediction.frame.clone(),
+            camera: prediction.camera.clone(),
+            K: prediction.K.clone(),
+            T_window_from_camera: prediction.T_window_from_camera.clone(),
+        },
+        &picks,
+    );
+    WindowPrediction {
+        frame,
+        camera,
+        K,
+        T_window_from_camera,
+        height: prediction.height,
+        width: prediction.width,
+        points: of(&prediction.points, 3),
+        conf: of(&prediction.conf, 1),
+        rgb,
+    }
 }
 
 /// Where the values of a pixel array lie in its window file, stored uncompressed, little-endian
@@ -256,9 +379,18 @@ struct ValueArrays {
 }
 
 impl ValueArrays {
-    /// Zeroed arrays of the sizes of `values`.
-    fn for_values(values: &[Values]) -> ValueArrays {
-        let len = |name: &str| values.iter().find(|v| v.name == name).map_or(0, |v| v.len);
+    /// Zeroed arrays of the sizes of `values`, or of the images `picks` keeps of them.
+    fn for_values(values: &[Values], picks: Option<&[bool]>) -> ValueArrays {
+        let len = |name: &str| {
+            let len = values.iter().find(|v| v.name == name).map_or(0, |v| v.len);
+            match picks {
+                Some(picks) => {
+                    let kept = picks.iter().filter(|&&p| p).count() as u64;
+                    len / picks.len() as u64 * kept
+                }
+                None => len,
+            }
+        };
         ValueArrays {
             points: vec![0.0; len("points") as usize / 4],
             conf: vec![0.0; len("conf") as usize / 4],
@@ -357,22 +489,45 @@ impl Seek for KeptBytes {
 }
 
 /// Reads `file` to its end, hashing every byte (XXH3-64): the `values` straight into `arrays`, a
-/// mebibyte at a time (hashed while they are in the cache), everything else kept.
+/// mebibyte at a time (hashed while they are in the cache), those of the images `picks` leaves
+/// out (each array split into equal parts, one per image) through a buffer of that size, and
+/// everything else kept.
 fn read_through(
     file: &mut impl Read,
     values: &[Values],
     arrays: &mut ValueArrays,
+    picks: Option<&[bool]>,
 ) -> std::io::Result<(KeptBytes, u64)> {
+    const PIECE: usize = 1 << 20;
     let mut hasher = XxHash3_64::with_seed(0);
     let mut kept = KeptBytes::default();
+    let mut passing = Vec::new();
     for v in values {
         let mut gap = vec![0u8; (v.start - kept.len) as usize];
         file.read_exact(&mut gap)?;
         hasher.write(&gap);
         kept.push(gap);
-        for chunk in arrays.bytes_of_mut(v.name).chunks_mut(1 << 20) {
-            file.read_exact(chunk)?;
-            hasher.write(chunk);
+        let mut into = arrays.bytes_of_mut(v.name);
+        let parts = picks.map_or(1, <[bool]>::len);
+        let per_part = v.len as usize / parts;
+        for part in 0..parts {
+            if picks.is_none_or(|p| p[part]) {
+                let (this, later) = into.split_at_mut(per_part);
+                into = later;
+                for chunk in this.chunks_mut(PIECE) {
+                    file.read_exact(chunk)?;
+                    hasher.write(chunk);
+                }
+            } else {
+                passing.resize(PIECE.min(per_part), 0);
+                let mut left = per_part;
+                while left > 0 {
+                    let chunk = &mut passing[..PIECE.min(left)];
+                    file.read_exact(chunk)?;
+                    hasher.write(chunk);
+                    left -= chunk.len();
+                }
+            }
         }
         kept.skip(v.len);
     }
@@ -1165,6 +1320,69 @@ mod tests {
         let (read, identity) = read_window_file(&path, None).unwrap();
         assert_eq!((read, identity), (prediction, WindowFile::of(&bytes)));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_images_picked_are_read_alone_and_are_those_of_the_whole_prediction() {
+        let path = Path::new("w00000.npz");
+        let prediction = example(6, 4, 7);
+        let bytes = encoded(&prediction);
+        let file = WindowFile::of(&bytes);
+        // Frames 0, 0, 1, 1, 2, 2 of cameras 0, 1, 0, 1, 0, 1: images 0, 1 and 5 picked.
+        let wanted = |frame: u32, camera: u32| frame == 0 || (frame, camera) == (2, 1);
+        let per_image = 4 * 7;
+        let of = |values: &[f32], per_pixel: usize| -> Vec<f32> {
+            let n = per_image * per_pixel;
+            [0, 1, 5]
+                .iter()
+                .flat_map(|&s| values[s * n..(s + 1) * n].to_vec())
+                .collect()
+        };
+        let rgb = prediction.rgb.as_ref().unwrap();
+        let n = 3 * per_image;
+        let expected = WindowPrediction {
+            frame: vec![0, 0, 2],
+            camera: vec![0, 1, 1],
+            K: [0, 1, 5].map(|s| prediction.K[s]).to_vec(),
+            T_window_from_camera: [0, 1, 5]
+                .map(|s| prediction.T_window_from_camera[s])
+                .to_vec(),
+            points: of(&prediction.points, 3),
+            conf: of(&prediction.conf, 1),
+            rgb: Some(
+                [0, 1, 5]
+                    .iter()
+                    .flat_map(|&s| rgb[s * n..(s + 1) * n].to_vec())
+                    .collect(),
+            ),
+            ..prediction.clone()
+        };
+        assert_eq!(picked(prediction.clone(), &wanted), expected);
+        for known in [Some(&file), None] {
+            let read = read_window_images(path, Cursor::new(&bytes), known, &wanted).unwrap();
+            assert_eq!(read, (expected.clone(), file.clone()));
+        }
+        // A value of image 3, which is not picked, damaged: still refused by its array's CRC-32
+        // unless the file is known by its own hash (then read as it is).
+        let value = (3.0 * n as f32 + 5.0) * 0.25 - 7.0;
+        let at: Vec<usize> = (0..bytes.len() - 3)
+            .filter(|&i| bytes[i..i + 4] == value.to_le_bytes())
+            .collect();
+        assert_eq!(at.len(), 1, "the value {value} is in the file once");
+        let mut damaged = bytes.clone();
+        damaged[at[0] + 3] ^= 0x01;
+        for known in [Some(&file), None] {
+            let error = read_window_images(path, Cursor::new(&damaged), known, &wanted)
+                .unwrap_err()
+                .to_string();
+            assert!(
+                error.contains("array `points`") && error.contains("CRC-32"),
+                "{error}"
+            );
+        }
+        let itself = WindowFile::of(&damaged);
+        let read = read_window_images(path, Cursor::new(&damaged), Some(&itself), &wanted);
+        assert_eq!(read.unwrap(), (expected, itself));
     }
 
     /// The name and `.npy` bytes of array `name` in the window file `bytes`.
