@@ -296,8 +296,10 @@ pub fn for_each_window_points(
         |k| {
             // The window's own frames alone, unless `--min-conf` ranks the confidences of all.
             let owned = &alignment.windows[k].owned_frames;
-            let wanted = |frame, _| filter.min_conf_percentile.is_some() || owned.contains(&frame);
-            alignment.read_window_images(run_dir, k, &wanted).map(Some)
+            let own = |frame, _| owned.contains(&frame);
+            let wanted: Option<&dyn Fn(u32, u32) -> bool> =
+                filter.min_conf_percentile.is_none().then_some(&own);
+            alignment.read_window_images(run_dir, k, wanted).map(Some)
         },
         |k, prediction, (points, last_frame): &mut (ExportCloud, u32)| {
             *last_frame = window_points(data, filter, &keep_camera, k, &prediction, points);

@@ -104,16 +104,16 @@ impl Alignment {
     /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
     /// the alignment state was made from (a different size or hash), naming both files.
     pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
-        self.read_window_images(run_dir, k, &|_, _| true)
+        self.read_window_images(run_dir, k, None)
     }
 
-    /// [`Alignment::read_window`] of the images `wanted(frame, camera)` picks alone
-    /// ([`read_window_images`]).
+    /// [`Alignment::read_window`] of the images `wanted(frame, camera)` picks alone (all where
+    /// `None`; [`read_window_images`]).
     pub fn read_window_images(
         &self,
         run_dir: &Path,
         k: usize,
-        wanted: &dyn Fn(u32, u32) -> bool,
+        wanted: Option<&dyn Fn(u32, u32) -> bool>,
     ) -> Result<WindowPrediction> {
         let path = window_path(run_dir, k);
         let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());

@@ -110,19 +110,19 @@ pub fn read_window(
     reader: impl Read + Seek,
     known: Option<&WindowFile>,
 ) -> Result<(WindowPrediction, WindowFile)> {
-    read_window_images(path, reader, known, &|_, _| true)
+    read_window_images(path, reader, known, None)
 }
 
-/// [`read_window`] of the images `wanted(frame, camera)` picks alone: the file is still read and
-/// hashed whole, but only those images' pixels are kept. Where the file is `known`, the other
-/// images' values go through a small buffer, never into memory whole; otherwise (and where the
-/// file turns out not to be the one known) every array is read and checked, and the images picked
-/// afterwards.
+/// [`read_window`] of the images `wanted(frame, camera)` picks alone (all where `None`): the file
+/// is still read and hashed whole, but only those images' pixels are kept. Where the file is
+/// `known`, its per-image arrays are read first and the other images' values go through a small
+/// buffer, never into memory whole; otherwise (and where the file turns out not to be the one
+/// known) every array is read and checked, and the images picked afterwards.
 pub fn read_window_images(
     path: &Path,
     mut reader: impl Read + Seek,
     known: Option<&WindowFile>,
-    wanted: &dyn Fn(u32, u32) -> bool,
+    wanted: Option<&dyn Fn(u32, u32) -> bool>,
 ) -> Result<(WindowPrediction, WindowFile)> {
     let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
     let size = reader.seek(SeekFrom::End(0)).map_err(cannot)?;
@@ -141,8 +141,8 @@ pub fn read_window_images(
     };
     // The images picked, from the per-image arrays (a few kilobytes), where the file is known and
     // every pixel array is split by image; `None` keeps them all.
-    let picks = match known {
-        Some(_) => {
+    let picks = match (known, wanted) {
+        (Some(_), Some(wanted)) => {
             reader.rewind().map_err(cannot)?;
             let mut archive = ZipArchive::new(BufReader::new(&mut reader))
                 .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
@@ -154,7 +154,7 @@ pub fn read_window_images(
             let split = values.iter().all(|v| v.shape.first() == Some(&s));
             (split && picks.contains(&false)).then_some(picks)
         }
-        None => None,
+        _ => None,
     };
 
     let mut arrays = ValueArrays::for_values(&values, picks.as_deref());
@@ -235,8 +235,14 @@ fn picked_images(images: Images, picks: &[bool]) -> Images {
 }
 
 /// `prediction` of the images `wanted(frame, camera)` picks (the same prediction when it picks
-/// every image).
-fn picked(prediction: WindowPrediction, wanted: &dyn Fn(u32, u32) -> bool) -> WindowPrediction {
+/// every image, or is `None`).
+fn picked(
+    prediction: WindowPrediction,
+    wanted: Option<&dyn Fn(u32, u32) -> bool>,
+) -> WindowPrediction {
+    let Some(wanted) = wanted else {
+        return prediction;
+    };
     let picks: Vec<bool> = (0..prediction.len())
         .map(|i| wanted(prediction.frame[i], prediction.camera[i]))
         .collect();
@@ -1357,9 +1363,10 @@ mod tests {
             ),
             ..prediction.clone()
         };
-        assert_eq!(picked(prediction.clone(), &wanted), expected);
+        let wanted: Option<&dyn Fn(u32, u32) -> bool> = Some(&wanted);
+        assert_eq!(picked(prediction.clone(), wanted), expected);
         for known in [Some(&file), None] {
-            let read = read_window_images(path, Cursor::new(&bytes), known, &wanted).unwrap();
+            let read = read_window_images(path, Cursor::new(&bytes), known, wanted).unwrap();
             assert_eq!(read, (expected.clone(), file.clone()));
         }
         // A value of image 3, which is not picked, damaged: still refused by its array's CRC-32
@@ -1372,7 +1379,7 @@ mod tests {
         let mut damaged = bytes.clone();
         damaged[at[0] + 3] ^= 0x01;
         for known in [Some(&file), None] {
-            let error = read_window_images(path, Cursor::new(&damaged), known, &wanted)
+            let error = read_window_images(path, Cursor::new(&damaged), known, wanted)
                 .unwrap_err()
                 .to_string();
             assert!(
@@ -1381,7 +1388,7 @@ mod tests {
             );
         }
         let itself = WindowFile::of(&damaged);
-        let read = read_window_images(path, Cursor::new(&damaged), Some(&itself), &wanted);
+        let read = read_window_images(path, Cursor::new(&damaged), Some(&itself), wanted);
         assert_eq!(read.unwrap(), (expected, itself));
     }
 
