@@ -249,48 +249,45 @@ fn picked(
     if !picks.contains(&false) {
         return prediction;
     }
-    let pixels = prediction.height * prediction.width;
-    let of = |values: &[f32], per_pixel: usize| -> Vec<f32> {
-        let per_image = pixels * per_pixel;
-        let chunks = values.chunks_exact(per_image).zip(&picks);
-        chunks
+    fn of_picked<T: Copy>(values: &[T], per_image: usize, picks: &[bool]) -> Vec<T> {
+        let images = values.chunks_exact(per_image).zip(picks);
+        images
             .filter(|(_, p)| **p)
-            .flat_map(|(c, _)| c)
+            .flat_map(|(v, _)| v)
             .copied()
             .collect()
-    };
-    let rgb = prediction.rgb.as_ref().map(|rgb| {
-        let chunks = rgb.chunks_exact(3 * pixels).zip(&picks);
-        chunks
-            .filter(|(_, p)| **p)
-            .flat_map(|(c, _)| c)
-            .copied()
-            .collect()
-    });
-    let Images {
+    }
+    let WindowPrediction {
         frame,
         camera,
         K,
         T_window_from_camera,
-    } = picked_images(
+        height,
+        width,
+        points,
+        conf,
+        rgb,
+    } = prediction;
+    let pixels = height * width;
+    let images = picked_images(
         Images {
-            frame: prediction.frame.clone(),
-            camera: prediction.camera.clone(),
-            K: prediction.K.clone(),
-            T_window_from_camera: prediction.T_window_from_camera.clone(),
+            frame,
+            camera,
+            K,
+            T_window_from_camera,
         },
         &picks,
     );
     WindowPrediction {
-        frame,
-        camera,
-        K,
-        T_window_from_camera,
-        height: prediction.height,
-        width: prediction.width,
-        points: of(&prediction.points, 3),
-        conf: of(&prediction.conf, 1),
-        rgb,
+        frame: images.frame,
+        camera: images.camera,
+        K: images.K,
+        T_window_from_camera: images.T_window_from_camera,
+        height,
+        width,
+        points: of_picked(&points, 3 * pixels, &picks),
+        conf: of_picked(&conf, pixels, &picks),
+        rgb: rgb.map(|rgb| of_picked(&rgb, 3 * pixels, &picks)),
     }
 }
 
