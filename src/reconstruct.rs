@@ -100,11 +100,19 @@ impl Predictions {
 
     /// Reads and validates the cached prediction of `window`, checking that it is at the network
     /// resolution its record (and so every window) has, and that its file is the one an earlier
-    /// read of this run found.
+    /// read of this run found. An imported window is checked whole here, first (its import read
+    /// only its per-image arrays): the errors name the file it was imported from, and a window
+    /// refused is dropped from the cache, so that the next run imports the file afresh.
     pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
         let lock = || self.files.lock().unwrap_or_else(|e| e.into_inner());
         let first = lock().get(window.index).cloned().flatten();
-        let (prediction, file) = self.cache.load(window, first.as_ref())?;
+        let source = (self.model.predictions_dir.as_ref())
+            .map(|dir| dir.join(window::window_file_name(window.index)));
+        let loaded = self.cache.load(window, first.as_ref(), source.as_deref());
+        if loaded.is_err() && source.is_some() {
+            self.cache.forget(window.index);
+        }
+        let (prediction, file) = loaded?;
         let path = self.cache.prediction_path(window.index);
         let mut files = lock();
         if files.len() <= window.index {
@@ -790,10 +798,9 @@ impl Predictor {
         };
         check_resolution(first, &made.record, &source)?;
         let writing = Instant::now();
-        if made.imported {
-            cache.import_prediction(window.index, &source)?;
-        } else {
-            cache.write_prediction(window.index, &made.prediction)?;
+        match &made.prediction {
+            Some(prediction) => cache.write_prediction(window.index, prediction)?,
+            None => cache.import_prediction(window.index, &source)?,
         }
         let record = WindowRecord {
             write_s: writing.elapsed().as_secs_f64(),
@@ -866,10 +873,9 @@ fn onnx_model(settings: &OnnxSettings, _run_dir: &Path) -> Result<Box<dyn Window
 
 /// A freshly made window and its record (without the write time).
 struct Made {
-    prediction: WindowPrediction,
+    /// The prediction made; `None` for one imported, whose file is placed in the cache as it is.
+    prediction: Option<WindowPrediction>,
     record: WindowRecord,
-    /// Whether the prediction was imported from a file, rather than made.
-    imported: bool,
 }
 
 fn run_model(
@@ -896,8 +902,7 @@ fn run_model(
             intrinsics: output.intrinsics,
             ..record(window, &output.prediction, read_s, model_s, output.truth)
         },
-        imported: false,
-        prediction: output.prediction,
+        prediction: Some(output.prediction),
     })
 }
 
@@ -912,9 +917,12 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
             ),
         ));
     }
+    // Only the file's per-image arrays and its resolution are read here: the alignment reads it
+    // whole, and checks every array and value, when it gets to the window (the first read of a
+    // file in a run is checked whole; see `Predictions::load`), so that it is read once.
     let reading = Instant::now();
-    let (prediction, _) = window::read_window_file(&path, None)?;
-    prediction.check_images(window).map_err(|why| {
+    let (poses, [height, width]) = window::read_layout(&path)?;
+    poses.check_images(window).map_err(|why| {
         Error::input(
             &path,
             format!("{why}; the predictions were made for another schedule (check --window-new, --window-overlap, --cameras and --frames)"),
@@ -922,9 +930,12 @@ fn import(dir: &Path, window: &Window) -> Result<Made> {
     })?;
     let read_s = reading.elapsed().as_secs_f64();
     Ok(Made {
-        record: record(window, &prediction, read_s, 0.0, None),
-        prediction,
-        imported: true,
+        record: WindowRecord {
+            height,
+            width,
+            ..record(window, &poses, read_s, 0.0, None)
+        },
+        prediction: None,
     })
 }
 

@@ -106,6 +106,69 @@ fn windows_at_different_network_resolutions_are_refused_naming_the_file() {
     }
 }
 
+/// An import reads only a file's per-image arrays; the alignment checks the rest when it first
+/// reads the window. A damaged value there is refused naming the imported file and the array, and
+/// the window is dropped from the cache, so that the next run, once the file is replaced, imports
+/// it afresh and gives the map of a run that never saw the damage.
+#[test]
+fn an_imported_window_damaged_in_its_values_is_refused_and_not_kept_in_the_cache() {
+    let dir = scratch("bad-input-damaged-import");
+    let scene = small_scene(&dir, "mono", 5);
+    let made = dir.join("made");
+    simulate(&scene, &made, &["--network-size", "32x24"]);
+    let predictions = dir.join("predictions");
+    std::fs::create_dir_all(&predictions).unwrap();
+    for k in 0..3 {
+        let file = format!("w{k:05}.npz");
+        std::fs::copy(made.join("windows").join(&file), predictions.join(&file)).unwrap();
+    }
+    let damaged = predictions.join("w00001.npz");
+    let good = std::fs::read(&damaged).unwrap();
+    let mut bytes = good.clone();
+    // The middle of the file lies in the values of `points`, its largest array by far.
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x40;
+    std::fs::write(&damaged, &bytes).unwrap();
+
+    let run = dir.join("run");
+    let args = [
+        "-q",
+        "reconstruct",
+        path(&scene),
+        "-o",
+        path(&run),
+        "--predictions",
+        path(&predictions),
+    ];
+    let outputs = run_outputs(&run);
+    let untouched: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
+    refuses(
+        &args,
+        &[path(&damaged), "array `points`", "CRC-32"],
+        &untouched,
+    );
+    let cache = run.join("windows");
+    assert!(
+        cache.join("w00000.json").exists(),
+        "the window before it stays cached"
+    );
+    for name in ["w00001.json", "w00001.npz"] {
+        assert!(!cache.join(name).exists(), "{name} was kept in the cache");
+    }
+
+    // The file replaced by another (a new inode, as a copy and a rename make it).
+    let fresh = predictions.join("fresh.tmp");
+    std::fs::write(&fresh, &good).unwrap();
+    std::fs::rename(&fresh, &damaged).unwrap();
+    let output = talo(&args);
+    assert!(output.status.success(), "{}", describe(&output));
+    assert_eq!(
+        std::fs::read(run.join("map.ply")).unwrap(),
+        std::fs::read(made.join("map.ply")).unwrap(),
+        "the map of the run made from the intact files"
+    );
+}
+
 /// A LAS 1.2 file of point format 0 (20-byte records) holding `points`, whose header declares
 /// `declared` points and x scale `x_scale`.
 fn las_bytes(points: &[[i32; 3]], declared: u32, x_scale: f64) -> Vec<u8> {

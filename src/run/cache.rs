@@ -137,18 +137,29 @@ impl WindowCache {
 
     /// Reads and validates the prediction of `window`, checking that it is of the window's images;
     /// with the identity of the file it was read from. A file that is `known` (read and checked
-    /// before) is not checked against its arrays' CRC-32s again.
+    /// before) is not checked against its arrays' CRC-32s again. The errors name `named` where
+    /// given (the file the window was imported from), else the cache's file.
     pub fn load(
         &self,
         window: &Window,
         known: Option<&WindowFile>,
+        named: Option<&Path>,
     ) -> Result<(WindowPrediction, WindowFile)> {
         let path = self.prediction_path(window.index);
-        let (prediction, file) = window::read_window_file(&path, known)?;
+        let named = named.unwrap_or(&path);
+        let file = std::fs::File::open(&path)
+            .map_err(|e| Error::input(named, format!("cannot read: {e}")))?;
+        let (prediction, file) = window::read_window(named, file, known)?;
         prediction
             .check_images(window)
-            .map_err(|why| Error::input(&path, why))?;
+            .map_err(|why| Error::input(named, why))?;
         Ok((prediction, file))
+    }
+
+    /// Removes window `k` from the cache (its record first: the record marks it as cached).
+    pub fn forget(&self, k: usize) {
+        let _ = std::fs::remove_file(self.record_path(k));
+        let _ = std::fs::remove_file(self.prediction_path(k));
     }
 
     /// Writes window `k`'s prediction atomically. Write its record after it: the record marks the
@@ -157,7 +168,8 @@ impl WindowCache {
         window::write_prediction(&self.prediction_path(k), prediction)
     }
 
-    /// Places the imported file `source`, already validated, as window `k`'s prediction:
+    /// Places the imported file `source` as window `k`'s prediction (its arrays and values are
+    /// checked when the alignment first reads it):
     /// hard-linked where the file system allows, so that no bytes are copied, else copied. Any
     /// valid window file is a valid cache file, so it is kept as it is.
     pub fn import_prediction(&self, k: usize, source: &Path) -> Result<()> {

@@ -7,8 +7,9 @@ mod schedule;
 mod truth;
 
 pub use npz::{
-    ARRAYS, ROTATION_TOLERANCE, WindowFile, read_poses, read_poses_hashed, read_prediction,
-    read_window, read_window_file, read_window_images, window_file_name, write_prediction,
+    ARRAYS, ROTATION_TOLERANCE, WindowFile, read_layout, read_poses, read_poses_hashed,
+    read_prediction, read_window, read_window_file, read_window_images, window_file_name,
+    write_prediction,
 };
 pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,

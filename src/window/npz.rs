@@ -615,6 +615,40 @@ fn poses_of(path: &Path, file: File) -> Result<WindowPrediction> {
     Ok(without_pixels(decode_images(path, &mut archive)?))
 }
 
+/// [`read_poses`] with the network resolution `[H, W]` that the file's `points` array declares in
+/// its `.npy` header, reading no pixel: what an import needs to place the file in the schedule
+/// before the alignment reads it whole, checking every value. A file whose header does not
+/// declare `[S, H, W, 3]` is read whole here, for the error that names what is wrong with it.
+pub fn read_layout(path: &Path) -> Result<(WindowPrediction, [usize; 2])> {
+    let file = File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
+    let mut archive = ZipArchive::new(BufReader::new(file))
+        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    let images = decode_images(path, &mut archive)?;
+    let declared = archive
+        .by_name(&npyz::npz::file_name_from_array_name("points"))
+        .ok()
+        .and_then(|mut entry| npy_header(&mut entry))
+        .and_then(|header| NpyFile::new(header.as_slice()).ok().map(|npy| dims(&npy)));
+    match declared.as_deref() {
+        Some(&[s, h, w, 3]) if s == images.frame.len() && h > 0 && w > 0 => {
+            Ok((without_pixels(images), [h, w]))
+        }
+        _ => {
+            let (prediction, _) = read_window_file(path, None)?;
+            let size = [prediction.height, prediction.width];
+            let poses = WindowPrediction {
+                height: 0,
+                width: 0,
+                points: Vec::new(),
+                conf: Vec::new(),
+                rgb: None,
+                ..prediction
+            };
+            Ok((poses, size))
+        }
+    }
+}
+
 fn without_pixels(images: Images) -> WindowPrediction {
     let Images {
         frame,
@@ -1251,6 +1285,8 @@ mod tests {
             ..prediction
         };
         assert_eq!(poses, no_pixels);
+        // With the resolution its `points` header declares.
+        assert_eq!(read_layout(&path).unwrap(), (no_pixels, [3, 5]));
         let _ = std::fs::remove_dir_all(&dir);
     }
 
