@@ -25,6 +25,11 @@ use crate::geom::{Mat3, Mat4, Rigid3, is_rotation};
 /// 1) that reading accepts; f32 round-off of a rotation stays far below it.
 pub const ROTATION_TOLERANCE: f64 = 1e-4;
 
+/// The bytes a window file is read and hashed by at a time: small enough that a piece just read is
+/// still in the core's own cache (512 KiB of L2 here) when it is hashed. A mebibyte, twice that,
+/// made the hashing in an export about twice as costly.
+const PIECE: usize = 1 << 17;
+
 /// What an array whose CRC-32 does not match its bytes is refused with.
 const DAMAGED: &str = "cannot read: its CRC-32 does not match its data (a damaged file)";
 
@@ -492,7 +497,7 @@ impl Seek for KeptBytes {
 }
 
 /// Reads `file` to its end, hashing every byte (XXH3-64): the `values` straight into `arrays`, a
-/// mebibyte at a time (hashed while they are in the cache), those of the images `picks` leaves
+/// [`PIECE`] at a time (hashed while they are in the cache), those of the images `picks` leaves
 /// out (each array split into equal parts, one per image) through a buffer of that size, and
 /// everything else kept.
 fn read_through(
@@ -501,7 +506,6 @@ fn read_through(
     arrays: &mut ValueArrays,
     picks: Option<&[bool]>,
 ) -> std::io::Result<(KeptBytes, u64)> {
-    const PIECE: usize = 1 << 20;
     let mut hasher = XxHash3_64::with_seed(0);
     let mut kept = KeptBytes::default();
     let mut passing = Vec::new();
@@ -594,7 +598,7 @@ pub fn read_poses_hashed(path: &Path) -> Result<(WindowPrediction, WindowFile)> 
     let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
     let mut file = File::open(path).map_err(cannot)?;
     let mut hasher = XxHash3_64::with_seed(0);
-    let mut piece = vec![0u8; 1 << 20];
+    let mut piece = vec![0u8; PIECE];
     let mut bytes = 0;
     loop {
         let read = file.read(&mut piece).map_err(cannot)?;
