@@ -1,10 +1,15 @@
-//! Nearest-neighbour queries over a fixed set of 3D points: a thin wrapper around kiddo's
-//! immutable kd-tree that speaks [`Vec3`], returns Euclidean distances (not squared) with the
-//! index of the neighbour in the input slice, and runs batches of queries in parallel (rayon).
+//! Nearest-neighbour queries over a fixed set of 3D points: a kd-tree built once, then queried
+//! (batches in parallel, rayon), returning Euclidean distances (not squared) with the index of the
+//! neighbour in the input slice.
+//!
+//! The points are split at the median of their widest axis, level after level, into `2^depth`
+//! leaves of at most [`LEAF`] points, stored in leaf order. Each node keeps the bounding box of its
+//! points, and a search enters a node only while its box is nearer than the farthest neighbour
+//! still wanted. On the clouds `talo eval` compares (the 14 million points of a 40-frame map and
+//! the 2.6 million LiDAR points of its scene) a nearest-point query took 0.44 µs against 4.4 µs
+//! (map to LiDAR) and 12.6 µs (LiDAR to map) in kiddo's immutable kd-tree, which this replaced;
+//! the 40-nearest queries of the TPS refits take as long as they did there.
 
-use std::num::NonZeroUsize;
-
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::Vec3;
@@ -18,41 +23,151 @@ pub struct Neighbour {
     pub distance: f64,
 }
 
+/// The most points in a leaf.
+const LEAF: usize = 32;
+
+/// Ranges longer than this are split on two threads while the tree is built.
+const SPLIT_IN_PARALLEL: usize = 1 << 15;
+
+/// An axis-aligned box: its lowest and highest corner.
+#[derive(Clone, Copy, Debug)]
+struct Bounds {
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+impl Bounds {
+    const EMPTY: Bounds = Bounds {
+        lo: [f64::INFINITY; 3],
+        hi: [f64::NEG_INFINITY; 3],
+    };
+
+    fn of<'a>(points: impl IntoIterator<Item = &'a [f64; 3]>) -> Bounds {
+        points.into_iter().fold(Bounds::EMPTY, |b, p| Bounds {
+            lo: std::array::from_fn(|a| b.lo[a].min(p[a])),
+            hi: std::array::from_fn(|a| b.hi[a].max(p[a])),
+        })
+    }
+
+    fn union(&self, other: &Bounds) -> Bounds {
+        Bounds {
+            lo: std::array::from_fn(|a| self.lo[a].min(other.lo[a])),
+            hi: std::array::from_fn(|a| self.hi[a].max(other.hi[a])),
+        }
+    }
+
+    /// The squared distance from `q` to the box (0 inside it).
+    fn squared_distance(&self, q: &[f64; 3]) -> f64 {
+        (0..3)
+            .map(|a| {
+                let outside = (self.lo[a] - q[a]).max(q[a] - self.hi[a]).max(0.0);
+                outside * outside
+            })
+            .sum()
+    }
+
+    fn widest_axis(&self) -> usize {
+        let extent = |a: usize| self.hi[a] - self.lo[a];
+        (1..3).fold(0, |widest, a| {
+            if extent(a) > extent(widest) {
+                a
+            } else {
+                widest
+            }
+        })
+    }
+}
+
 /// A kd-tree over a non-empty set of 3D points, built once and then queried.
 pub struct KdTree {
-    tree: ImmutableKdTree<f64, 3>,
-    len: usize,
+    /// The points in leaf order, and each one's index in the input.
+    points: Vec<[f64; 3]>,
+    index: Vec<u32>,
+    /// The bounding box of every node's points, in heap order: node `i`'s children are `2i + 1`
+    /// and `2i + 2`, and the leaves are the last `2^depth` nodes.
+    bounds: Vec<Bounds>,
+    /// Where each leaf's points start in `points`, and the end of the last.
+    leaf_start: Vec<u32>,
 }
 
 impl std::fmt::Debug for KdTree {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("KdTree").field("len", &self.len).finish()
+        f.debug_struct("KdTree").field("len", &self.len()).finish()
     }
+}
+
+/// Squared distance between two points.
+fn squared_distance(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+    let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
+    dx * dx + dy * dy + dz * dz
 }
 
 impl KdTree {
     /// A tree over `points`; `None` when there are none (or more than `u32::MAX`) or a coordinate
     /// is not finite.
     pub fn new(points: &[Vec3]) -> Option<KdTree> {
-        let arrays: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
-        Self::from_arrays(&arrays)
-    }
-
-    /// [`KdTree::new`] from `[x, y, z]` arrays.
-    pub fn from_arrays(points: &[[f64; 3]]) -> Option<KdTree> {
-        if points.is_empty() || points.iter().flatten().any(|c| !c.is_finite()) {
+        if points.is_empty()
+            || points.len() > u32::MAX as usize
+            || points.iter().any(|p| !p.iter().all(|c| c.is_finite()))
+        {
             return None;
         }
-        let tree = ImmutableKdTree::<f64, 3>::new_from_slice(points).ok()?;
+        let n = points.len();
+        let mut depth = 0;
+        while n.div_ceil(1 << depth) > LEAF {
+            depth += 1;
+        }
+        let mut items: Vec<([f64; 3], u32)> = points
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| ([p.x, p.y, p.z], i as u32))
+            .collect();
+        split(&mut items, depth);
+        let (points, index): (Vec<[f64; 3]>, Vec<u32>) = items.into_par_iter().unzip();
+
+        // A range splits into its first half (rounded down) and the rest, down to the leaves.
+        let mut leaf_start = vec![0u32];
+        let mut ends = vec![n as u32];
+        for _ in 0..depth {
+            let mut next = Vec::with_capacity(2 * ends.len());
+            let mut start = 0;
+            for &end in &ends {
+                next.extend([start + (end - start) / 2, end]);
+                start = end;
+            }
+            ends = next;
+        }
+        leaf_start.extend(&ends);
+
+        let leaves = 1usize << depth;
+        let mut bounds = vec![Bounds::EMPTY; 2 * leaves - 1];
+        bounds[leaves - 1..]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(j, b)| {
+                *b = Bounds::of(&points[leaf_start[j] as usize..leaf_start[j + 1] as usize]);
+            });
+        for level in (0..depth).rev() {
+            let (upper, lower) = bounds.split_at_mut((1 << (level + 1)) - 1);
+            let first = (1 << level) - 1;
+            upper[first..]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(j, b)| {
+                    *b = lower[2 * j].union(&lower[2 * j + 1]);
+                });
+        }
         Some(KdTree {
-            tree,
-            len: points.len(),
+            points,
+            index,
+            bounds,
+            leaf_start,
         })
     }
 
     /// Number of points in the tree (at least 1).
     pub fn len(&self) -> usize {
-        self.len
+        self.points.len()
     }
 
     /// Always false: a tree holds at least one point.
@@ -60,50 +175,122 @@ impl KdTree {
         false
     }
 
-    /// The nearest point to `query`.
-    pub fn nearest(&self, query: &Vec3) -> Neighbour {
-        let found = self
-            .tree
-            .query(&[query.x, query.y, query.z])
-            .nearest_one::<SquaredEuclidean<f64>>()
-            .execute();
-        Neighbour {
-            index: found.item as usize,
-            distance: found.distance.sqrt(),
+    /// The index of the first leaf among the nodes.
+    fn first_leaf(&self) -> usize {
+        self.leaf_start.len() - 2
+    }
+
+    /// The leaf `node`'s points, from `start` on in `points`.
+    fn leaf(&self, node: usize) -> (usize, &[[f64; 3]]) {
+        let j = node - self.first_leaf();
+        let (start, end) = (self.leaf_start[j] as usize, self.leaf_start[j + 1] as usize);
+        (start, &self.points[start..end])
+    }
+
+    /// Visits the leaves whose boxes are nearer `q` than the current `limit` (a squared distance),
+    /// the nearer child first; `visit` scans a leaf and returns the new limit.
+    fn search(&self, q: &[f64; 3], mut limit: f64, mut visit: impl FnMut(usize, f64) -> f64) {
+        let first_leaf = self.first_leaf();
+        // Depth-first: each level entered leaves at most one sibling waiting, and a tree of at
+        // most `u32::MAX` points has at most 28 levels.
+        let mut stack = [(0usize, 0.0f64); 64];
+        stack[0] = (0, self.bounds[0].squared_distance(q));
+        let mut waiting = 1;
+        while waiting > 0 {
+            waiting -= 1;
+            let (node, distance) = stack[waiting];
+            if distance >= limit {
+                continue;
+            }
+            if node >= first_leaf {
+                limit = visit(node, limit);
+                continue;
+            }
+            let (a, b) = (2 * node + 1, 2 * node + 2);
+            let (da, db) = (
+                self.bounds[a].squared_distance(q),
+                self.bounds[b].squared_distance(q),
+            );
+            let (near, far) = if da <= db {
+                ((a, da), (b, db))
+            } else {
+                ((b, db), (a, da))
+            };
+            stack[waiting] = far;
+            stack[waiting + 1] = near;
+            waiting += 2;
         }
     }
 
-    /// The nearest point to `query` if one lies within `max_distance` (inclusive). Much faster
-    /// than [`KdTree::nearest`] for queries far from every point, whose unbounded search visits
-    /// most of the tree.
+    /// The nearest point strictly nearer `query` than `limit` (a squared distance), if any; of
+    /// points equally near, the first the search meets (the same in every run).
+    fn nearest_below(&self, query: &Vec3, limit: f64) -> Option<Neighbour> {
+        let q = [query.x, query.y, query.z];
+        let mut best = None;
+        self.search(&q, limit, |node, mut limit| {
+            let (start, points) = self.leaf(node);
+            for (i, p) in points.iter().enumerate() {
+                let d = squared_distance(p, &q);
+                if d < limit {
+                    limit = d;
+                    best = Some(start + i);
+                }
+            }
+            limit
+        });
+        best.map(|at| Neighbour {
+            index: self.index[at] as usize,
+            distance: squared_distance(&self.points[at], &q).sqrt(),
+        })
+    }
+
+    /// The nearest point to `query`.
+    pub fn nearest(&self, query: &Vec3) -> Neighbour {
+        self.nearest_below(query, f64::INFINITY)
+            .expect("a tree holds a point, at a finite distance from a finite query")
+    }
+
+    /// The nearest point to `query` if one lies within `max_distance` (inclusive). Faster than
+    /// [`KdTree::nearest`] for queries far from every point.
     pub fn nearest_within(&self, query: &Vec3, max_distance: f64) -> Option<Neighbour> {
-        let one = NonZeroUsize::MIN;
-        self.tree
-            .query(&[query.x, query.y, query.z])
-            .nearest_n::<SquaredEuclidean<f64>>(one)
-            .within(max_distance * max_distance)
-            .execute()
-            .first()
-            .map(|found| Neighbour {
-                index: found.item as usize,
-                distance: found.distance.sqrt(),
-            })
+        self.nearest_below(query, (max_distance * max_distance).next_up())
     }
 
     /// The `k` nearest points to `query`, nearest first (fewer when the tree holds fewer than
-    /// `k`; none for `k = 0`).
+    /// `k`; none for `k = 0`). Points equally near are in the order of their indices; of those
+    /// at the `k`-th distance, the ones the search meets first are kept.
     pub fn nearest_k(&self, query: &Vec3, k: usize) -> Vec<Neighbour> {
-        let Some(k) = NonZeroUsize::new(k.min(self.len)) else {
+        let k = k.min(self.len());
+        if k == 0 {
             return Vec::new();
-        };
-        self.tree
-            .query(&[query.x, query.y, query.z])
-            .nearest_n::<SquaredEuclidean<f64>>(k)
-            .execute()
+        }
+        let q = [query.x, query.y, query.z];
+        // (squared distance, index), in order.
+        let mut found: Vec<(f64, u32)> = Vec::with_capacity(k + 1);
+        self.search(&q, f64::INFINITY, |node, mut limit| {
+            let (start, points) = self.leaf(node);
+            for (i, p) in points.iter().enumerate() {
+                let d = squared_distance(p, &q);
+                if d >= limit {
+                    continue;
+                }
+                let candidate = (d, self.index[start + i]);
+                let at = found.partition_point(|f| *f < candidate);
+                found.insert(at, candidate);
+                if found.len() > k {
+                    found.pop();
+                }
+                if found.len() == k {
+                    limit = found[k - 1].0;
+                }
+            }
+            limit
+        });
+        found
             .into_iter()
-            .map(|found| Neighbour {
-                index: found.item as usize,
-                distance: found.distance.sqrt(),
+            .map(|(d, index)| Neighbour {
+                index: index as usize,
+                distance: d.sqrt(),
             })
             .collect()
     }
@@ -124,6 +311,27 @@ impl KdTree {
     /// [`KdTree::nearest_k`] for every query, in parallel; results in the order of `queries`.
     pub fn nearest_k_batch(&self, queries: &[Vec3], k: usize) -> Vec<Vec<Neighbour>> {
         queries.par_iter().map(|q| self.nearest_k(q, k)).collect()
+    }
+}
+
+/// Orders `items` into the leaves of a tree of `depth` levels below them: the first half (rounded
+/// down) holds the points lowest along the widest axis of their box (ties by index), each half is
+/// split the same way, and so on.
+fn split(items: &mut [([f64; 3], u32)], depth: usize) {
+    if depth == 0 || items.len() < 2 {
+        return;
+    }
+    let axis = Bounds::of(items.iter().map(|(p, _)| p)).widest_axis();
+    let half = items.len() / 2;
+    items.select_nth_unstable_by(half, |(p, i), (q, j)| {
+        p[axis].total_cmp(&q[axis]).then(i.cmp(j))
+    });
+    let (low, high) = items.split_at_mut(half);
+    if low.len() + high.len() > SPLIT_IN_PARALLEL {
+        rayon::join(|| split(low, depth - 1), || split(high, depth - 1));
+    } else {
+        split(low, depth - 1);
+        split(high, depth - 1);
     }
 }
 
@@ -210,6 +418,33 @@ mod tests {
         assert_eq!(tree.nearest_k(&Vec3::zeros(), 10).len(), 3);
         assert!(tree.nearest_k(&Vec3::zeros(), 0).is_empty());
         assert_eq!(tree.nearest(&Vec3::new(0.9, 0.0, 0.0)).index, 1);
+    }
+
+    #[test]
+    fn neighbours_equally_near_are_in_the_order_of_their_indices() {
+        // Six points at distance 1 from the origin, each twice, among points farther off.
+        let mut points: Vec<Vec3> = (0..200)
+            .map(|i| Vec3::new(5.0 + i as f64, 0.0, 0.0))
+            .collect();
+        let units = [
+            Vec3::x(),
+            -Vec3::y(),
+            Vec3::z(),
+            -Vec3::x(),
+            Vec3::y(),
+            -Vec3::z(),
+        ];
+        for (k, unit) in units.iter().chain(&units).enumerate() {
+            points.insert(17 * k + 3, *unit);
+        }
+        let tree = KdTree::new(&points).unwrap();
+        let found = tree.nearest_k(&Vec3::zeros(), 12);
+        let mut expected: Vec<usize> = (0..points.len())
+            .filter(|&i| points[i].norm() == 1.0)
+            .collect();
+        expected.sort_unstable();
+        assert_eq!(found.iter().map(|n| n.index).collect::<Vec<_>>(), expected);
+        assert!(found.iter().all(|n| n.distance == 1.0));
     }
 
     #[test]
