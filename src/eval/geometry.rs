@@ -250,16 +250,23 @@ impl ClampedReference {
             .map(|n| n.distance)
     }
 
+    /// The cloud's points in its tree's order (nearby points together): the order to query
+    /// another cloud with them in ([`KdTree::points_in_order`]).
+    pub fn points_in_order(&self) -> &[Vec3] {
+        self.tree.points_in_order()
+    }
+
     /// One pass over `queries`, in parallel: the mean of `min(distance to the nearest point,
     /// clamp)`, the fraction of queries that were clamped, and the fraction closer than each of
-    /// `thresholds_m` (each at most the clamp). `queries` must not be empty.
+    /// `thresholds_m` (each at most the clamp). `queries` must not be empty; in an order that keeps
+    /// nearby points together (a tree's, [`Self::points_in_order`]) they are answered several
+    /// times faster than in an arbitrary one.
     pub fn summarise(&self, queries: &[Vec3], thresholds_m: &[f64]) -> DistanceSummary {
-        // Queries in Z-order visit the tree's nodes in runs, several times faster than in the
-        // random order of an arbitrary cloud. The sums are taken over fixed runs of queries, and
-        // the runs' sums in order, so that they do not depend on how the runs were shared out
-        // among threads: a run evaluated twice gives the same bits.
+        // The sums are taken over fixed runs of queries, and the runs' sums in order, so that they
+        // do not depend on how the runs were shared out among threads: a run evaluated twice gives
+        // the same bits.
         let zero = || (0.0, 0usize, vec![0usize; thresholds_m.len()]);
-        let runs: Vec<(f64, usize, Vec<usize>)> = z_ordered(queries)
+        let runs: Vec<(f64, usize, Vec<usize>)> = queries
             .par_chunks(SUMMARY_RUN)
             .map(|run| {
                 run.iter()
@@ -296,52 +303,6 @@ impl ClampedReference {
 /// The queries each term of [`DistanceSummary`]'s sums is taken over in turn.
 const SUMMARY_RUN: usize = 4096;
 
-/// The points sorted along a Z-order (Morton) curve over their bounding box, 21 bits per axis;
-/// points of one cell by their coordinates.
-fn z_ordered(points: &[Vec3]) -> Vec<Vec3> {
-    let (min, max) = points
-        .par_iter()
-        .fold(
-            || (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
-            |(lo, hi), p| (lo.inf(p), hi.sup(p)),
-        )
-        .reduce(
-            || (Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)),
-            |a, b| (a.0.inf(&b.0), a.1.sup(&b.1)),
-        );
-    const CELLS: f64 = ((1u64 << 21) - 1) as f64;
-    let extent = (max - min).max();
-    let per_cell = if extent > 0.0 { CELLS / extent } else { 0.0 };
-    let spread = |v: f64| {
-        // The 21 bits of v, two zero bits after each.
-        let mut x = (v.clamp(0.0, CELLS) as u64) & 0x1f_ffff;
-        x = (x | (x << 32)) & 0x1f00000000ffff;
-        x = (x | (x << 16)) & 0x1f0000ff0000ff;
-        x = (x | (x << 8)) & 0x100f00f00f00f00f;
-        x = (x | (x << 4)) & 0x10c30c30c30c30c3;
-        (x | (x << 2)) & 0x1249249249249249
-    };
-    let mut keyed: Vec<(u64, Vec3)> = points
-        .par_iter()
-        .map(|p| {
-            let cell = (p - min) * per_cell;
-            (
-                spread(cell.x) | spread(cell.y) << 1 | spread(cell.z) << 2,
-                *p,
-            )
-        })
-        .collect();
-    // Ties broken by the coordinates, so that the order is one of the points alone (as a stable
-    // sort would give, without its buffer).
-    keyed.par_sort_unstable_by(|(a, p), (b, q)| {
-        a.cmp(b)
-            .then_with(|| p.x.total_cmp(&q.x))
-            .then_with(|| p.y.total_cmp(&q.y))
-            .then_with(|| p.z.total_cmp(&q.z))
-    });
-    keyed.into_iter().map(|(_, p)| p).collect()
-}
-
 /// The geometry metrics of `predicted` against `gt` with `settings` (without the truth error,
 /// which needs the run's windows). An empty cloud or a non-finite coordinate fails (exit 1); bad
 /// settings, or no ground-truth point within the range, are input errors (exit 2).
@@ -354,12 +315,23 @@ pub fn geometry_metrics(
     let max_dist_m = settings.max_dist_m;
     let empty =
         || Error::Failed("eval: a point cloud is empty or not finite after alignment".into());
+    let (gt_reference, predicted_reference) = rayon::join(
+        || ClampedReference::new(gt, max_dist_m),
+        || ClampedReference::new(predicted, max_dist_m),
+    );
+    let (gt_reference, predicted_reference) = (
+        gt_reference.ok_or_else(empty)?,
+        predicted_reference.ok_or_else(empty)?,
+    );
+    // Each cloud queries the other in its own tree's order.
     let counted = match &settings.range {
         Some(range) => {
-            let counted = range.points_within(gt).ok_or_else(|| {
-                Error::Input("eval: --max-range needs the ground-truth trajectory".into())
-            })?;
-            if counted.is_empty() && !gt.is_empty() {
+            let counted = range
+                .points_within(gt_reference.points_in_order())
+                .ok_or_else(|| {
+                    Error::Input("eval: --max-range needs the ground-truth trajectory".into())
+                })?;
+            if counted.is_empty() {
                 return Err(Error::Input(format!(
                     "eval: none of the {} ground-truth points lies within --max-range {} m of the trajectory",
                     gt.len(),
@@ -370,18 +342,10 @@ pub fn geometry_metrics(
         }
         None => None,
     };
-    let counted = counted.as_deref().unwrap_or(gt);
-    let (gt_reference, predicted_reference) = rayon::join(
-        || ClampedReference::new(gt, max_dist_m),
-        || ClampedReference::new(predicted, max_dist_m),
-    );
-    let (gt_reference, predicted_reference) = (
-        gt_reference.ok_or_else(empty)?,
-        predicted_reference.ok_or_else(empty)?,
-    );
+    let counted = counted.as_deref().unwrap_or(gt_reference.points_in_order());
     let taus = &settings.fscore_at_m;
     let (accuracy, completeness) = rayon::join(
-        || gt_reference.summarise(predicted, taus),
+        || gt_reference.summarise(predicted_reference.points_in_order(), taus),
         || predicted_reference.summarise(counted, taus),
     );
     let fscore = taus
@@ -448,7 +412,7 @@ mod tests {
 
     #[test]
     fn summaries_do_not_depend_on_the_threads() {
-        // Points on a coarse lattice, so that many share a Z-order cell, and a reference cloud.
+        // Points on a coarse lattice, many of them equal, and a reference cloud.
         let mut rng = rng(71);
         let queries: Vec<Vec3> = (0..60_000)
             .map(|_| random_vector(&mut rng, 2.0).map(|v| (v * 8.0).round() / 8.0))
@@ -692,27 +656,6 @@ mod tests {
             geometry_metrics(&cloud, &cloud, &settings),
             Err(Error::Input(message)) if message.contains("--fscore-at 2")
         ));
-    }
-
-    #[test]
-    fn z_order_keeps_every_point_and_orders_a_grid_along_the_curve() {
-        let mut rng = rng(52);
-        let points: Vec<Vec3> = (0..1000).map(|_| random_vector(&mut rng, 5.0)).collect();
-        let mut sorted = z_ordered(&points);
-        assert_eq!(sorted.len(), points.len());
-        let key = |p: &Vec3| (p.x.to_bits(), p.y.to_bits(), p.z.to_bits());
-        let mut original = points.clone();
-        original.sort_by_key(key);
-        sorted.sort_by_key(key);
-        assert_eq!(original, sorted);
-        // The corners of a unit cube come in Morton order: x varies fastest, then y, then z.
-        let cube: Vec<Vec3> = (0..8)
-            .rev()
-            .map(|i| Vec3::new((i & 1) as f64, ((i >> 1) & 1) as f64, (i >> 2) as f64))
-            .collect();
-        let ordered = z_ordered(&cube);
-        let expected: Vec<Vec3> = cube.into_iter().rev().collect();
-        assert_eq!(ordered, expected);
     }
 
     #[test]

@@ -42,7 +42,7 @@ impl Bounds {
         hi: [f64::NEG_INFINITY; 3],
     };
 
-    fn of<'a>(points: impl IntoIterator<Item = &'a [f64; 3]>) -> Bounds {
+    fn of<'a>(points: impl IntoIterator<Item = &'a Vec3>) -> Bounds {
         points.into_iter().fold(Bounds::EMPTY, |b, p| Bounds {
             lo: std::array::from_fn(|a| b.lo[a].min(p[a])),
             hi: std::array::from_fn(|a| b.hi[a].max(p[a])),
@@ -57,7 +57,7 @@ impl Bounds {
     }
 
     /// The squared distance from `q` to the box (0 inside it).
-    fn squared_distance(&self, q: &[f64; 3]) -> f64 {
+    fn squared_distance(&self, q: &Vec3) -> f64 {
         (0..3)
             .map(|a| {
                 let outside = (self.lo[a] - q[a]).max(q[a] - self.hi[a]).max(0.0);
@@ -81,7 +81,7 @@ impl Bounds {
 /// A kd-tree over a non-empty set of 3D points, built once and then queried.
 pub struct KdTree {
     /// The points in leaf order, and each one's index in the input.
-    points: Vec<[f64; 3]>,
+    points: Vec<Vec3>,
     index: Vec<u32>,
     /// The bounding box of every node's points, in heap order: node `i`'s children are `2i + 1`
     /// and `2i + 2`, and the leaves are the last `2^depth` nodes.
@@ -97,7 +97,7 @@ impl std::fmt::Debug for KdTree {
 }
 
 /// Squared distance between two points.
-fn squared_distance(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+fn squared_distance(p: &Vec3, q: &Vec3) -> f64 {
     let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
     dx * dx + dy * dy + dz * dz
 }
@@ -117,13 +117,17 @@ impl KdTree {
         while n.div_ceil(1 << depth) > LEAF {
             depth += 1;
         }
-        let mut items: Vec<([f64; 3], u32)> = points
+        let mut items: Vec<(Vec3, u32)> = points
             .par_iter()
             .enumerate()
-            .map(|(i, p)| ([p.x, p.y, p.z], i as u32))
+            .map(|(i, p)| (*p, i as u32))
             .collect();
         split(&mut items, depth);
-        let (points, index): (Vec<[f64; 3]>, Vec<u32>) = items.into_par_iter().unzip();
+        // The points taken out of `items` in place (a vector's iterator collected into a vector
+        // of smaller items reuses its memory), so that they are never held twice.
+        let index: Vec<u32> = items.par_iter().map(|&(_, i)| i).collect();
+        let mut points: Vec<Vec3> = items.into_iter().map(|(p, _)| p).collect();
+        points.shrink_to_fit();
 
         // A range splits into its first half (rounded down) and the rest, down to the leaves.
         let mut leaf_start = vec![0u32];
@@ -165,6 +169,13 @@ impl KdTree {
         })
     }
 
+    /// The tree's points in its own order, leaf after leaf: nearby points together. Queries made
+    /// in this order find the nodes they need still in the cache, several times faster than in an
+    /// arbitrary order.
+    pub fn points_in_order(&self) -> &[Vec3] {
+        &self.points
+    }
+
     /// Number of points in the tree (at least 1).
     pub fn len(&self) -> usize {
         self.points.len()
@@ -181,7 +192,7 @@ impl KdTree {
     }
 
     /// The leaf `node`'s points, from `start` on in `points`.
-    fn leaf(&self, node: usize) -> (usize, &[[f64; 3]]) {
+    fn leaf(&self, node: usize) -> (usize, &[Vec3]) {
         let j = node - self.first_leaf();
         let (start, end) = (self.leaf_start[j] as usize, self.leaf_start[j + 1] as usize);
         (start, &self.points[start..end])
@@ -189,7 +200,7 @@ impl KdTree {
 
     /// Visits the leaves whose boxes are nearer `q` than the current `limit` (a squared distance),
     /// the nearer child first; `visit` scans a leaf and returns the new limit.
-    fn search(&self, q: &[f64; 3], mut limit: f64, mut visit: impl FnMut(usize, f64) -> f64) {
+    fn search(&self, q: &Vec3, mut limit: f64, mut visit: impl FnMut(usize, f64) -> f64) {
         let first_leaf = self.first_leaf();
         // Depth-first: each level entered leaves at most one sibling waiting, and a tree of at
         // most `u32::MAX` points has at most 28 levels.
@@ -225,12 +236,11 @@ impl KdTree {
     /// The nearest point strictly nearer `query` than `limit` (a squared distance), if any; of
     /// points equally near, the first the search meets (the same in every run).
     fn nearest_below(&self, query: &Vec3, limit: f64) -> Option<Neighbour> {
-        let q = [query.x, query.y, query.z];
         let mut best = None;
-        self.search(&q, limit, |node, mut limit| {
+        self.search(query, limit, |node, mut limit| {
             let (start, points) = self.leaf(node);
             for (i, p) in points.iter().enumerate() {
-                let d = squared_distance(p, &q);
+                let d = squared_distance(p, query);
                 if d < limit {
                     limit = d;
                     best = Some(start + i);
@@ -240,7 +250,7 @@ impl KdTree {
         });
         best.map(|at| Neighbour {
             index: self.index[at] as usize,
-            distance: squared_distance(&self.points[at], &q).sqrt(),
+            distance: squared_distance(&self.points[at], query).sqrt(),
         })
     }
 
@@ -264,13 +274,12 @@ impl KdTree {
         if k == 0 {
             return Vec::new();
         }
-        let q = [query.x, query.y, query.z];
         // (squared distance, index), in order.
         let mut found: Vec<(f64, u32)> = Vec::with_capacity(k + 1);
-        self.search(&q, f64::INFINITY, |node, mut limit| {
+        self.search(query, f64::INFINITY, |node, mut limit| {
             let (start, points) = self.leaf(node);
             for (i, p) in points.iter().enumerate() {
-                let d = squared_distance(p, &q);
+                let d = squared_distance(p, query);
                 if d >= limit {
                     continue;
                 }
@@ -317,7 +326,7 @@ impl KdTree {
 /// Orders `items` into the leaves of a tree of `depth` levels below them: the first half (rounded
 /// down) holds the points lowest along the widest axis of their box (ties by index), each half is
 /// split the same way, and so on.
-fn split(items: &mut [([f64; 3], u32)], depth: usize) {
+fn split(items: &mut [(Vec3, u32)], depth: usize) {
     if depth == 0 || items.len() < 2 {
         return;
     }
