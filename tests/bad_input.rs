@@ -49,6 +49,17 @@ fn simulate(scene: &Path, run: &Path, extra: &[&str]) {
     assert!(output.status.success(), "{}", describe(&output));
 }
 
+/// The three window files of the 5-frame `run` copied into the folder `to` (made), as predictions
+/// to import.
+fn copied_windows(run: &Path, to: &Path) -> PathBuf {
+    std::fs::create_dir_all(to).unwrap();
+    for k in 0..3 {
+        let file = format!("w{k:05}.npz");
+        std::fs::copy(run.join("windows").join(&file), to.join(&file)).unwrap();
+    }
+    to.to_path_buf()
+}
+
 fn edit_manifest(scene: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
     let file = scene.join("scene.json");
     let mut manifest: serde_json::Value =
@@ -116,12 +127,7 @@ fn an_imported_window_damaged_in_its_values_is_refused_and_not_kept_in_the_cache
     let scene = small_scene(&dir, "mono", 5);
     let made = dir.join("made");
     simulate(&scene, &made, &["--network-size", "32x24"]);
-    let predictions = dir.join("predictions");
-    std::fs::create_dir_all(&predictions).unwrap();
-    for k in 0..3 {
-        let file = format!("w{k:05}.npz");
-        std::fs::copy(made.join("windows").join(&file), predictions.join(&file)).unwrap();
-    }
+    let predictions = copied_windows(&made, &dir.join("predictions"));
     let damaged = predictions.join("w00001.npz");
     let good = std::fs::read(&damaged).unwrap();
     let mut bytes = good.clone();
@@ -899,12 +905,7 @@ fn reruns_remove_what_dead_runs_left_and_a_failed_reconstruct_leaves_no_run_fold
     }
 
     // A reconstruct that fails at its first window leaves no run folder behind.
-    let predictions = dir.join("predictions");
-    std::fs::create_dir_all(&predictions).unwrap();
-    for k in 0..3 {
-        let file = format!("w{k:05}.npz");
-        std::fs::copy(run.join("windows").join(&file), predictions.join(&file)).unwrap();
-    }
+    let predictions = copied_windows(&run, &dir.join("predictions"));
     std::fs::write(predictions.join("w00000.npz"), b"not a zip").unwrap();
     let failed = dir.join("failed-run");
     refuses(
