@@ -8,7 +8,7 @@
 //! still wanted. On the clouds `talo eval` compares (the 14 million points of a 40-frame map and
 //! the 2.6 million LiDAR points of its scene) a nearest-point query took 0.44 µs against 4.4 µs
 //! (map to LiDAR) and 12.6 µs (LiDAR to map) in kiddo's immutable kd-tree, which this replaced;
-//! the 40-nearest queries of the TPS refits take as long as they did there.
+//! the 40-nearest queries of a TPS refit (5,500 points) 17.4–17.7 ms against 16.8–17.1 ms.
 
 use rayon::prelude::*;
 
@@ -275,7 +275,9 @@ impl KdTree {
             return Vec::new();
         }
         // (squared distance, index), in order.
-        let mut found: Vec<(f64, u32)> = Vec::with_capacity(k + 1);
+        // The first `k` points met are taken as they come and sorted once there are `k`; each
+        // nearer one after them is inserted in its place, and the farthest dropped.
+        let mut found: Vec<(f64, u32)> = Vec::with_capacity(k);
         self.search(query, f64::INFINITY, |node, mut limit| {
             let (start, points) = self.leaf(node);
             for (i, p) in points.iter().enumerate() {
@@ -284,14 +286,18 @@ impl KdTree {
                     continue;
                 }
                 let candidate = (d, self.index[start + i]);
-                let at = found.partition_point(|f| *f < candidate);
-                found.insert(at, candidate);
-                if found.len() > k {
+                if found.len() < k {
+                    found.push(candidate);
+                    if found.len() < k {
+                        continue;
+                    }
+                    found.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                } else {
+                    let at = found.partition_point(|f| *f < candidate);
                     found.pop();
+                    found.insert(at, candidate);
                 }
-                if found.len() == k {
-                    limit = found[k - 1].0;
-                }
+                limit = found[k - 1].0;
             }
             limit
         });
