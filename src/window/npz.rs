@@ -149,8 +149,7 @@ pub fn read_window_images(
     let picks = match (known, wanted) {
         (Some(_), Some(wanted)) => {
             reader.rewind().map_err(cannot)?;
-            let mut archive = ZipArchive::new(BufReader::new(&mut reader))
-                .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+            let mut archive = open_archive(path, BufReader::new(&mut reader))?;
             let images = decode_images(path, &mut archive)?;
             let s = images.frame.len();
             let picks: Vec<bool> = (0..s)
@@ -192,8 +191,7 @@ pub fn read_window_images(
             }
         }
     }
-    let mut archive = ZipArchive::new(rest)
-        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    let mut archive = open_archive(path, rest)?;
     let images = decode_images(path, &mut archive)?;
     let shape = |name: &str| {
         values
@@ -570,7 +568,7 @@ fn decode_known_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction
 }
 
 fn decode(path: &Path, file: InPlace<'_>) -> Result<WindowPrediction> {
-    let mut archive = open_archive(path, file.bytes)?;
+    let mut archive = open_archive(path, Cursor::new(file.bytes))?;
     let images = decode_images(path, &mut archive)?;
     decode_pixels(path, &mut archive, file, images)
 }
@@ -614,8 +612,7 @@ pub fn read_poses_hashed(path: &Path) -> Result<(WindowPrediction, WindowFile)> 
 }
 
 fn poses_of(path: &Path, file: File) -> Result<WindowPrediction> {
-    let mut archive = ZipArchive::new(BufReader::new(file))
-        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    let mut archive = open_archive(path, BufReader::new(file))?;
     Ok(without_pixels(decode_images(path, &mut archive)?))
 }
 
@@ -625,8 +622,7 @@ fn poses_of(path: &Path, file: File) -> Result<WindowPrediction> {
 /// declare `[S, H, W, 3]` is read whole here, for the error that names what is wrong with it.
 pub fn read_layout(path: &Path) -> Result<(WindowPrediction, [usize; 2])> {
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
-    let mut archive = ZipArchive::new(BufReader::new(file))
-        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))?;
+    let mut archive = open_archive(path, BufReader::new(file))?;
     let images = decode_images(path, &mut archive)?;
     let declared = archive
         .by_name(&npyz::npz::file_name_from_array_name("points"))
@@ -673,9 +669,9 @@ fn without_pixels(images: Images) -> WindowPrediction {
     }
 }
 
-fn open_archive<'a>(path: &Path, bytes: &'a [u8]) -> Result<ZipArchive<Cursor<&'a [u8]>>> {
-    ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))
+/// The zip archive that `reader` gives of the window file `path` (named in the error).
+fn open_archive<R: Read + Seek>(path: &Path, reader: R) -> Result<ZipArchive<R>> {
+    ZipArchive::new(reader).map_err(|e| Error::input(path, format!("not an .npz (zip) file: {e}")))
 }
 
 /// The per-image arrays of a window file.
