@@ -7,8 +7,11 @@
 //! points, and a search enters a node only while its box is nearer than the farthest neighbour
 //! still wanted. On the clouds `talo eval` compares (the 14 million points of a 40-frame map and
 //! the 2.6 million LiDAR points of its scene) a nearest-point query took 0.44 µs against 4.4 µs
-//! (map to LiDAR) and 12.6 µs (LiDAR to map) in kiddo's immutable kd-tree, which this replaced;
-//! the 40-nearest queries of a TPS refit (5,500 points) 17.4–17.7 ms against 16.8–17.1 ms.
+//! (map to LiDAR) and 12.6 µs (LiDAR to map) in kiddo's immutable kd-tree, which this replaced.
+//! A k-nearest search gathers its candidates unordered and selects the k least only when it holds
+//! 2k of them, rather than keeping them sorted as it goes: the 48-nearest of every control point
+//! of the 40-frame run's submaps (6,260 points on average) took 17.9–20.0 ms a submap against
+//! 21.3–24.8 ms, alternated.
 
 use rayon::prelude::*;
 
@@ -267,17 +270,19 @@ impl KdTree {
     }
 
     /// The `k` nearest points to `query`, nearest first (fewer when the tree holds fewer than
-    /// `k`; none for `k = 0`). Points equally near are in the order of their indices; of those
-    /// at the `k`-th distance, the ones the search meets first are kept.
+    /// `k`; none for `k = 0`): the `k` least by distance, then index, so that points equally
+    /// near come in the order of their indices and, of those at the `k`-th distance, the lowest
+    /// indices are kept.
     pub fn nearest_k(&self, query: &Vec3, k: usize) -> Vec<Neighbour> {
         let k = k.min(self.len());
         if k == 0 {
             return Vec::new();
         }
-        // (squared distance, index), in order.
-        // The first `k` points met are taken as they come and sorted once there are `k`; each
-        // nearer one after them is inserted in its place, and the farthest dropped.
-        let mut found: Vec<(f64, u32)> = Vec::with_capacity(k);
+        // (squared distance, index) of the points met nearer than the k-th of those kept, in no
+        // order: whenever there are 2k, the k least are kept and the k-th bounds the rest of the
+        // search (its ties still taken). Squared distances are never negative, so their bits
+        // order as they do.
+        let mut found: Vec<(u64, u32)> = Vec::with_capacity(2 * k);
         self.search(query, f64::INFINITY, |node, mut limit| {
             let (start, points) = self.leaf(node);
             for (i, p) in points.iter().enumerate() {
@@ -285,27 +290,25 @@ impl KdTree {
                 if d >= limit {
                     continue;
                 }
-                let candidate = (d, self.index[start + i]);
-                if found.len() < k {
-                    found.push(candidate);
-                    if found.len() < k {
-                        continue;
-                    }
-                    found.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                } else {
-                    let at = found.partition_point(|f| *f < candidate);
-                    found.pop();
-                    found.insert(at, candidate);
+                found.push((d.to_bits(), self.index[start + i]));
+                if found.len() == 2 * k {
+                    found.select_nth_unstable(k - 1);
+                    found.truncate(k);
+                    limit = f64::from_bits(found[k - 1].0).next_up();
                 }
-                limit = found[k - 1].0;
             }
             limit
         });
+        if found.len() > k {
+            found.select_nth_unstable(k - 1);
+            found.truncate(k);
+        }
+        found.sort_unstable();
         found
             .into_iter()
             .map(|(d, index)| Neighbour {
                 index: index as usize,
-                distance: d.sqrt(),
+                distance: f64::from_bits(d).sqrt(),
             })
             .collect()
     }
@@ -460,6 +463,25 @@ mod tests {
         expected.sort_unstable();
         assert_eq!(found.iter().map(|n| n.index).collect::<Vec<_>>(), expected);
         assert!(found.iter().all(|n| n.distance == 1.0));
+    }
+
+    #[test]
+    fn of_the_points_at_the_kth_distance_the_lowest_indices_are_kept() {
+        // Ten points at +x (indices 0–9) and ten at −x (10–19), all 1 from the origin, among
+        // points farther off on both sides: the search enters the −x half first, yet the five
+        // kept are those of the lowest indices.
+        let mut points = vec![Vec3::x(); 10];
+        points.extend(vec![-Vec3::x(); 10]);
+        points.extend((0..100).flat_map(|i| {
+            let x = 3.0 + i as f64;
+            [Vec3::new(x, 0.0, 0.0), Vec3::new(-x, 0.0, 0.0)]
+        }));
+        let tree = KdTree::new(&points).unwrap();
+        let found = tree.nearest_k(&Vec3::zeros(), 5);
+        assert_eq!(
+            found.iter().map(|n| n.index).collect::<Vec<_>>(),
+            [0, 1, 2, 3, 4]
+        );
     }
 
     #[test]
