@@ -108,40 +108,46 @@ fn coordinate_median(points: &[Vec3]) -> Vec3 {
 }
 
 /// Which of a submap's control points (observed at `sources`, canonical at `targets`) move like
-/// their neighbourhood (`neighbourhoods`: indices into `sources`, the point itself included; the
-/// pipeline queries them once and shares them with the smoothing): `0.6745 · ‖d_i − m_i‖ / MAD_i <
-/// threshold`, with m_i the coordinate-wise median displacement of the neighbourhood and MAD_i the
-/// median of its distances to it.
+/// their neighbourhood (the first `size` of each list of `neighbourhoods`: indices into `sources`,
+/// nearest first, the point itself included; the pipeline queries them once and shares them with
+/// the smoothing): `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i the coordinate-wise median
+/// displacement of the neighbourhood and MAD_i the median of its distances to it.
 pub fn consistent_among(
     sources: &[Vec3],
     targets: &[Vec3],
     neighbourhoods: &[Vec<Neighbour>],
+    size: usize,
     threshold: f64,
 ) -> Vec<bool> {
     let displacement: Vec<Vec3> = sources.iter().zip(targets).map(|(p, q)| q - p).collect();
     neighbourhoods
         .par_iter()
         .enumerate()
-        .map(|(i, neighbourhood)| {
-            let around: Vec<Vec3> = neighbourhood
-                .iter()
-                .map(|n| displacement[n.index])
-                .collect();
-            let mut values: Vec<f64> = Vec::with_capacity(around.len());
-            let mut median_by = |f: &dyn Fn(&Vec3) -> f64| {
-                values.clear();
-                values.extend(around.iter().map(f));
-                median_in_place(&mut values)
-            };
-            let m = Vec3::new(
-                median_by(&|d| d.x),
-                median_by(&|d| d.y),
-                median_by(&|d| d.z),
-            );
-            let mad = median_by(&|d| (d - m).norm());
-            let deviation = (displacement[i] - m).norm();
-            mad == 0.0 && deviation == 0.0 || mad > 0.0 && 0.6745 * deviation / mad < threshold
-        })
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(around, values): &mut (Vec<Vec3>, Vec<f64>), (i, neighbourhood)| {
+                around.clear();
+                around.extend(
+                    neighbourhood
+                        .iter()
+                        .take(size)
+                        .map(|n| displacement[n.index]),
+                );
+                let mut median_by = |f: &dyn Fn(&Vec3) -> f64| {
+                    values.clear();
+                    values.extend(around.iter().map(f));
+                    median_in_place(values)
+                };
+                let m = Vec3::new(
+                    median_by(&|d| d.x),
+                    median_by(&|d| d.y),
+                    median_by(&|d| d.z),
+                );
+                let mad = median_by(&|d| (d - m).norm());
+                let deviation = (displacement[i] - m).norm();
+                mad == 0.0 && deviation == 0.0 || mad > 0.0 && 0.6745 * deviation / mad < threshold
+            },
+        )
         .collect()
 }
 
@@ -205,6 +211,7 @@ mod tests {
             sources,
             targets,
             &tree.nearest_k_batch(sources, neighbours),
+            neighbours,
             threshold,
         )
     }

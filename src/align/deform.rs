@@ -55,12 +55,7 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
         };
     };
     let around = tree.nearest_k_batch(&sources, q + SPARE_NEIGHBOURS);
-    let nearest_q: Vec<Vec<Neighbour>> = around
-        .iter()
-        .map(|n| n[..n.len().min(q)].to_vec())
-        .collect();
-    let kept = consistent_among(&sources, &canonical, &nearest_q, config.mad_threshold);
-    drop(nearest_q);
+    let kept = consistent_among(&sources, &canonical, &around, q, config.mad_threshold);
 
     let keep = |points: &[Vec3]| -> Vec<Vec3> {
         points
@@ -97,33 +92,34 @@ fn kept_neighbourhoods(
         }
     }
     let wanted = q.min(count);
-    let mut neighbourhoods: Vec<Option<Vec<Neighbour>>> = around
+    // Each kept point's list, filtered in place.
+    let mut neighbourhoods: Vec<Vec<Neighbour>> = around
         .into_iter()
         .zip(kept)
-        .filter(|(_, k)| **k)
-        .map(|(list, _)| {
-            let found: Vec<Neighbour> = list
-                .iter()
-                .filter(|n| kept[n.index])
-                .take(wanted)
-                .map(|n| Neighbour {
-                    index: renumbered[n.index],
-                    distance: n.distance,
-                })
-                .collect();
-            (found.len() == wanted).then_some(found)
+        .filter_map(|(list, &k)| k.then_some(list))
+        .collect();
+    let complete: Vec<bool> = neighbourhoods
+        .par_iter_mut()
+        .map(|list| {
+            list.retain(|n| kept[n.index]);
+            list.truncate(wanted);
+            for n in list.iter_mut() {
+                n.index = renumbered[n.index];
+            }
+            list.len() == wanted
         })
         .collect();
-    if neighbourhoods.iter().any(Option::is_none)
+    if complete.contains(&false)
         && let Some(tree) = KdTree::new(kept_sources)
     {
         neighbourhoods
             .par_iter_mut()
             .zip(kept_sources)
-            .filter(|(n, _)| n.is_none())
-            .for_each(|(n, p)| *n = Some(tree.nearest_k(p, q)));
+            .zip(&complete)
+            .filter(|(_, complete)| !**complete)
+            .for_each(|((n, p), _)| *n = tree.nearest_k(p, q));
     }
-    neighbourhoods.into_iter().flatten().collect()
+    neighbourhoods
 }
 
 /// Fits the submap's spline from its control points (smoothing, then eq. 7).
