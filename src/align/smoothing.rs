@@ -35,11 +35,12 @@ pub fn smooth_among(
                     1.0
                 }
             };
-            let total: f64 = neighbourhood.iter().map(|n| weight(n.distance)).sum();
-            let shift: Vec3 = neighbourhood
-                .iter()
-                .map(|n| weight(n.distance) * (targets[n.index] - sources[n.index]))
-                .sum();
+            let (mut total, mut shift) = (0.0, Vec3::zeros());
+            for n in neighbourhood {
+                let w = weight(n.distance);
+                total += w;
+                shift += w * (targets[n.index] - sources[n.index]);
+            }
             p + shift / total
         })
         .collect()
