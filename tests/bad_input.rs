@@ -13,6 +13,19 @@ fn path(p: &Path) -> &str {
     p.to_str().expect("a UTF-8 path")
 }
 
+/// `talo -q reconstruct SCENE -o RUN --predictions PREDICTIONS`.
+fn realign_args<'a>(scene: &'a Path, run: &'a Path, predictions: &'a Path) -> [&'a str; 7] {
+    [
+        "-q",
+        "reconstruct",
+        path(scene),
+        "-o",
+        path(run),
+        "--predictions",
+        path(predictions),
+    ]
+}
+
 /// A small synthetic scene without LiDAR, `DIR/scene`.
 fn small_scene(dir: &Path, rig: &str, frames: u32) -> PathBuf {
     let scene = dir.join("scene");
@@ -98,15 +111,7 @@ fn windows_at_different_network_resolutions_are_refused_naming_the_file() {
         let outputs = run_outputs(&run);
         let untouched: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
         refuses(
-            &[
-                "-q",
-                "reconstruct",
-                path(&scene),
-                "-o",
-                path(&run),
-                "--predictions",
-                path(&predictions),
-            ],
+            &realign_args(&scene, &run, &predictions),
             &[
                 path(&predictions.join("w00001.npz")),
                 "network resolution",
@@ -137,15 +142,7 @@ fn an_imported_window_damaged_in_its_values_is_refused_and_not_kept_in_the_cache
     std::fs::write(&damaged, &bytes).unwrap();
 
     let run = dir.join("run");
-    let args = [
-        "-q",
-        "reconstruct",
-        path(&scene),
-        "-o",
-        path(&run),
-        "--predictions",
-        path(&predictions),
-    ];
+    let args = realign_args(&scene, &run, &predictions);
     let outputs = run_outputs(&run);
     let untouched: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
     refuses(
@@ -909,15 +906,7 @@ fn reruns_remove_what_dead_runs_left_and_a_failed_reconstruct_leaves_no_run_fold
     std::fs::write(predictions.join("w00000.npz"), b"not a zip").unwrap();
     let failed = dir.join("failed-run");
     refuses(
-        &[
-            "-q",
-            "reconstruct",
-            path(&scene),
-            "-o",
-            path(&failed),
-            "--predictions",
-            path(&predictions),
-        ],
+        &realign_args(&scene, &failed, &predictions),
         &["w00000.npz"],
         &[&failed],
     );
