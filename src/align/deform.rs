@@ -130,17 +130,24 @@ pub fn fit_submap(
     if control.sources.len() < crate::geom::MIN_CONTROL_POINTS {
         return Err(TpsError::TooFew(control.sources.len()));
     }
-    let targets = smooth_among(
-        &control.sources,
-        &control.canonical,
-        &control.neighbourhoods,
+    let centres = config.tps_centres.filter(|&m| m < control.sources.len());
+    // The sample, one sequential pass per centre, is taken on one thread while the smoothing runs
+    // on the other.
+    let (targets, centres) = rayon::join(
+        || {
+            smooth_among(
+                &control.sources,
+                &control.canonical,
+                &control.neighbourhoods,
+            )
+        },
+        || centres.map(|m| farthest_point_sample(&control.sources, m)),
     );
-    match config.tps_centres {
-        Some(m) if m < control.sources.len() => {
-            let centres = farthest_point_sample(&control.sources, m);
+    match centres {
+        Some(centres) => {
             ThinPlateSpline::fit_reduced(&control.sources, &targets, &centres, config.tps_lambda)
         }
-        _ => ThinPlateSpline::fit_exact(&control.sources, &targets, config.tps_lambda),
+        None => ThinPlateSpline::fit_exact(&control.sources, &targets, config.tps_lambda),
     }
 }
 

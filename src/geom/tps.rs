@@ -88,19 +88,19 @@ impl ThinPlateSpline {
         let origin = centroid(sources);
         let p: Vec<Vec3> = sources.iter().map(|s| s - origin).collect();
         let c: Vec<Vec3> = centres.iter().map(|s| s - origin).collect();
-        let q = Mat::<f64>::from_fn(n, 3, |i, k| targets[i][k]);
         // The normal equations' Gram matrix [Φ | P]ᵀ[Φ | P] is symmetric: only its lower half is
-        // formed (half the flops of the full product, which dominates the fit). The design matrix
-        // is made and multiplied a block of rows at a time, so that it is never held whole (33 MB
-        // for 8,000 control points).
+        // formed (half the flops of the full product, which dominates the fit). The targets ride
+        // along as three more columns, so that the same product gives the right-hand side
+        // [Φ | P]ᵀ Q in its last rows. The design matrix is made and multiplied a block of rows at
+        // a time, so that it is never held whole (33 MB for 8,000 control points).
         let par = faer::get_global_parallelism();
-        let mut gram = Mat::<f64>::zeros(m + 4, m + 4);
-        let mut projected = Mat::<f64>::zeros(m + 4, 3);
+        let mut gram = Mat::<f64>::zeros(m + 7, m + 7);
         let mut block = Vec::new();
         for start in (0..n).step_by(DESIGN_ROWS) {
             let rows = DESIGN_ROWS.min(n - start);
-            design_matrix(&p[start..start + rows], &c, &mut block);
-            let design = MatRef::from_column_major_slice(&block, rows, m + 4);
+            let range = start..start + rows;
+            design_matrix(&p[range.clone()], &c, &targets[range], &mut block);
+            let design = MatRef::from_column_major_slice(&block, rows, m + 7);
             triangular::matmul(
                 gram.as_mut(),
                 BlockStructure::TriangularLower,
@@ -112,7 +112,6 @@ impl ThinPlateSpline {
                 1.0,
                 par,
             );
-            projected += design.transpose() * q.subrows(start, rows);
         }
         // Only the lower triangle, which the factorisation reads, column by column as stored.
         let size = m + 8;
@@ -135,7 +134,9 @@ impl ThinPlateSpline {
         let rhs = Mat::<f64>::from_fn(
             size,
             3,
-            |i, k| if i < m + 4 { projected[(i, k)] } else { 0.0 },
+            |i, k| {
+                if i < m + 4 { gram[(m + 4 + k, i)] } else { 0.0 }
+            },
         );
         let solution = system.lblt(faer::Side::Lower).solve(&rhs);
         Self::from_solution(&c, origin, &solution, m)
@@ -421,24 +422,25 @@ fn lane_sums_avx2(kernel: &Kernel<'_>, x: &Vec3, split: usize) -> [[f64; LANES];
 }
 
 /// Rows of the design matrix made and multiplied at a time in [`ThinPlateSpline::fit_reduced`]:
-/// 8 MB for 516 columns, and enough rows for the product to run at the speed of a whole one.
+/// 8.5 MB for 519 columns, and enough rows for the product to run at the speed of a whole one.
 const DESIGN_ROWS: usize = 2048;
 
-/// The design matrix `[Φ | P]` of eq. (7) restricted to the centres `c` (`n × (m + 4)`) into
-/// `data`: `Φ_ij = φ(‖p_i − c_j‖)` and the affine basis `[1 x y z]` of every point, built column
-/// by column in parallel from the coordinates laid out axis by axis (so that the distance loop
-/// vectorises), in column-major order.
-fn design_matrix(p: &[Vec3], c: &[Vec3], data: &mut Vec<f64>) {
+/// The design matrix `[Φ | P]` of eq. (7) restricted to the centres `c`, followed by the targets
+/// `q` of its points (`n × (m + 7)`), into `data`: `Φ_ij = φ(‖p_i − c_j‖)` and the affine basis
+/// `[1 x y z]` of every point, built column by column in parallel from the coordinates laid out
+/// axis by axis (so that the distance loop vectorises), in column-major order.
+fn design_matrix(p: &[Vec3], c: &[Vec3], q: &[Vec3], data: &mut Vec<f64>) {
     let (n, m) = (p.len(), c.len());
-    let axis = |a: usize| p.iter().map(|x| x[a]).collect::<Vec<f64>>();
-    let (x, y, z) = (axis(0), axis(1), axis(2));
-    data.resize(n * (m + 4), 0.0);
+    let axis = |points: &[Vec3], a: usize| points.iter().map(|x| x[a]).collect::<Vec<f64>>();
+    let (x, y, z) = (axis(p, 0), axis(p, 1), axis(p, 2));
+    data.resize(n * (m + 7), 0.0);
     data.par_chunks_mut(n.max(1))
         .enumerate()
         .for_each(|(j, column)| match j.checked_sub(m) {
             None => kernel_column(column, [&x, &y, &z], &c[j]),
             Some(0) => column.fill(1.0),
-            Some(a) => column.copy_from_slice([&x, &y, &z][a - 1]),
+            Some(a @ 1..=3) => column.copy_from_slice([&x, &y, &z][a - 1]),
+            Some(a) => column.copy_from_slice(&axis(q, a - 4)),
         });
 }
 
