@@ -112,6 +112,9 @@ fn coordinate_median(points: &[Vec3]) -> Vec3 {
 /// nearest first, the point itself included; the pipeline queries them once and shares them with
 /// the smoothing): `0.6745 · ‖d_i − m_i‖ / MAD_i < threshold`, with m_i the coordinate-wise median
 /// displacement of the neighbourhood and MAD_i the median of its distances to it.
+///
+/// The neighbourhoods are scored [`LANES`] at a time, one to a lane of [`lane_medians`]: four
+/// small medians per point, which a selection per neighbourhood made a tenth of a refit.
 pub fn consistent_among(
     sources: &[Vec3],
     targets: &[Vec3],
@@ -120,35 +123,120 @@ pub fn consistent_among(
     threshold: f64,
 ) -> Vec<bool> {
     let displacement: Vec<Vec3> = sources.iter().zip(targets).map(|(p, q)| q - p).collect();
-    neighbourhoods
-        .par_iter()
+    let rows = neighbourhoods
+        .iter()
+        .map(|n| n.len().min(size))
+        .max()
+        .unwrap_or(0)
+        .next_power_of_two();
+    let network = sorting_network(rows);
+    let mut kept: Vec<bool> = neighbourhoods
+        .par_chunks(LANES)
         .enumerate()
         .map_init(
-            || (Vec::new(), Vec::new()),
-            |(around, values): &mut (Vec<Vec3>, Vec<f64>), (i, neighbourhood)| {
-                around.clear();
-                around.extend(
-                    neighbourhood
-                        .iter()
-                        .take(size)
-                        .map(|n| displacement[n.index]),
-                );
-                let mut median_by = |f: &dyn Fn(&Vec3) -> f64| {
-                    values.clear();
-                    values.extend(around.iter().map(f));
-                    median_in_place(values)
+            || (vec![[Vec3::zeros(); LANES]; rows], vec![[0.0; LANES]; rows]),
+            |(around, values), (group, lists)| {
+                let counts: [usize; LANES] =
+                    std::array::from_fn(|l| lists.get(l).map_or(0, |n| n.len().min(size)));
+                for (j, row) in around.iter_mut().enumerate() {
+                    for (l, d) in row.iter_mut().enumerate() {
+                        if j < counts[l] {
+                            *d = displacement[lists[l][j].index];
+                        }
+                    }
+                }
+                let mut median_by = |f: &dyn Fn(usize, &Vec3) -> f64| {
+                    for (row, neighbours) in values.iter_mut().zip(around.iter()) {
+                        *row = std::array::from_fn(|l| f(l, &neighbours[l]));
+                    }
+                    lane_medians(values, counts, &network)
                 };
-                let m = Vec3::new(
-                    median_by(&|d| d.x),
-                    median_by(&|d| d.y),
-                    median_by(&|d| d.z),
-                );
-                let mad = median_by(&|d| (d - m).norm());
-                let deviation = (displacement[i] - m).norm();
-                mad == 0.0 && deviation == 0.0 || mad > 0.0 && 0.6745 * deviation / mad < threshold
+                let [mx, my, mz] = [0, 1, 2].map(|a| median_by(&|_, d| d[a]));
+                let m: [Vec3; LANES] = std::array::from_fn(|l| Vec3::new(mx[l], my[l], mz[l]));
+                let mad = median_by(&|l, d| (d - m[l]).norm());
+                std::array::from_fn::<bool, LANES, _>(|l| {
+                    let Some(&own) = displacement.get(group * LANES + l) else {
+                        return false;
+                    };
+                    let deviation = (own - m[l]).norm();
+                    mad[l] == 0.0 && deviation == 0.0
+                        || mad[l] > 0.0 && 0.6745 * deviation / mad[l] < threshold
+                })
             },
         )
-        .collect()
+        .flat_map_iter(|lanes| lanes)
+        .collect();
+    kept.truncate(neighbourhoods.len());
+    kept
+}
+
+/// Neighbourhoods whose medians are found together, one to a lane (an AVX2 register of f64).
+const LANES: usize = 4;
+
+/// The median of each lane `l`'s first `counts[l]` values in `rows` (a power-of-two number of
+/// rows), sorting them with `network` (the [`sorting_network`] of as many rows): the mean of the
+/// two middle values for an even count, as [`median_in_place`]; NaN for an empty lane. The rows
+/// past a lane's count are set to +∞ first, so that they sort last.
+fn lane_medians(
+    rows: &mut [[f64; LANES]],
+    counts: [usize; LANES],
+    network: &[(usize, usize)],
+) -> [f64; LANES] {
+    for (j, row) in rows.iter_mut().enumerate() {
+        for (value, &count) in row.iter_mut().zip(&counts) {
+            if j >= count {
+                *value = f64::INFINITY;
+            }
+        }
+    }
+    sort_lanes(rows, network);
+    std::array::from_fn(|l| match counts[l] {
+        0 => f64::NAN,
+        c if c % 2 == 1 => rows[c / 2][l],
+        c => (rows[c / 2 - 1][l] + rows[c / 2][l]) / 2.0,
+    })
+}
+
+/// The compare-exchanges of a bitonic sorting network of `rows` values (a power of two), in
+/// order: each pair `(low, high)` takes the lesser value to `low`, the greater to `high`.
+fn sorting_network(rows: usize) -> Vec<(usize, usize)> {
+    let mut network = Vec::new();
+    let mut block = 2;
+    while block <= rows {
+        let mut stride = block / 2;
+        while stride > 0 {
+            for i in 0..rows {
+                let partner = i ^ stride;
+                // Ascending in the blocks of even index, descending in the others: each pair of
+                // blocks is then a bitonic sequence for the next round.
+                if partner > i {
+                    network.push(if i & block == 0 {
+                        (i, partner)
+                    } else {
+                        (partner, i)
+                    });
+                }
+            }
+            stride /= 2;
+        }
+        block *= 2;
+    }
+    network
+}
+
+crate::geom::with_avx2! {
+    baseline sort_lanes_baseline;
+    /// Sorts each lane of `rows` ascending through `network`, its compare-exchanges lane-wise
+    /// minima and maxima: no branch on the values, and all lanes at once. (Written as selections,
+    /// `if a < b { a } else { b }`, the compiler stores each minimum with a masked store, which
+    /// made the sort twice as slow.)
+    fn sort_lanes(rows: &mut [[f64; LANES]], network: &[(usize, usize)]) -> () {
+        for &(low, high) in network {
+            let (a, b) = (rows[low], rows[high]);
+            rows[low] = std::array::from_fn(|l| a[l].min(b[l]));
+            rows[high] = std::array::from_fn(|l| a[l].max(b[l]));
+        }
+    }
 }
 
 fn median_of(values: &[f64]) -> f64 {
@@ -254,6 +342,39 @@ mod tests {
             kept.iter().enumerate().all(|(i, k)| *k || i == 45),
             "only the outlier is dropped"
         );
+    }
+
+    #[test]
+    fn lane_medians_are_the_medians_by_selection() {
+        use rand::RngExt;
+        let mut rng = crate::geom::testing::rng(7);
+        for rows in [1, 2, 8, 32, 64] {
+            for _ in 0..50 {
+                let counts: [usize; LANES] = std::array::from_fn(|_| rng.random_range(1..=rows));
+                // Few distinct values, so that ties are common.
+                let lanes: Vec<Vec<f64>> = counts
+                    .iter()
+                    .map(|&c| {
+                        (0..c)
+                            .map(|_| rng.random_range(-4..4) as f64 * 0.5)
+                            .collect()
+                    })
+                    .collect();
+                let mut table: Vec<[f64; LANES]> = (0..rows)
+                    .map(|j| {
+                        std::array::from_fn(|l| lanes[l].get(j).copied().unwrap_or(f64::INFINITY))
+                    })
+                    .collect();
+                let found = lane_medians(&mut table, counts, &sorting_network(rows));
+                for (l, values) in lanes.iter().enumerate() {
+                    assert_eq!(found[l], median_in_place(&mut values.clone()), "{values:?}");
+                    let mut sorted = values.clone();
+                    sorted.sort_by(f64::total_cmp);
+                    let column: Vec<f64> = table[..counts[l]].iter().map(|row| row[l]).collect();
+                    assert_eq!(column, sorted, "each lane sorted");
+                }
+            }
+        }
     }
 
     #[test]
