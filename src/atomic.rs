@@ -7,6 +7,7 @@
 use std::fs;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc;
 
 use crate::error::{Error, Result};
 
@@ -26,6 +27,7 @@ pub fn write_file(
 pub struct Staged {
     temporary: PathBuf,
     path: PathBuf,
+    writeback: Option<Writeback>,
 }
 
 impl Staged {
@@ -48,6 +50,9 @@ impl Staged {
 
 impl Drop for Staged {
     fn drop(&mut self) {
+        if let Some(writeback) = self.writeback.take() {
+            writeback.stop();
+        }
         // After a commit the temporary is gone and this does nothing.
         let _ = fs::remove_file(&self.temporary);
     }
@@ -68,7 +73,7 @@ pub fn stage_owned(
     path: &Path,
     write: impl FnOnce(BufWriter<fs::File>) -> std::io::Result<BufWriter<fs::File>>,
 ) -> Result<Staged> {
-    let (staged, file) = Staged::create(path)?;
+    let (mut staged, file) = Staged::create(path)?;
     let file = write(file).map_err(|e| Error::io(path, "cannot write", &e))?;
     staged.seal(file)?;
     Ok(staged)
@@ -86,19 +91,74 @@ impl Staged {
         fs::create_dir_all(parent).map_err(|e| Error::io(parent, "cannot create folder", &e))?;
         refuse_what_a_rename_would_replace(path)?;
         remove_stale_temporaries_once(parent);
-        let staged = Staged {
+        let mut staged = Staged {
             temporary: temporary_sibling(path),
             path: path.to_path_buf(),
+            writeback: None,
         };
         let file =
             fs::File::create(&staged.temporary).map_err(|e| Error::io(path, "cannot write", &e))?;
+        staged.writeback = Writeback::start(&file);
         Ok((staged, BufWriter::new(file)))
     }
 
     /// Flushes and syncs the staged file, written through `file`.
-    pub fn seal(&self, mut file: BufWriter<fs::File>) -> Result<()> {
-        let result = file.flush().and_then(|()| file.get_ref().sync_all());
+    pub fn seal(&mut self, mut file: BufWriter<fs::File>) -> Result<()> {
+        let flushed = file.flush();
+        if let Some(writeback) = self.writeback.take() {
+            writeback.stop();
+        }
+        let result = flushed.and_then(|()| file.get_ref().sync_all());
         result.map_err(|e| Error::io(&self.path, "cannot write", &e))
+    }
+}
+
+/// A thread that writes a staged file's pages to the disk while the file is still being written,
+/// whenever it has grown by [`WRITEBACK_BYTES`]: the sync that seals a large output (the map of a
+/// long drive) then waits only for its last pages, where it waited for all of them.
+#[derive(Debug)]
+struct Writeback {
+    stop: mpsc::Sender<()>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+/// How much a staged file grows between two syncs of [`Writeback`].
+const WRITEBACK_BYTES: u64 = 32 << 20;
+
+/// How often [`Writeback`] looks at the file's length.
+const WRITEBACK_PERIOD: std::time::Duration = std::time::Duration::from_millis(50);
+
+impl Writeback {
+    /// The thread for `file`; `None` where it cannot be started (the seal then syncs it all).
+    fn start(file: &fs::File) -> Option<Writeback> {
+        let file = file.try_clone().ok()?;
+        let (stop, stopped) = mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("writeback".into())
+            .spawn(move || {
+                let mut synced = 0;
+                while let Err(mpsc::RecvTimeoutError::Timeout) =
+                    stopped.recv_timeout(WRITEBACK_PERIOD)
+                {
+                    let Ok(length) = file.metadata().map(|m| m.len()) else {
+                        return;
+                    };
+                    if length >= synced + WRITEBACK_BYTES {
+                        if file.sync_data().is_err() {
+                            return;
+                        }
+                        synced = length;
+                    }
+                }
+            })
+            .ok()?;
+        Some(Writeback { stop, thread })
+    }
+
+    /// Stops the thread, waiting for a sync it is making.
+    fn stop(self) {
+        let _ = self.stop.send(());
+        let _ = self.thread.join();
     }
 }
 
@@ -288,6 +348,36 @@ mod tests {
             b"y",
             "a file is still replaced"
         );
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_file_synced_while_it_grows_is_written_whole_and_an_abandoned_one_removed() {
+        let dir =
+            std::env::temp_dir().join(format!("talo-atomic-writeback-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let path = dir.join("big.bin");
+        // Written in steps slower than the writeback's period, so that it syncs on the way.
+        let chunk: Vec<u8> = (0..WRITEBACK_BYTES / 2).map(|i| (i % 251) as u8).collect();
+        let (mut staged, mut file) = Staged::create(&path).unwrap();
+        for _ in 0..3 {
+            file.write_all(&chunk).unwrap();
+            file.flush().unwrap();
+            std::thread::sleep(2 * WRITEBACK_PERIOD);
+        }
+        staged.seal(file).unwrap();
+        staged.commit().unwrap();
+        let written = fs::read(&path).unwrap();
+        assert_eq!(written.len(), 3 * chunk.len());
+        assert!(written.chunks(chunk.len()).all(|c| c == chunk.as_slice()));
+
+        let (staged, mut file) = Staged::create(&dir.join("abandoned.bin")).unwrap();
+        file.write_all(&chunk).unwrap();
+        file.flush().unwrap();
+        let temporary = staged.temporary().to_path_buf();
+        assert!(temporary.exists());
+        drop(staged);
+        assert!(!temporary.exists(), "the temporary goes with its writeback");
         fs::remove_dir_all(&dir).unwrap();
     }
 

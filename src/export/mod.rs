@@ -505,7 +505,7 @@ impl FileSink {
     /// Completes the output written through `file`: staged in `outputs`, or bound for stdout.
     fn finish(self, mut file: BufWriter<File>, outputs: &mut Outputs) -> Result<()> {
         match self {
-            FileSink::Staged(staged) => {
+            FileSink::Staged(mut staged) => {
                 staged.seal(file)?;
                 outputs.staged.push(staged);
             }

@@ -424,7 +424,7 @@ impl PlyStream {
     /// in place, flushed and synced, not yet renamed into place. The vertices are not copied.
     pub fn stage(self) -> Result<atomic::Staged> {
         let Vertices::File {
-            file: VertexFile::Staged(staged),
+            file: VertexFile::Staged(mut staged),
             mut writer,
             header,
         } = self.vertices
