@@ -2,13 +2,14 @@
 //! precision (scale 0.001 m on every axis; an export's offset the whole metre nearest the centre
 //! of its trajectory), the GPS time of each point the scene time of its frame in seconds, its
 //! point source id the scene camera index, and the coordinate system described in a `talo` VLR.
-//! Points are written as they come; the `las` writer completes the header (bounds, counts) last.
+//! Points are written as they come, a window's at a time; the `las` writer completes the header
+//! (bounds, counts) last.
 
-use std::collections::HashMap;
 use std::io::{Cursor, Seek, Write};
 
 use las::point::Format;
-use las::{Builder, Color, Point, Transform, Vector, Vlr, Writer};
+use las::{Builder, PointDataBuilder, Transform, Vector, Vlr, Writer};
+use rayon::prelude::*;
 
 use super::{ExportCloud, RunData};
 use crate::error::Result;
@@ -82,15 +83,18 @@ fn nearest_metre_to_centre(points: &[Vec3]) -> [f64; 3] {
     })
 }
 
-/// A LAS 1.4 file written point by point; the `las` writer completes the header (bounds, counts)
-/// when the file is finished.
+/// A LAS 1.4 file written a batch of points at a time; the `las` writer completes the header
+/// (bounds, counts) when the file is finished.
 pub struct LasStream<W: 'static + Write + Seek + Send + Sync> {
     writer: Writer<W>,
     offset: [f64; 3],
-    /// GPS time of each frame seen.
-    times: HashMap<u32, f64>,
+    /// GPS time of each frame seen, by frame index (NaN for a frame not seen yet).
+    times: Vec<f64>,
     count: usize,
 }
+
+/// Bytes of a point record of format 7 (LAS 1.4 R15, tables 16 and 17).
+const RECORD_BYTES: usize = 36;
 
 impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
     /// Writes the header with millimetre integers about `offset` and `note` as the
@@ -118,64 +122,80 @@ impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
         let header = builder
             .into_header()
             .map_err(|e| format!("LAS: cannot make the header: {e}"))?;
+        debug_assert_eq!(header.point_format().len() as usize, RECORD_BYTES);
         Ok(LasStream {
             writer: Writer::new(out, header).map_err(|e| format!("LAS: {e}"))?,
             offset,
-            times: HashMap::new(),
+            times: Vec::new(),
             count: 0,
         })
     }
 
     /// Appends `points`, with GPS times `time_s(frame)`. A point farther from the offset than
-    /// millimetre integers reach is refused.
+    /// millimetre integers reach is refused. The records are encoded in parallel and handed to
+    /// the writer whole (the `las` crate's `Point` path, one point at a time, ran at 2.4 million
+    /// points a second, a third of the PLY export's rate).
     pub fn add(
         &mut self,
         points: &ExportCloud,
         time_s: &dyn Fn(u32) -> Result<f64>,
     ) -> std::result::Result<(), String> {
-        for (i, p) in points.cloud.positions.iter().enumerate() {
-            let index = self.count;
-            self.count += 1;
-            let reach = |a: usize| (p[a] - self.offset[a]).abs();
-            if let Some(a) = (0..3).find(|&a| {
-                let steps = reach(a) / LAS_SCALE_M;
-                steps.is_nan() || steps > i32::MAX as f64
-            }) {
-                return Err(format!(
-                    "LAS: point {index} lies {} m from the file's offset {} on axis {a}, more than millimetre integers hold",
-                    reach(a),
-                    self.offset[a]
-                ));
-            }
-            let frame = points.frame[i];
-            let time_s = match self.times.get(&frame) {
-                Some(&t) => t,
-                None => {
-                    let t = time_s(frame).map_err(|e| e.to_string())?;
-                    self.times.insert(frame, t);
-                    t
-                }
-            };
-            let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
-            let point = Point {
-                x: p.x,
-                y: p.y,
-                z: p.z,
-                gps_time: Some(time_s),
-                color: Some(Color::new(
-                    rgb[0] as u16 * 257,
-                    rgb[1] as u16 * 257,
-                    rgb[2] as u16 * 257,
-                )),
-                point_source_id: points.camera[i].min(u16::MAX as u32) as u16,
-                return_number: 1,
-                number_of_returns: 1,
-                ..Point::default()
-            };
-            self.writer
-                .write_point(point)
-                .map_err(|e| format!("LAS: cannot write point {index}: {e}"))?;
+        let positions = &points.cloud.positions;
+        let offset = self.offset;
+        let out_of_reach = positions.par_iter().enumerate().find_map_first(|(i, p)| {
+            (0..3)
+                .find(|&a| {
+                    let steps = (p[a] - offset[a]).abs() / LAS_SCALE_M;
+                    steps.is_nan() || steps > i32::MAX as f64
+                })
+                .map(|a| (i, a))
+        });
+        if let Some((i, a)) = out_of_reach {
+            return Err(format!(
+                "LAS: point {} lies {} m from the file's offset {} on axis {a}, more than millimetre integers hold",
+                self.count + i,
+                (positions[i][a] - offset[a]).abs(),
+                offset[a]
+            ));
         }
+        let mut previous = None;
+        for &frame in &points.frame {
+            if previous == Some(frame) {
+                continue;
+            }
+            previous = Some(frame);
+            let at = frame as usize;
+            if self.times.len() <= at {
+                self.times.resize(at + 1, f64::NAN);
+            }
+            if self.times[at].is_nan() {
+                self.times[at] = time_s(frame).map_err(|e| e.to_string())?;
+            }
+        }
+        let times = &self.times;
+        let mut bytes = vec![0u8; positions.len() * RECORD_BYTES];
+        bytes
+            .par_chunks_exact_mut(RECORD_BYTES)
+            .with_min_len(4096)
+            .enumerate()
+            .for_each(|(i, record)| {
+                let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
+                let camera = points.camera[i].min(u16::MAX as u32) as u16;
+                encode(
+                    record,
+                    positions[i],
+                    offset,
+                    times[points.frame[i] as usize],
+                    rgb,
+                    camera,
+                );
+            });
+        PointDataBuilder::new()
+            .for_header(self.writer.header())
+            .build_from_bytes(bytes)
+            .and_then(|data| self.writer.write_points(&data))
+            .map_err(|e| format!("LAS: cannot write points from {}: {e}", self.count))?;
+        self.count += positions.len();
         Ok(())
     }
 
@@ -184,6 +204,32 @@ impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
         self.writer
             .into_inner()
             .map_err(|e| format!("LAS: cannot finish the file: {e}"))
+    }
+}
+
+/// One point record of format 7 into `record`: the coordinates in millimetre integers about
+/// `offset` (rounded half away from zero, as the `las` crate's transform), intensity 0, a single
+/// return, no classification or flags, scan angle 0, `camera` as the point source id, the GPS
+/// time, and the colour widened to 16 bits (× 257, so that 255 is 65535).
+fn encode(
+    record: &mut [u8],
+    position: Vec3,
+    offset: [f64; 3],
+    gps_time: f64,
+    rgb: [u8; 3],
+    camera: u16,
+) {
+    for a in 0..3 {
+        let steps = ((position[a] - offset[a]) / LAS_SCALE_M).round() as i32;
+        record[4 * a..4 * a + 4].copy_from_slice(&steps.to_le_bytes());
+    }
+    // Bytes 12–13 intensity, then return number 1 of 1 (4 bits each).
+    record[14] = 1 | 1 << 4;
+    // Bytes 15–19: flags, classification, user data, scan angle.
+    record[20..22].copy_from_slice(&camera.to_le_bytes());
+    record[22..30].copy_from_slice(&gps_time.to_le_bytes());
+    for (k, &c) in rgb.iter().enumerate() {
+        record[30 + 2 * k..32 + 2 * k].copy_from_slice(&(c as u16 * 257).to_le_bytes());
     }
 }
 
@@ -223,6 +269,65 @@ mod tests {
             2,
             "point count"
         );
+    }
+
+    /// The records written in bulk are those of the `las` crate's own encoder, point by point,
+    /// and the header's bounds (taken from the stored integers) within half a millimetre of its.
+    #[test]
+    fn records_are_those_of_the_las_crates_point_encoder() {
+        use las::{Color, Point};
+        let mut cloud = ExportCloud::with_capacity(300);
+        for i in 0..300 {
+            let t = i as f64;
+            // Some coordinates half a millimetre past the offset, where the rounding is tested.
+            let p = Vec3::new(
+                3.0005 * (i % 3) as f64,
+                -20.0 + 0.37 * t,
+                (0.1 * t).sin() * 7.0,
+            );
+            let rgb = [(i * 7 % 256) as u8, (i * 13 % 256) as u8, 255];
+            cloud.push(p, rgb, 1.0, (i / 40) as u32, (i % 6) as u32);
+        }
+        cloud.camera[5] = 70_000;
+        let time = |frame: u32| Ok(100.0 + frame as f64 * 0.1);
+        let offset = [1.0, -2.0, 0.0];
+        let mut bulk = LasStream::create(Cursor::new(Vec::new()), offset, "note").unwrap();
+        bulk.add(&cloud, &time).unwrap();
+        let bulk = bulk.finish().unwrap().into_inner();
+
+        let mut single = LasStream::create(Cursor::new(Vec::new()), offset, "note").unwrap();
+        for (i, p) in cloud.cloud.positions.iter().enumerate() {
+            let rgb = cloud.cloud.rgb.as_ref().unwrap()[i];
+            let wide = |c: u8| c as u16 * 257;
+            let point = Point {
+                x: p.x,
+                y: p.y,
+                z: p.z,
+                gps_time: Some(time(cloud.frame[i]).unwrap()),
+                color: Some(Color::new(wide(rgb[0]), wide(rgb[1]), wide(rgb[2]))),
+                point_source_id: cloud.camera[i].min(u16::MAX as u32) as u16,
+                return_number: 1,
+                number_of_returns: 1,
+                ..Point::default()
+            };
+            single.writer.write_point(point).unwrap();
+        }
+        let single = single.finish().unwrap().into_inner();
+
+        assert_eq!(bulk.len(), single.len());
+        let records = bulk.len() - 300 * RECORD_BYTES;
+        assert_eq!(bulk[records..], single[records..], "the point records");
+        // Max and min x, y, z: header bytes 179–226.
+        let bounds = 179..227;
+        assert_eq!(bulk[..bounds.start], single[..bounds.start]);
+        assert_eq!(bulk[bounds.end..records], single[bounds.end..records]);
+        for o in bounds.step_by(8) {
+            let at = |b: &[u8]| f64::from_le_bytes(b[o..o + 8].try_into().unwrap());
+            assert!(
+                (at(&bulk) - at(&single)).abs() <= 0.0005,
+                "bound at byte {o}"
+            );
+        }
     }
 
     #[test]
