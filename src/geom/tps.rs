@@ -113,7 +113,7 @@ impl ThinPlateSpline {
                 par,
             );
         }
-        // Only the lower triangle, which the factorisation reads, column by column as stored.
+        // The lower triangle, column by column as stored, then mirrored for the residual below.
         let size = m + 8;
         let mut system = Mat::<f64>::zeros(size, size);
         for j in 0..m + 4 {
@@ -131,6 +131,11 @@ impl ThinPlateSpline {
                 }
             }
         }
+        for j in 0..size {
+            for i in 0..j {
+                system[(i, j)] = system[(j, i)];
+            }
+        }
         let rhs = Mat::<f64>::from_fn(
             size,
             3,
@@ -138,7 +143,7 @@ impl ThinPlateSpline {
                 if i < m + 4 { gram[(m + 4 + k, i)] } else { 0.0 }
             },
         );
-        let solution = system.lblt(faer::Side::Lower).solve(&rhs);
+        let solution = solve_saddle_point(&system, &rhs);
         Self::from_solution(&c, origin, &solution, m)
     }
 
@@ -421,6 +426,26 @@ fn lane_sums_avx2(kernel: &Kernel<'_>, x: &Vec3, split: usize) -> [[f64; LANES];
     lanes
 }
 
+/// Solves the reduced fit's system `[G, Pᵀ; P, 0] x = b`, its leading block `G` the nearly
+/// positive definite normal matrix: by LDLᵀ without pivoting, which `G` allows and which takes
+/// two thirds of the time of the Bunch–Kaufman LBLᵀ, kept when its backward error is as small as
+/// a stable solver's; else (a pivot of nothing, or growth) by LBLᵀ.
+fn solve_saddle_point(system: &Mat<f64>, rhs: &Mat<f64>) -> Mat<f64> {
+    let side = faer::Side::Lower;
+    if let Ok(ldlt) = system.ldlt(side) {
+        let solution = ldlt.solve(rhs);
+        let residual = system * &solution - rhs;
+        if residual.norm_l2() <= BACKWARD_ERROR * system.norm_l2() * solution.norm_l2() {
+            return solution;
+        }
+    }
+    system.lblt(side).solve(rhs)
+}
+
+/// The largest relative backward error `‖A x − b‖ / (‖A‖ ‖x‖)` accepted from the solve without
+/// pivoting: a few hundred rounding errors, where a backward stable solve gives about one.
+const BACKWARD_ERROR: f64 = 1e-13;
+
 /// Rows of the design matrix made and multiplied at a time in [`ThinPlateSpline::fit_reduced`]:
 /// 8.5 MB for 519 columns, and enough rows for the product to run at the speed of a whole one.
 const DESIGN_ROWS: usize = 2048;
@@ -642,6 +667,23 @@ mod tests {
             for p in cloud(45, 30) {
                 assert!((spline.apply(&p) - (linear * p + offset)).norm() < 1e-8);
             }
+        }
+    }
+
+    #[test]
+    fn saddle_point_systems_are_solved_with_and_without_pivoting() {
+        // A positive definite block bordered by a constraint, as the reduced fit's: no pivoting
+        // needed. Then one whose first pivot is zero, which LDLᵀ refuses, and one whose first
+        // pivot is tiny, which LDLᵀ takes with a growth that its backward error shows.
+        let bordered = [[4.0, 1.0, 1.0], [1.0, 3.0, 2.0], [1.0, 2.0, 0.0]];
+        let zero_pivot = [[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 5.0]];
+        let tiny_pivot = [[1e-12, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 5.0]];
+        for a in [bordered, zero_pivot, tiny_pivot] {
+            let system = Mat::<f64>::from_fn(3, 3, |i, j| a[i][j]);
+            let rhs = Mat::<f64>::from_fn(3, 2, |i, k| (i + 2 * k) as f64 - 1.5);
+            let solution = solve_saddle_point(&system, &rhs);
+            let residual = &system * &solution - &rhs;
+            assert!(residual.norm_max() < 1e-12, "{a:?}: residual {residual:?}");
         }
     }
 
