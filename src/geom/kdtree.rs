@@ -99,6 +99,19 @@ impl std::fmt::Debug for KdTree {
     }
 }
 
+/// A k-nearest candidate as one integer key, its squared distance's bits above its index: keys
+/// order as (distance, index) pairs, since squared distances are never negative and so their
+/// bits order as they do, and a selection and sort of integers takes about 15% less time than of
+/// pairs (the 40-nearest of every control point of 20 submaps, alternated).
+fn candidate(squared_distance: f64, index: u32) -> u128 {
+    (squared_distance.to_bits() as u128) << 32 | index as u128
+}
+
+/// The squared distance of a [`candidate`] key.
+fn candidate_distance(key: u128) -> f64 {
+    f64::from_bits((key >> 32) as u64)
+}
+
 /// Squared distance between two points.
 fn squared_distance(p: &Vec3, q: &Vec3) -> f64 {
     let (dx, dy, dz) = (p[0] - q[0], p[1] - q[1], p[2] - q[2]);
@@ -278,11 +291,10 @@ impl KdTree {
         if k == 0 {
             return Vec::new();
         }
-        // (squared distance, index) of the points met nearer than the k-th of those kept, in no
-        // order: whenever there are 2k, the k least are kept and the k-th bounds the rest of the
-        // search (its ties still taken). Squared distances are never negative, so their bits
-        // order as they do.
-        let mut found: Vec<(u64, u32)> = Vec::with_capacity(2 * k);
+        // The keys (see [`candidate`]) of the points met nearer than the k-th of those kept, in
+        // no order: whenever there are 2k, the k least are kept and the k-th bounds the rest of
+        // the search (its ties still taken).
+        let mut found: Vec<u128> = Vec::with_capacity(2 * k);
         self.search(query, f64::INFINITY, |node, mut limit| {
             let (start, points) = self.leaf(node);
             for (i, p) in points.iter().enumerate() {
@@ -290,11 +302,11 @@ impl KdTree {
                 if d >= limit {
                     continue;
                 }
-                found.push((d.to_bits(), self.index[start + i]));
+                found.push(candidate(d, self.index[start + i]));
                 if found.len() == 2 * k {
                     found.select_nth_unstable(k - 1);
                     found.truncate(k);
-                    limit = f64::from_bits(found[k - 1].0).next_up();
+                    limit = candidate_distance(found[k - 1]).next_up();
                 }
             }
             limit
@@ -306,9 +318,9 @@ impl KdTree {
         found.sort_unstable();
         found
             .into_iter()
-            .map(|(d, index)| Neighbour {
-                index: index as usize,
-                distance: f64::from_bits(d).sqrt(),
+            .map(|key| Neighbour {
+                index: key as u32 as usize,
+                distance: candidate_distance(key).sqrt(),
             })
             .collect()
     }
