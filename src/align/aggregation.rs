@@ -43,21 +43,19 @@ pub fn canonical_position(
     if observations.len() < 2 {
         return None;
     }
-    let positions: Vec<Vec3> = observations.iter().map(|o| o.position).collect();
-    let median = coordinate_median(&positions);
-    let distances: Vec<f64> = positions.iter().map(|p| (p - median).norm()).collect();
-    if observations.len() == 2 && pooled > 0.0 && 0.6745 * distances[0] / pooled >= threshold {
+    let median = coordinate_median(observations);
+    let distance = |o: &Observation| (o.position - median).norm();
+    if observations.len() == 2
+        && pooled > 0.0
+        && 0.6745 * distance(&observations[0]) / pooled >= threshold
+    {
         return None;
     }
-    let mad = median_of(&distances);
+    let mad = median_by(observations, distance);
     let (mut sum, mut total) = (Vec3::zeros(), 0.0);
-    for ((p, d), w) in positions
-        .iter()
-        .zip(&distances)
-        .zip(weights(observations, &median))
-    {
-        if mad == 0.0 || 0.6745 * d / mad < threshold {
-            sum += p * w;
+    for (o, w) in observations.iter().zip(weights(observations, &median)) {
+        if mad == 0.0 || 0.6745 * distance(o) / mad < threshold {
+            sum += o.position * w;
             total += w;
         }
     }
@@ -91,9 +89,8 @@ pub fn pooled_mad(tracks: &[&[Observation]]) -> f64 {
         .par_iter()
         .filter(|t| t.len() >= 3)
         .flat_map_iter(|track| {
-            let positions: Vec<Vec3> = track.iter().map(|o| o.position).collect();
-            let median = coordinate_median(&positions);
-            positions.into_iter().map(move |p| (p - median).norm())
+            let median = coordinate_median(track);
+            track.iter().map(move |o| (o.position - median).norm())
         })
         .collect();
     if distances.is_empty() {
@@ -103,9 +100,30 @@ pub fn pooled_mad(tracks: &[&[Observation]]) -> f64 {
     }
 }
 
-fn coordinate_median(points: &[Vec3]) -> Vec3 {
-    Vec3::from_fn(|axis, _| median(points.iter().map(|p| p[axis]).collect()))
+/// The coordinate-wise median of the observations' positions.
+fn coordinate_median(observations: &[Observation]) -> Vec3 {
+    Vec3::from_fn(|axis, _| median_by(observations, |o| o.position[axis]))
 }
+
+/// The median of `value` over `items`, gathered on the stack when there are at most
+/// [`ON_THE_STACK`] (nearly every track): a canonical position needs four medians, and their
+/// buffers from the heap were a third of the step's time.
+fn median_by<T>(items: &[T], value: impl Fn(&T) -> f64) -> f64 {
+    if items.len() <= ON_THE_STACK {
+        let mut buffer = [0.0; ON_THE_STACK];
+        let values = &mut buffer[..items.len()];
+        values
+            .iter_mut()
+            .zip(items)
+            .for_each(|(v, item)| *v = value(item));
+        median_in_place(values)
+    } else {
+        median_in_place(&mut items.iter().map(value).collect::<Vec<f64>>())
+    }
+}
+
+/// The most values a median gathers on the stack.
+const ON_THE_STACK: usize = 32;
 
 /// Which of a submap's control points (observed at `sources`, canonical at `targets`) move like
 /// their neighbourhood (the first `size` of each list of `neighbourhoods`: indices into `sources`,
@@ -237,14 +255,6 @@ crate::geom::with_avx2! {
             rows[high] = std::array::from_fn(|l| a[l].max(b[l]));
         }
     }
-}
-
-fn median_of(values: &[f64]) -> f64 {
-    median(values.to_vec())
-}
-
-fn median(mut values: Vec<f64>) -> f64 {
-    median_in_place(&mut values)
 }
 
 /// The median of `values` (the mean of the two middle ones for an even count), reordering them:
@@ -379,11 +389,20 @@ mod tests {
 
     #[test]
     fn the_median_by_selection_is_the_sorted_median() {
+        // The last two are longer than the stack's buffer.
+        let long = |n: usize| {
+            (0..n)
+                .map(|i| ((i * 37) % 101) as f64 - 50.0)
+                .collect::<Vec<_>>()
+        };
         for values in [
             vec![3.0],
             vec![2.0, -1.0],
             vec![5.0, 1.0, 4.0, 4.0, -2.0, 9.0],
             vec![7.0, 0.5, 3.0, 1.0, 2.0],
+            long(ON_THE_STACK),
+            long(ON_THE_STACK + 1),
+            long(ON_THE_STACK + 8),
         ] {
             let mut sorted = values.clone();
             sorted.sort_by(f64::total_cmp);
@@ -393,7 +412,7 @@ mod tests {
             } else {
                 (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
             };
-            assert_eq!(median(values), expected);
+            assert_eq!(median_by(&values, |&v| v), expected);
         }
     }
 
