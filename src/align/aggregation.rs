@@ -24,6 +24,16 @@
 //! by 0.19 m on average, against their own error of 0.18 m and nearly uncorrelated with it
 //! (RESULTS.md).
 //!
+//! A submap whose own observation of a control point the filter rejects gets no control point
+//! from that track, where the paper would fit its spline to carry that observation to the
+//! consensus: a gross error of one pixel in one window (an outlier pixel, a wrong surface), which
+//! no smooth deformation follows without bending everything around it. Outlier pixels are few
+//! (0.5% of the simulator's), but each lands in a voxel of its own, off the surfaces, and so
+//! becomes a control point: on the simulated six- and five-camera rigs 6–8% of a submap's control
+//! points were such observations (0.7–2.2% on one camera), each to be moved 1.4–2.7 model units
+//! in median, and on windows that agreed to centimetres they bent the splines' affine parts by up
+//! to 0.35 (RESULTS.md).
+//!
 //! talo also applies the same modified z-score spatially, to each control point's displacement
 //! `p̄ − p` against the displacements of its Q nearest control points in the submap, and drops the
 //! points that disagree with their neighbourhood.
@@ -33,10 +43,14 @@ use rayon::prelude::*;
 use super::propagation::Observation;
 use crate::geom::{Neighbour, Vec3};
 
-/// The canonical position of a control point from its observations; `pooled` is the MAD that
-/// scores a track of two observations ([`pooled_mad`]; 0 keeps every such track).
+/// The canonical position of a control point from its observations, for the submap of `window`
+/// (the window of one of them); `pooled` is the MAD that scores a track of two observations
+/// ([`pooled_mad`]; 0 keeps every such track). None also when the filter rejects the submap's own
+/// observation: the spline would be asked to carry that one pixel's gross error to the consensus,
+/// which no smooth deformation does without bending its neighbours.
 pub fn canonical_position(
     observations: &[Observation],
+    window: u32,
     threshold: f64,
     pooled: f64,
 ) -> Option<Vec3> {
@@ -52,9 +66,16 @@ pub fn canonical_position(
         return None;
     }
     let mad = median_by(observations, distance);
+    let inlier = |o: &Observation| mad == 0.0 || 0.6745 * distance(o) / mad < threshold;
+    if observations
+        .iter()
+        .any(|o| o.window == window && !inlier(o))
+    {
+        return None;
+    }
     let (mut sum, mut total) = (Vec3::zeros(), 0.0);
     for (o, w) in observations.iter().zip(weights(observations, &median)) {
-        if mad == 0.0 || 0.6745 * distance(o) / mad < threshold {
+        if inlier(o) {
             sum += o.position * w;
             total += w;
         }
@@ -279,13 +300,20 @@ fn median_in_place(values: &mut [f64]) -> f64 {
 mod tests {
     use super::*;
 
-    /// Observations at `positions`, all seen by one camera.
+    /// Observations at `positions`, all seen by one camera, the `i`-th in window `i`.
     fn seen(positions: &[Vec3]) -> Vec<Observation> {
         positions
             .iter()
-            .map(|&p| seen_by(p, Vec3::new(0.0, 0.0, -50.0)))
+            .enumerate()
+            .map(|(i, &p)| Observation {
+                window: i as u32,
+                ..seen_by(p, Vec3::new(0.0, 0.0, -50.0))
+            })
             .collect()
     }
+
+    /// A window none of a test track's observations is in: its canonical position alone.
+    const ELSEWHERE: u32 = u32::MAX;
 
     fn seen_by(position: Vec3, camera: Vec3) -> Observation {
         Observation {
@@ -327,12 +355,32 @@ mod tests {
             .collect();
         let clean = observations.iter().sum::<Vec3>() / 8.0;
         observations.push(Vec3::new(9.0, 2.0, 3.0));
-        let found = canonical_position(&seen(&observations), 3.5, 0.0).unwrap();
+        let found = canonical_position(&seen(&observations), 0, 3.5, 0.0).unwrap();
         assert!((found - clean).norm() < 1e-12, "{found} vs {clean}");
         let naive = observations.iter().sum::<Vec3>() / 9.0;
         assert!(
             (naive - clean).norm() > 0.5,
             "the outlier would have moved a plain mean"
+        );
+    }
+
+    #[test]
+    fn a_submap_whose_own_observation_is_rejected_gets_no_control_point() {
+        // Eight windows agree; the ninth (an outlier pixel there) predicts the point 8 away.
+        let mut positions: Vec<Vec3> = (0..8)
+            .map(|i| Vec3::new(1.0 + 0.01 * (i as f64).sin(), 2.0, 3.0))
+            .collect();
+        positions.push(Vec3::new(9.0, 2.0, 3.0));
+        let track = seen(&positions);
+        let clean = positions[..8].iter().sum::<Vec3>() / 8.0;
+        for window in 0..8 {
+            let found = canonical_position(&track, window, 3.5, 0.0).unwrap();
+            assert!((found - clean).norm() < 1e-12, "window {window}: {found}");
+        }
+        assert_eq!(
+            canonical_position(&track, 8, 3.5, 0.0),
+            None,
+            "the outlier's own submap would move it 8 to the consensus"
         );
     }
 
@@ -420,11 +468,11 @@ mod tests {
     fn two_observations_average_and_one_is_dropped() {
         let (a, b) = (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 0.0, 0.0));
         assert_eq!(
-            canonical_position(&seen(&[a, b]), 3.5, 0.0),
+            canonical_position(&seen(&[a, b]), 0, 3.5, 0.0),
             Some(Vec3::new(0.5, 0.0, 0.0))
         );
-        assert_eq!(canonical_position(&seen(&[a]), 3.5, 0.0), None);
-        assert_eq!(canonical_position(&seen(&[a, a, a]), 3.5, 0.0), Some(a));
+        assert_eq!(canonical_position(&seen(&[a]), 0, 3.5, 0.0), None);
+        assert_eq!(canonical_position(&seen(&[a, a, a]), 0, 3.5, 0.0), Some(a));
     }
 
     #[test]
@@ -447,17 +495,17 @@ mod tests {
         let near = Vec3::new(0.3, 0.0, 0.0);
         let outlier = Vec3::new(2.0, 0.0, 0.0);
         assert_eq!(
-            canonical_position(&seen(&[a, near]), 3.5, pooled),
+            canonical_position(&seen(&[a, near]), 0, 3.5, pooled),
             Some(Vec3::new(0.15, 0.0, 0.0)),
             "a gap within the pooled spread is averaged"
         );
         assert_eq!(
-            canonical_position(&seen(&[a, outlier]), 3.5, pooled),
+            canonical_position(&seen(&[a, outlier]), 0, 3.5, pooled),
             None,
             "one of the two is an outlier, and which cannot be told"
         );
         let (b, c) = (Vec3::new(0.01, 0.0, 0.0), Vec3::new(0.0, 0.01, 0.0));
-        let longer = canonical_position(&seen(&[a, b, c, outlier]), 3.5, pooled).unwrap();
+        let longer = canonical_position(&seen(&[a, b, c, outlier]), 0, 3.5, pooled).unwrap();
         assert!(
             (longer - (a + b + c) / 3.0).norm() < 1e-12,
             "longer tracks keep their own MAD: {longer}"
@@ -476,25 +524,25 @@ mod tests {
         let camera_at = |range: f64| median + Vec3::new(0.0, range, 0.0);
         // Cameras 2 and 4 from the median, weights 1/4 and 1/16: the mean lies a fifth of the way.
         let two = [seen_by(near, camera_at(2.0)), seen_by(far, camera_at(4.0))];
-        let mean = canonical_position(&two, 3.5, 0.0).unwrap();
+        let mean = canonical_position(&two, ELSEWHERE, 3.5, 0.0).unwrap();
         assert!((mean - Vec3::new(0.2, 0.0, 0.0)).norm() < 1e-12, "{mean}");
         for range in [0.01, 7.0, 3e4] {
             let equal = [
                 seen_by(near, camera_at(range)),
                 seen_by(far, camera_at(-range)),
             ];
-            let mean = canonical_position(&equal, 3.5, 0.0).unwrap();
+            let mean = canonical_position(&equal, ELSEWHERE, 3.5, 0.0).unwrap();
             assert!((mean - median).norm() < 1e-12, "equal ranges: {mean}");
         }
         let at_the_median = [seen_by(near, median), seen_by(far, camera_at(5.0))];
-        let mean = canonical_position(&at_the_median, 3.5, 0.0).unwrap();
+        let mean = canonical_position(&at_the_median, ELSEWHERE, 3.5, 0.0).unwrap();
         assert!(
             mean.iter().all(|v| v.is_finite()) && mean.x < 1e-9,
             "range 0: {mean}"
         );
         let both_at_the_median = [seen_by(near, median), seen_by(far, median)];
         assert_eq!(
-            canonical_position(&both_at_the_median, 3.5, 0.0),
+            canonical_position(&both_at_the_median, ELSEWHERE, 3.5, 0.0),
             Some(median)
         );
     }
@@ -519,7 +567,7 @@ mod tests {
             .zip(&cameras)
             .map(|(&p, &c)| seen_by(p, c))
             .collect();
-        let mean = canonical_position(&track, 1e9, 0.0).unwrap();
+        let mean = canonical_position(&track, ELSEWHERE, 1e9, 0.0).unwrap();
         let plain = positions.iter().sum::<Vec3>() / 3.0;
         assert!(
             (mean - plain).norm() < 1e-12,
@@ -547,8 +595,10 @@ mod tests {
                 })
                 .collect();
             let positions: Vec<Vec3> = track.iter().map(|o| o.position).collect();
-            weighted += canonical_position(&track, 3.5, 0.0).unwrap().norm_squared();
-            plain += canonical_position(&seen(&positions), 3.5, 0.0)
+            weighted += canonical_position(&track, ELSEWHERE, 3.5, 0.0)
+                .unwrap()
+                .norm_squared();
+            plain += canonical_position(&seen(&positions), ELSEWHERE, 3.5, 0.0)
                 .unwrap()
                 .norm_squared();
         }

@@ -43,7 +43,8 @@ pub fn submap_control(pool: &ControlPool, window: usize, config: &TaloConfig) ->
         .par_iter()
         .zip(&tracks)
         .filter_map(|(&(_, source), observations)| {
-            canonical_position(observations, config.mad_threshold, pooled).map(|c| (source, c))
+            canonical_position(observations, window as u32, config.mad_threshold, pooled)
+                .map(|c| (source, c))
         })
         .unzip();
     let q = config.smoothing_neighbours;
@@ -236,6 +237,69 @@ mod tests {
             for (a, b) in f.iter().zip(e) {
                 assert!((a.distance - b.distance).abs() < 1e-12);
                 assert!(a.index == b.index || (a.distance - b.distance).abs() < 1e-12);
+            }
+        }
+    }
+
+    /// A submap gets no control point from a track whose observation in it is an outlier (one
+    /// window's gross error: its spline would have to carry the point metres to the consensus,
+    /// bending its neighbours); the other submaps keep the track, at the consensus of its other
+    /// observations. Outliers near each other (here a patch of them, moved alike) agree with
+    /// their neighbourhood, so the spatial filter does not catch them.
+    #[test]
+    fn outlier_observations_are_no_control_points_of_their_own_submap() {
+        let observation = |window: u32, position: Vec3| Observation {
+            window,
+            image: 0,
+            pixel: 0,
+            position,
+            camera: Vec3::new(0.0, 0.0, -20.0),
+        };
+        // A 20 × 20 grid of control points seen in windows 0, 1 and 2, each window's positions
+        // scattered by a few millimetres; window 1 puts an 8 × 8 patch of them 5 away.
+        let scatter = |i: usize, w: u32| {
+            let t = (i * 3 + w as usize) as f64;
+            0.003 * Vec3::new((1.7 * t).sin(), (2.3 * t).cos(), (0.9 * t).sin())
+        };
+        let grid = |i: usize| Vec3::new((i % 20) as f64, (i / 20) as f64, 0.0);
+        let in_patch = |i: usize| (6..14).contains(&(i % 20)) && (6..14).contains(&(i / 20));
+        let mut pool = ControlPool::default();
+        for i in 0..400 {
+            let observations: Vec<Observation> = (0..3)
+                .map(|w| {
+                    let off = if in_patch(i) && w == 1 { 5.0 } else { 0.0 };
+                    observation(w, grid(i) + scatter(i, w) + Vec3::new(0.0, 0.0, off))
+                })
+                .collect();
+            pool.add_track(&observations);
+        }
+        let config = TaloConfig::default();
+        for window in 0..3 {
+            let control = submap_control(&pool, window, &config);
+            if window == 1 {
+                assert!(
+                    control.sources.iter().all(|s| s.z.abs() < 0.1),
+                    "window 1 keeps outliers as sources"
+                );
+            }
+            let patch: Vec<usize> = (0..control.sources.len())
+                .filter(|&j| {
+                    in_patch(
+                        control.sources[j].x.round() as usize
+                            + 20 * control.sources[j].y.round() as usize,
+                    )
+                })
+                .collect();
+            if window == 1 {
+                assert!(patch.is_empty(), "{} of the patch kept", patch.len());
+            } else {
+                assert!(patch.len() >= 60, "{} of the patch's 64 kept", patch.len());
+                for j in patch {
+                    assert!(
+                        (control.canonical[j] - control.sources[j]).norm() < 0.01,
+                        "the patch's canonical positions are the other windows' consensus"
+                    );
+                }
             }
         }
     }

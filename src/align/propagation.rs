@@ -105,6 +105,19 @@ impl ControlPool {
         }
     }
 
+    /// Adds a track of any number of observations (tests of what the submaps make of them).
+    #[cfg(test)]
+    pub fn add_track(&mut self, observations: &[Observation]) -> u32 {
+        let [first, second, rest @ ..] = observations else {
+            panic!("a track has at least two observations");
+        };
+        let id = self.add_tracks(vec![[*first, *second]], 0)[0];
+        for o in rest {
+            self.record(id, *o, 0);
+        }
+        id
+    }
+
     fn record(&mut self, track: u32, observation: Observation, step: usize) {
         let t = self.tracks.get_mut(&track).expect("a track not forgotten");
         let position = t
