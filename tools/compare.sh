@@ -9,14 +9,16 @@
 #   tools/compare.sh [OUT_DIR]          # defaults below; override with the environment:
 #   RIGS="waymo5 nuscenes6 mono" CASES="case1 case2 case3" SEEDS="0 1" FRAMES=16 SIZE=320x192 \
 #   NETWORK=auto TALO=target/release/talo SIM_OPTS="--sim-outliers 0" METHODS="never sim3 sl4" \
-#   EVAL_OPTS="--refine-icp 0.5" tools/compare.sh /tmp/talo-compare
+#   EVAL_OPTS="--refine-icp 0.5" PRUNE=1 tools/compare.sh /tmp/talo-compare
 #
 # NETWORK is the simulated network size, `auto` (518 wide, as `talo reconstruct` by default) or WxH
 # (224x126 for a quick look); SIM_OPTS holds extra `talo reconstruct` options for the simulated
 # model, word-split, added to every TALO run (the others import its predictions); METHODS the
 # methods compared with TALO (`never` is TALO with `--tps-at never`, registration alone); EVAL_OPTS
 # extra `talo eval` options, word-split, for every run (`--refine-icp 0.5` scores the maps after
-# an ICP refinement of their placement).
+# an ICP refinement of their placement). PRUNE=1 removes each run's window cache and map once it
+# is evaluated, keeping run.json, metrics.json and the trajectories: about 0.7 GB a scene and case
+# at 20 frames of 320×192, so a matrix of seventy scenes needs 50 GB without it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-/tmp/talo-compare}
@@ -29,6 +31,7 @@ NETWORK=${NETWORK:-auto}
 SIM_OPTS=${SIM_OPTS:-}
 EVAL_OPTS=${EVAL_OPTS:-}
 METHODS=${METHODS:-"never sim3 sl4"}
+PRUNE=${PRUNE:-}
 TALO=${TALO:-target/release/talo}
 [ -x "$TALO" ] || cargo build --release --bin talo
 mkdir -p "$OUT"
@@ -61,6 +64,11 @@ print(json.dumps({'scene': '$rig-seed$seed', 'case': '$case', 'method': '$method
   'rre': t['rre_deg'], 'acc': g['accuracy_m'], 'comp': g['completeness_m'], 'chamfer': g['chamfer_m'],
   'f02': f.get(0.2), 'f05': f.get(0.5), 'truth': g.get('truth_error_mean_m'), 'failure': t['failure']}))" >> "$results"
       done
+      if [ -n "$PRUNE" ]; then
+        for method in talo $METHODS; do
+          rm -rf "$base-$method/windows" "$base-$method/map.ply"
+        done
+      fi
     done
   done
 done
