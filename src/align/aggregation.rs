@@ -342,6 +342,9 @@ mod tests {
         )
     }
 
+    /// Eight windows agree; the ninth (an outlier pixel there) predicts the point 8 away. The
+    /// canonical position is the eight's mean for their submaps, and the outlier's own submap
+    /// gets none: its spline would have to carry the point 8 to the consensus.
     #[test]
     fn mad_filter_removes_a_planted_outlier() {
         let mut observations: Vec<Vec3> = (0..8)
@@ -355,32 +358,23 @@ mod tests {
             .collect();
         let clean = observations.iter().sum::<Vec3>() / 8.0;
         observations.push(Vec3::new(9.0, 2.0, 3.0));
-        let found = canonical_position(&seen(&observations), 0, 3.5, 0.0).unwrap();
-        assert!((found - clean).norm() < 1e-12, "{found} vs {clean}");
-        let naive = observations.iter().sum::<Vec3>() / 9.0;
-        assert!(
-            (naive - clean).norm() > 0.5,
-            "the outlier would have moved a plain mean"
-        );
-    }
-
-    #[test]
-    fn a_submap_whose_own_observation_is_rejected_gets_no_control_point() {
-        // Eight windows agree; the ninth (an outlier pixel there) predicts the point 8 away.
-        let mut positions: Vec<Vec3> = (0..8)
-            .map(|i| Vec3::new(1.0 + 0.01 * (i as f64).sin(), 2.0, 3.0))
-            .collect();
-        positions.push(Vec3::new(9.0, 2.0, 3.0));
-        let track = seen(&positions);
-        let clean = positions[..8].iter().sum::<Vec3>() / 8.0;
+        let track = seen(&observations);
         for window in 0..8 {
             let found = canonical_position(&track, window, 3.5, 0.0).unwrap();
-            assert!((found - clean).norm() < 1e-12, "window {window}: {found}");
+            assert!(
+                (found - clean).norm() < 1e-12,
+                "window {window}: {found} vs {clean}"
+            );
         }
         assert_eq!(
             canonical_position(&track, 8, 3.5, 0.0),
             None,
-            "the outlier's own submap would move it 8 to the consensus"
+            "the outlier's own submap gets no control point"
+        );
+        let naive = observations.iter().sum::<Vec3>() / 9.0;
+        assert!(
+            (naive - clean).norm() > 0.5,
+            "the outlier would have moved a plain mean"
         );
     }
 
