@@ -248,6 +248,7 @@ fn stream_prints_each_window_once_with_the_frames_it_adds_and_their_final_poses(
             "--align",
             method,
             "--stream",
+            "--no-rig-averaging",
         ]);
         assert!(output.status.success(), "{}", describe(&output));
         let lines: Vec<serde_json::Value> = String::from_utf8(output.stdout)
@@ -258,8 +259,9 @@ fn stream_prints_each_window_once_with_the_frames_it_adds_and_their_final_poses(
         let run: serde_json::Value =
             serde_json::from_slice(&std::fs::read(run_dir.join("run.json")).unwrap()).unwrap();
         assert_eq!(lines.len(), run["windows"].as_array().unwrap().len());
-        // Every frame once, in order, at the scene's timestamp; with one camera the streamed pose
-        // is the final one (rig averaging pools nothing else) up to the TUM file's printing.
+        // Every frame once, in order, at the scene's timestamp; without rig averaging (which
+        // pools each frame's pose with the next window's, not yet aligned when the frame is
+        // streamed) the streamed pose is the final one, up to the TUM file's printing.
         let trajectory = tum_poses(&run_dir.join("trajectory.tum"));
         let streamed: Vec<&serde_json::Value> = lines
             .iter()

@@ -176,7 +176,9 @@ struct AlignArgs {
     /// Points at or above this percentile of a window's non-zero confidences are used.
     #[arg(long, value_name = "P", default_value_t = 60.0)]
     confidence_percentile: f64,
-    /// Do not average each camera's pose relative to the reference camera over the windows.
+    /// Do not average each camera's pose relative to the reference camera over the windows, nor
+    /// pool each frame's pose over its images and the windows that predicted it (the paper's
+    /// poses: each frame's reference image, in the window in which the frame is new).
     #[arg(long)]
     no_rig_averaging: bool,
     /// TALO: which images two windows share the registration averages: all-images (robustly

@@ -256,17 +256,26 @@ impl Alignment {
             })
     }
 
-    /// The world pose of the reference camera at every frame the windows own, in frame order,
-    /// from each window's `(alignment, images)`: its alignment as it applies to the images (the
-    /// poses of a prediction of it).
+    /// The world pose of the reference camera at every frame of the windows, in frame order, from
+    /// each window's `(alignment, images)`: its alignment as it applies to the images (the poses
+    /// of a prediction of it). With a rig (rig averaging on), the mean (chordal L2 rotation, mean
+    /// translation) of the poses every window that predicted the frame gives it, as each
+    /// [`Self::T_world_from_reference`]: two consecutive windows predict the frames they share
+    /// independently, and the registration places them on each other, so their mean halves what
+    /// is independent in their errors. The world's anchor (the first window's first image)
+    /// keeps its exact pose, which defines the world frame. Without a rig, the pose of the window
+    /// that owns the frame.
     pub fn reference_poses<'a>(
         &self,
         windows: impl IntoIterator<Item = (&'a WindowAlignment, &'a WindowPrediction)>,
     ) -> Vec<(u32, Rigid3)> {
+        let pooled = !self.rig.is_empty();
+        let mut anchor = None;
         let mut poses = Vec::new();
         for (window, images) in windows {
+            anchor = anchor.or(images.frame.first().copied());
             for s in (0..images.len()).filter(|&s| {
-                window.owned_frames.contains(&images.frame[s])
+                (pooled || window.owned_frames.contains(&images.frame[s]))
                     && images.camera[s] == self.reference_camera
             }) {
                 poses.push((
@@ -275,8 +284,22 @@ impl Alignment {
                 ));
             }
         }
+        // Stable: each frame's poses stay in window order, the anchor's first.
         poses.sort_by_key(|(frame, _)| *frame);
         poses
+            .chunk_by(|a, b| a.0 == b.0)
+            .map(|same_frame| match same_frame {
+                [only] => *only,
+                [first, ..] if Some(first.0) == anchor => *first,
+                _ => {
+                    let rotations: Vec<Mat3> = same_frame.iter().map(|(_, T)| T.rotation).collect();
+                    let centre = same_frame.iter().map(|(_, T)| T.translation).sum::<Vec3>()
+                        / same_frame.len() as f64;
+                    let rotation = chordal_mean(&rotations).expect("two poses or more");
+                    (same_frame[0].0, Rigid3::new(rotation, centre))
+                }
+            })
+            .collect()
     }
 
     /// The world pose of the reference camera at the frame of image `s` (a reference-camera image)
@@ -566,6 +589,78 @@ mod tests {
             own, T_window_from_reference,
             "without a rig, the image's own pose"
         );
+    }
+
+    #[test]
+    fn a_frame_two_windows_predict_takes_the_mean_of_their_poses() {
+        let turn =
+            |angle: f64| nalgebra::Rotation3::from_axis_angle(&Vec3::z_axis(), angle).into_inner();
+        // Window 0 (frames 0–1) is the world frame; window 1 (frames 1–2) is placed a metre on,
+        // and predicts frame 1 0.2 m and 0.1 rad away from where window 0 does. A third window
+        // predicts frame 0, the world's anchor, elsewhere.
+        let one_camera = |frames: Vec<u32>, poses: Vec<Rigid3>| {
+            let mut prediction = prediction();
+            prediction.K = vec![prediction.K[0]; frames.len()];
+            prediction.camera = vec![0; frames.len()];
+            prediction.points = [0.0, 0.0, 5.0].repeat(frames.len());
+            prediction.conf = vec![1.0; frames.len()];
+            prediction.frame = frames;
+            prediction.T_window_from_camera = poses;
+            prediction
+        };
+        let frame_1 = Rigid3::new(turn(0.3), Vec3::new(1.0, 0.0, 0.0));
+        let first = one_camera(vec![0, 1], vec![Rigid3::identity(), frame_1]);
+        let second = one_camera(
+            vec![1, 2],
+            vec![
+                Rigid3::identity(),
+                Rigid3::new(turn(0.2), Vec3::new(1.5, 0.0, 0.0)),
+            ],
+        );
+        let placed = |T_world_from_window: Rigid3, owned_frames: Vec<u32>| WindowAlignment {
+            scale: 1.0,
+            T_world_from_window: T_world_from_window.to_rows(),
+            confidence_threshold: 0.0,
+            owned_frames,
+            tps: None,
+            file: None,
+        };
+        let second_frame_1 = Rigid3::new(turn(0.4), Vec3::new(1.2, 0.0, 0.0));
+        let third = one_camera(vec![0], vec![Rigid3::identity()]);
+        let windows = [
+            placed(Rigid3::identity(), vec![0, 1]),
+            placed(second_frame_1, vec![2]),
+            placed(Rigid3::new(turn(0.1), Vec3::new(0.0, 0.5, 0.0)), vec![]),
+        ];
+        let mut alignment = Alignment {
+            method: "talo".into(),
+            reference_camera: 0,
+            windows: windows.to_vec(),
+            rig: vec![RigCamera {
+                camera: 0,
+                T_reference_from_camera: Rigid3::identity().to_rows(),
+            }],
+            lattice_spacing: 0.0,
+        };
+        let poses = alignment.reference_poses(windows.iter().zip([&first, &second, &third]));
+        assert_eq!(poses.iter().map(|p| p.0).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(
+            poses[0].1,
+            Rigid3::identity(),
+            "the anchor keeps its exact pose"
+        );
+        let mean = poses[1].1;
+        assert!(
+            (mean.translation - Vec3::new(1.1, 0.0, 0.0)).norm() < 1e-12,
+            "{mean:?}"
+        );
+        assert!((mean.rotation - turn(0.35)).abs().max() < 1e-12, "{mean:?}");
+        let only = second_frame_1 * second.T_window_from_camera[1];
+        assert!((poses[2].1.to_matrix() - only.to_matrix()).abs().max() < 1e-12);
+        // Without a rig (rig averaging off), each frame's pose is its owner's.
+        alignment.rig.clear();
+        let owned = alignment.reference_poses(windows.iter().zip([&first, &second, &third]));
+        assert_eq!(owned[1], (1, frame_1));
     }
 
     #[test]

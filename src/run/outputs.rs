@@ -1,5 +1,5 @@
 //! The run folder's outputs: `trajectory.tum` (the reference camera, each frame's pose from the
-//! window that owns it), `cameras/<camera>.tum` (every camera: the reference pose composed with its
+//! windows that predicted it, [`Alignment::reference_poses`]), `cameras/<camera>.tum` (every camera: the reference pose composed with its
 //! rig transform) and `map.ply` (the confident points of every window's owned frames, placed and
 //! deformed), written by `talo reconstruct` as the alignment goes ([`RunOutputs`]); and the walk
 //! over the fused images that defines the map ([`for_each_fused_image`]), which re-derives it from
