@@ -18,7 +18,7 @@
 use super::Registration;
 use super::placed::{Overlap, Placed};
 use crate::error::{Error, Result};
-use crate::geom::{Mat3, Rigid3, Vec3, chordal_mean, project_to_so3};
+use crate::geom::{Mat3, Rigid3, Vec3, project_to_so3};
 
 /// Points of each shared image its discrepancy from the consensus is measured on.
 const LEVER_POINTS: usize = 256;
@@ -89,11 +89,7 @@ pub fn register(
             .reference_pairs(&previous.prediction, reference_camera)
             .map(|(a, b)| previous.camera_pose(a) * window.camera_pose(b).inverse())
             .collect();
-        let rotations: Vec<Mat3> = transforms.iter().map(|H| H.rotation).collect();
-        let rotation = chordal_mean(&rotations).ok_or_else(none_shared)?;
-        let translation =
-            transforms.iter().map(|H| H.translation).sum::<Vec3>() / transforms.len() as f64;
-        return Ok(Rigid3::new(rotation, translation));
+        return Rigid3::mean(&transforms).ok_or_else(none_shared);
     }
     debug_assert_eq!(
         levers.0.len(),

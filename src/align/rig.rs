@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-use crate::geom::{Rigid3, Vec3, chordal_mean};
+use crate::geom::Rigid3;
 use crate::run::RigCamera;
 
 /// One window's image poses (scaled): `(frame, camera, T_window_from_camera)`.
@@ -49,18 +49,12 @@ pub fn average_rig(windows: &[WindowPoses], reference_camera: u32) -> BTreeMap<u
     relative
         .into_iter()
         .filter_map(|(camera, transforms)| {
-            let rotations: Vec<_> = transforms.iter().map(|T| T.rotation).collect();
-            let rotation = if camera == reference_camera {
-                Some(crate::geom::Mat3::identity())
+            let T_reference_from_camera = if camera == reference_camera {
+                Some(Rigid3::identity())
             } else {
-                chordal_mean(&rotations)
+                Rigid3::mean(&transforms)
             }?;
-            let translation = if camera == reference_camera {
-                Vec3::zeros()
-            } else {
-                transforms.iter().map(|T| T.translation).sum::<Vec3>() / transforms.len() as f64
-            };
-            Some((camera, Rigid3::new(rotation, translation)))
+            Some((camera, T_reference_from_camera))
         })
         .collect()
 }
@@ -68,7 +62,7 @@ pub fn average_rig(windows: &[WindowPoses], reference_camera: u32) -> BTreeMap<u
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geom::rotation_angle_deg;
+    use crate::geom::{Vec3, rotation_angle_deg};
     use nalgebra::Rotation3;
 
     #[test]

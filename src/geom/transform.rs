@@ -70,6 +70,16 @@ impl Rigid3 {
     pub fn transform_vector(&self, vector: &Vec3) -> Vec3 {
         self.rotation * vector
     }
+
+    /// The mean of `transforms`: their chordal L2 mean rotation and mean translation (paper
+    /// §3.2, eq. 2); `None` for none.
+    pub fn mean(transforms: &[Rigid3]) -> Option<Rigid3> {
+        let rotations: Vec<Mat3> = transforms.iter().map(|T| T.rotation).collect();
+        let rotation = super::chordal_mean(&rotations)?;
+        let translation =
+            transforms.iter().map(|T| T.translation).sum::<Vec3>() / transforms.len() as f64;
+        Some(Rigid3::new(rotation, translation))
+    }
 }
 
 impl Mul for Rigid3 {

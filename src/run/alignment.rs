@@ -11,10 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::WINDOWS_DIR;
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::geom::{
-    Mat3, Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, chordal_mean, decompose_projection,
-    is_rotation,
-};
+use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, decompose_projection, is_rotation};
 use crate::window::{
     WindowFile, WindowPrediction, read_poses, read_poses_hashed, read_window_images,
     window_file_name,
@@ -292,11 +289,11 @@ impl Alignment {
                 [only] => *only,
                 [first, ..] if Some(first.0) == anchor => *first,
                 _ => {
-                    let rotations: Vec<Mat3> = same_frame.iter().map(|(_, T)| T.rotation).collect();
-                    let centre = same_frame.iter().map(|(_, T)| T.translation).sum::<Vec3>()
-                        / same_frame.len() as f64;
-                    let rotation = chordal_mean(&rotations).expect("two poses or more");
-                    (same_frame[0].0, Rigid3::new(rotation, centre))
+                    let poses: Vec<Rigid3> = same_frame.iter().map(|&(_, T)| T).collect();
+                    (
+                        same_frame[0].0,
+                        Rigid3::mean(&poses).expect("two poses or more"),
+                    )
                 }
             })
             .collect()
@@ -327,14 +324,7 @@ impl Alignment {
                 Some(window.T_world_from_camera(prediction, j) * T_reference_from_camera.inverse())
             })
             .collect();
-        let rotations: Vec<Mat3> = implied.iter().map(|T| T.rotation).collect();
-        match chordal_mean(&rotations) {
-            Some(rotation) => Rigid3::new(
-                rotation,
-                implied.iter().map(|T| T.translation).sum::<Vec3>() / implied.len() as f64,
-            ),
-            None => own,
-        }
+        Rigid3::mean(&implied).unwrap_or(own)
     }
 }
 

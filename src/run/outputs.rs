@@ -1,6 +1,6 @@
 //! The run folder's outputs: `trajectory.tum` (the reference camera, each frame's pose from the
-//! windows that predicted it, [`Alignment::reference_poses`]), `cameras/<camera>.tum` (every camera: the reference pose composed with its
-//! rig transform) and `map.ply` (the confident points of every window's owned frames, placed and
+//! windows that predicted it, [`Alignment::reference_poses`]), `cameras/<camera>.tum` (every
+//! camera: the reference pose composed with its rig transform) and `map.ply` (the confident points of every window's owned frames, placed and
 //! deformed), written by `talo reconstruct` as the alignment goes ([`RunOutputs`]); and the walk
 //! over the fused images that defines the map ([`for_each_fused_image`]), which re-derives it from
 //! the alignment state and the cached predictions for `talo export` and the evaluation's truth
