@@ -258,10 +258,10 @@ impl Alignment {
     /// of a prediction of it). With a rig (rig averaging on), the mean (chordal L2 rotation, mean
     /// translation) of the poses every window that predicted the frame gives it, as each
     /// [`Self::T_world_from_reference`]: two consecutive windows predict the frames they share
-    /// independently, and the registration places them on each other, so their mean halves what
-    /// is independent in their errors. The world's anchor (the first window's first image)
-    /// keeps its exact pose, which defines the world frame. Without a rig, the pose of the window
-    /// that owns the frame.
+    /// independently, and the registration places them on each other, so their mean halves the
+    /// variance of what is independent in their errors. The world's anchor (the first window's
+    /// first image) keeps its exact pose, which defines the world frame. Without a rig, the pose
+    /// of the window that owns the frame.
     pub fn reference_poses<'a>(
         &self,
         windows: impl IntoIterator<Item = (&'a WindowAlignment, &'a WindowPrediction)>,
