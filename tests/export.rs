@@ -342,6 +342,8 @@ print(sorted(set(float(t) for t in las.gps_time)))
 vlr = [v for v in h.vlrs if v.user_id == 'talo'][0]
 print(vlr.record_id, 'no geographic CRS' in vlr.record_data_bytes().decode())
 print(h.system_identifier, h.generating_software)
+bounds = np.allclose(h.mins, xyz.min(axis=0), rtol=0, atol=1e-9) and np.allclose(h.maxs, xyz.max(axis=0), rtol=0, atol=1e-9)
+print(bool(bounds), int(h.number_of_points_by_return[0]) == len(las.points))
 "#;
 
 #[test]
@@ -373,6 +375,10 @@ fn las_is_read_by_laspy_with_millimetre_precision_rgb_gps_time_and_the_frame_not
         lines[6],
         format!("talo export talo {}", env!("CARGO_PKG_VERSION")),
         "{out}"
+    );
+    assert_eq!(
+        lines[7], "True True",
+        "the header's bounds those of the points, every point a first return: {out}"
     );
 }
 

@@ -2,13 +2,14 @@
 //! precision (scale 0.001 m on every axis; an export's offset the whole metre nearest the centre
 //! of its trajectory), the GPS time of each point the scene time of its frame in seconds, its
 //! point source id the scene camera index, and the coordinate system described in a `talo` VLR.
-//! Points are written as they come, a window's at a time; the `las` writer completes the header
-//! (bounds, counts) last.
+//! Points are written as they come, a window's at a time, and the header's bounds and counts
+//! completed last.
 
-use std::io::{Cursor, Seek, Write};
+use std::io::{Cursor, Seek, SeekFrom, Write};
 
 use las::point::Format;
-use las::{Builder, PointDataBuilder, Transform, Vector, Vlr, Writer};
+use las::raw::header::LargeFile;
+use las::{Builder, Header, Transform, Vector, Vlr};
 use rayon::prelude::*;
 
 use super::{ExportCloud, RunData};
@@ -38,7 +39,7 @@ pub fn coordinate_system_note(data: &RunData, metric_from_gt: bool) -> String {
 /// The LAS 1.4 file of `data`'s run, written as its points come ([`LasStream`]), with its offset
 /// the whole metre nearest the centre of the reference camera's trajectory: the points are not
 /// all known when the header is written.
-pub fn run_las<W: 'static + Write + Seek + Send + Sync>(
+pub fn run_las<W: Write + Seek>(
     out: W,
     data: &RunData,
     metric_from_gt: bool,
@@ -83,23 +84,33 @@ fn nearest_metre_to_centre(points: &[Vec3]) -> [f64; 3] {
     })
 }
 
-/// A LAS 1.4 file written a batch of points at a time; the `las` writer completes the header
-/// (bounds, counts) when the file is finished.
-pub struct LasStream<W: 'static + Write + Seek + Send + Sync> {
-    writer: Writer<W>,
+/// A LAS 1.4 file written a batch of points at a time. The `las` crate makes the header; the
+/// point records are encoded here and written as they are, and the header's counts and bounds
+/// (taken from the stored integers) are filled in when the file is finished. The crate's own
+/// writer kept these statistics with a hash-map entry per point, a sixth of the export's time.
+pub struct LasStream<W: Write + Seek> {
+    out: W,
+    /// The header as written first, without points.
+    header: Header,
+    /// Where the header starts in `out`.
+    start: u64,
     offset: [f64; 3],
     /// GPS time of each frame seen, by frame index (NaN for a frame not seen yet).
     times: Vec<f64>,
-    count: usize,
+    count: u64,
+    /// The least and greatest stored integer of every axis.
+    bounds: IntegerBounds,
+    /// The records of a batch, kept from one batch to the next.
+    records: Vec<u8>,
 }
 
 /// Bytes of a point record of format 7 (LAS 1.4 R15, tables 16 and 17).
 const RECORD_BYTES: usize = 36;
 
-impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
+impl<W: Write + Seek> LasStream<W> {
     /// Writes the header with millimetre integers about `offset` and `note` as the
     /// coordinate-system VLR.
-    pub fn create(out: W, offset: [f64; 3], note: &str) -> std::result::Result<Self, String> {
+    pub fn create(mut out: W, offset: [f64; 3], note: &str) -> std::result::Result<Self, String> {
         let transform = |a: usize| Transform {
             scale: LAS_SCALE_M,
             offset: offset[a],
@@ -123,18 +134,22 @@ impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
             .into_header()
             .map_err(|e| format!("LAS: cannot make the header: {e}"))?;
         debug_assert_eq!(header.point_format().len() as usize, RECORD_BYTES);
+        let start = out.stream_position().map_err(cannot_write)?;
+        header.write_to(&mut out).map_err(|e| format!("LAS: {e}"))?;
         Ok(LasStream {
-            writer: Writer::new(out, header).map_err(|e| format!("LAS: {e}"))?,
+            out,
+            header,
+            start,
             offset,
             times: Vec::new(),
             count: 0,
+            bounds: IntegerBounds::EMPTY,
+            records: Vec::new(),
         })
     }
 
     /// Appends `points`, with GPS times `time_s(frame)`. A point farther from the offset than
-    /// millimetre integers reach is refused. The records are encoded in parallel and handed to
-    /// the writer whole (the `las` crate's `Point` path, one point at a time, ran at 2.4 million
-    /// points a second, a third of the PLY export's rate).
+    /// millimetre integers reach is refused. The records are encoded in parallel.
     pub fn add(
         &mut self,
         points: &ExportCloud,
@@ -153,7 +168,7 @@ impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
         if let Some((i, a)) = out_of_reach {
             return Err(format!(
                 "LAS: point {} lies {} m from the file's offset {} on axis {a}, more than millimetre integers hold",
-                self.count + i,
+                self.count + i as u64,
                 (positions[i][a] - offset[a]).abs(),
                 offset[a]
             ));
@@ -173,44 +188,110 @@ impl<W: 'static + Write + Seek + Send + Sync> LasStream<W> {
             }
         }
         let times = &self.times;
-        let mut bytes = vec![0u8; positions.len() * RECORD_BYTES];
-        bytes
+        let bytes = positions.len() * RECORD_BYTES;
+        if self.records.len() < bytes {
+            self.records.resize(bytes, 0);
+        }
+        let bounds = self.records[..bytes]
             .par_chunks_exact_mut(RECORD_BYTES)
             .with_min_len(4096)
             .enumerate()
-            .for_each(|(i, record)| {
-                let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
-                let camera = points.camera[i].min(u16::MAX as u32) as u16;
-                encode(
-                    record,
-                    positions[i],
-                    offset,
-                    times[points.frame[i] as usize],
-                    rgb,
-                    camera,
-                );
-            });
-        PointDataBuilder::new()
-            .for_header(self.writer.header())
-            .build_from_bytes(bytes)
-            .and_then(|data| self.writer.write_points(&data))
+            .fold(
+                || IntegerBounds::EMPTY,
+                |bounds, (i, record)| {
+                    let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
+                    let camera = points.camera[i].min(u16::MAX as u32) as u16;
+                    let steps = encode(
+                        record,
+                        positions[i],
+                        offset,
+                        times[points.frame[i] as usize],
+                        rgb,
+                        camera,
+                    );
+                    bounds.with(steps)
+                },
+            )
+            .reduce(|| IntegerBounds::EMPTY, IntegerBounds::union);
+        self.out
+            .write_all(&self.records[..bytes])
             .map_err(|e| format!("LAS: cannot write points from {}: {e}", self.count))?;
-        self.count += positions.len();
+        self.bounds = self.bounds.union(bounds);
+        self.count += positions.len() as u64;
         Ok(())
     }
 
     /// Completes the header and gives the output back.
-    pub fn finish(self) -> std::result::Result<W, String> {
-        self.writer
-            .into_inner()
-            .map_err(|e| format!("LAS: cannot finish the file: {e}"))
+    pub fn finish(mut self) -> std::result::Result<W, String> {
+        let mut raw = self
+            .header
+            .into_raw()
+            .map_err(|e| format!("LAS: cannot finish the header: {e}"))?;
+        // The legacy counts hold the count where it fits in 32 bits, as the `las` crate writes
+        // them; a single return per point.
+        let legacy = u32::try_from(self.count).unwrap_or(0);
+        raw.number_of_point_records = legacy;
+        raw.number_of_points_by_return = [legacy, 0, 0, 0, 0];
+        let mut by_return = [0; 15];
+        by_return[0] = self.count;
+        raw.large_file = Some(LargeFile {
+            number_of_point_records: self.count,
+            number_of_points_by_return: by_return,
+        });
+        if self.count > 0 {
+            let stored = |a: usize, steps: i32| steps as f64 * LAS_SCALE_M + self.offset[a];
+            let (min, max) = (self.bounds.min, self.bounds.max);
+            (raw.min_x, raw.min_y, raw.min_z) =
+                (stored(0, min[0]), stored(1, min[1]), stored(2, min[2]));
+            (raw.max_x, raw.max_y, raw.max_z) =
+                (stored(0, max[0]), stored(1, max[1]), stored(2, max[2]));
+        }
+        self.out
+            .seek(SeekFrom::Start(self.start))
+            .map_err(cannot_write)?;
+        raw.write_to(&mut self.out)
+            .map_err(|e| format!("LAS: cannot finish the header: {e}"))?;
+        self.out.seek(SeekFrom::End(0)).map_err(cannot_write)?;
+        Ok(self.out)
+    }
+}
+
+fn cannot_write(e: std::io::Error) -> String {
+    format!("LAS: cannot write: {e}")
+}
+
+/// The least and greatest stored integer coordinate of each axis.
+#[derive(Clone, Copy, Debug)]
+struct IntegerBounds {
+    min: [i32; 3],
+    max: [i32; 3],
+}
+
+impl IntegerBounds {
+    const EMPTY: IntegerBounds = IntegerBounds {
+        min: [i32::MAX; 3],
+        max: [i32::MIN; 3],
+    };
+
+    fn with(self, steps: [i32; 3]) -> IntegerBounds {
+        self.union(IntegerBounds {
+            min: steps,
+            max: steps,
+        })
+    }
+
+    fn union(self, other: IntegerBounds) -> IntegerBounds {
+        IntegerBounds {
+            min: std::array::from_fn(|a| self.min[a].min(other.min[a])),
+            max: std::array::from_fn(|a| self.max[a].max(other.max[a])),
+        }
     }
 }
 
 /// One point record of format 7 into `record`: the coordinates in millimetre integers about
 /// `offset` (rounded half away from zero, as the `las` crate's transform), intensity 0, a single
 /// return, no classification or flags, scan angle 0, `camera` as the point source id, the GPS
-/// time, and the colour widened to 16 bits (× 257, so that 255 is 65535).
+/// time, and the colour widened to 16 bits (× 257, so that 255 is 65535); the stored integers.
 fn encode(
     record: &mut [u8],
     position: Vec3,
@@ -218,10 +299,10 @@ fn encode(
     gps_time: f64,
     rgb: [u8; 3],
     camera: u16,
-) {
+) -> [i32; 3] {
+    let steps = std::array::from_fn(|a| round_half_away((position[a] - offset[a]) / LAS_SCALE_M));
     for a in 0..3 {
-        let steps = ((position[a] - offset[a]) / LAS_SCALE_M).round() as i32;
-        record[4 * a..4 * a + 4].copy_from_slice(&steps.to_le_bytes());
+        record[4 * a..4 * a + 4].copy_from_slice(&steps[a].to_le_bytes());
     }
     // Bytes 12–13 intensity, then return number 1 of 1 (4 bits each).
     record[14] = 1 | 1 << 4;
@@ -231,6 +312,15 @@ fn encode(
     for (k, &c) in rgb.iter().enumerate() {
         record[30 + 2 * k..32 + 2 * k].copy_from_slice(&(c as u16 * 257).to_le_bytes());
     }
+    steps
+}
+
+/// `x.round() as i32` for `|x|` within `i32`'s range, without `round`'s call into libm (a tenth
+/// of the encoding's time): the truncation is exact there, and so is the fraction left.
+fn round_half_away(x: f64) -> i32 {
+    let whole = x as i32;
+    let fraction = x - whole as f64;
+    whole + (fraction >= 0.5) as i32 - (fraction <= -0.5) as i32
 }
 
 #[cfg(test)]
@@ -271,13 +361,13 @@ mod tests {
         );
     }
 
-    /// The records written in bulk are those of the `las` crate's own encoder, point by point,
-    /// and the header's bounds (taken from the stored integers) within half a millimetre of its.
+    /// The file is the `las` crate's own writer's, point by point, except the header's bounds:
+    /// those are the least and greatest stored coordinates (read back by the crate's reader),
+    /// within a millimetre step of the crate's, which it takes from the unrounded points.
     #[test]
-    fn records_are_those_of_the_las_crates_point_encoder() {
-        use las::{Color, Point};
-        let mut cloud = ExportCloud::with_capacity(300);
-        for i in 0..300 {
+    fn the_file_is_the_las_crates_own_but_for_exact_bounds() {
+        use las::{Color, Point, Reader, Writer};
+        let point = |i: usize| {
             let t = i as f64;
             // Some coordinates half a millimetre past the offset, where the rounding is tested.
             let p = Vec3::new(
@@ -286,48 +376,101 @@ mod tests {
                 (0.1 * t).sin() * 7.0,
             );
             let rgb = [(i * 7 % 256) as u8, (i * 13 % 256) as u8, 255];
-            cloud.push(p, rgb, 1.0, (i / 40) as u32, (i % 6) as u32);
-        }
-        cloud.camera[5] = 70_000;
+            let camera = if i == 5 { 70_000 } else { (i % 6) as u32 };
+            (p, rgb, (i / 40) as u32, camera)
+        };
         let time = |frame: u32| Ok(100.0 + frame as f64 * 0.1);
         let offset = [1.0, -2.0, 0.0];
-        let mut bulk = LasStream::create(Cursor::new(Vec::new()), offset, "note").unwrap();
-        bulk.add(&cloud, &time).unwrap();
-        let bulk = bulk.finish().unwrap().into_inner();
-
-        let mut single = LasStream::create(Cursor::new(Vec::new()), offset, "note").unwrap();
-        for (i, p) in cloud.cloud.positions.iter().enumerate() {
-            let rgb = cloud.cloud.rgb.as_ref().unwrap()[i];
-            let wide = |c: u8| c as u16 * 257;
-            let point = Point {
-                x: p.x,
-                y: p.y,
-                z: p.z,
-                gps_time: Some(time(cloud.frame[i]).unwrap()),
-                color: Some(Color::new(wide(rgb[0]), wide(rgb[1]), wide(rgb[2]))),
-                point_source_id: cloud.camera[i].min(u16::MAX as u32) as u16,
-                return_number: 1,
-                number_of_returns: 1,
-                ..Point::default()
-            };
-            single.writer.write_point(point).unwrap();
+        let mut ours = LasStream::create(Cursor::new(Vec::new()), offset, "note").unwrap();
+        let header = ours.header.clone();
+        // Two batches, the second smaller than the first, as windows come.
+        for batch in [0..200, 200..300] {
+            let mut cloud = ExportCloud::with_capacity(batch.len());
+            for (p, rgb, frame, camera) in batch.map(point) {
+                cloud.push(p, rgb, 1.0, frame, camera);
+            }
+            ours.add(&cloud, &time).unwrap();
         }
-        let single = single.finish().unwrap().into_inner();
+        let ours = ours.finish().unwrap().into_inner();
 
-        assert_eq!(bulk.len(), single.len());
-        let records = bulk.len() - 300 * RECORD_BYTES;
-        assert_eq!(bulk[records..], single[records..], "the point records");
+        let mut writer = Writer::new(Cursor::new(Vec::new()), header).unwrap();
+        for (p, rgb, frame, camera) in (0..300).map(point) {
+            let wide = |c: u8| c as u16 * 257;
+            writer
+                .write_point(Point {
+                    x: p.x,
+                    y: p.y,
+                    z: p.z,
+                    gps_time: Some(time(frame).unwrap()),
+                    color: Some(Color::new(wide(rgb[0]), wide(rgb[1]), wide(rgb[2]))),
+                    point_source_id: camera.min(u16::MAX as u32) as u16,
+                    return_number: 1,
+                    number_of_returns: 1,
+                    ..Point::default()
+                })
+                .unwrap();
+        }
+        let theirs = writer.into_inner().unwrap().into_inner();
+
+        assert_eq!(ours.len(), theirs.len());
+        let records = ours.len() - 300 * RECORD_BYTES;
+        assert_eq!(ours[records..], theirs[records..], "the point records");
         // Max and min x, y, z: header bytes 179–226.
         let bounds = 179..227;
-        assert_eq!(bulk[..bounds.start], single[..bounds.start]);
-        assert_eq!(bulk[bounds.end..records], single[bounds.end..records]);
-        for o in bounds.step_by(8) {
+        assert_eq!(ours[..bounds.start], theirs[..bounds.start]);
+        assert_eq!(ours[bounds.end..records], theirs[bounds.end..records]);
+        for o in bounds.clone().step_by(8) {
             let at = |b: &[u8]| f64::from_le_bytes(b[o..o + 8].try_into().unwrap());
             assert!(
-                (at(&bulk) - at(&single)).abs() <= 0.0005,
+                (at(&ours) - at(&theirs)).abs() <= LAS_SCALE_M * 1.000001,
                 "bound at byte {o}"
             );
         }
+        let mut reader = Reader::new(Cursor::new(ours)).unwrap();
+        let stored = reader.read_all().unwrap();
+        let header_bounds = reader.header().bounds();
+        let axes: [Vec<f64>; 3] = [
+            stored.x().collect(),
+            stored.y().collect(),
+            stored.z().collect(),
+        ];
+        for (a, values) in axes.iter().enumerate() {
+            assert_eq!(values.len(), 300);
+            let least = values.iter().copied().fold(f64::INFINITY, f64::min);
+            let greatest = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(
+                coordinate_of(&header_bounds.min, a),
+                least,
+                "min on axis {a}"
+            );
+            assert_eq!(
+                coordinate_of(&header_bounds.max, a),
+                greatest,
+                "max on axis {a}"
+            );
+        }
+    }
+
+    fn coordinate_of(v: &Vector<f64>, a: usize) -> f64 {
+        [v.x, v.y, v.z][a]
+    }
+
+    #[test]
+    fn rounding_is_half_away_from_zero_as_rounds() {
+        let halves = [
+            0.5,
+            1.5,
+            2.5,
+            -0.5,
+            -1.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+        ];
+        let spread = (0..10_000).map(|i| (i as f64 * 0.618_033_988_749).sin() * 1.0e6);
+        for x in halves.into_iter().chain(spread) {
+            assert_eq!(round_half_away(x), x.round() as i32, "{x}");
+        }
+        assert_eq!(round_half_away(i32::MAX as f64 - 0.4), i32::MAX);
     }
 
     #[test]
