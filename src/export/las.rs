@@ -251,7 +251,6 @@ impl<W: Write + Seek> LasStream<W> {
             .map_err(cannot_write)?;
         raw.write_to(&mut self.out)
             .map_err(|e| format!("LAS: cannot finish the header: {e}"))?;
-        self.out.seek(SeekFrom::End(0)).map_err(cannot_write)?;
         Ok(self.out)
     }
 }
