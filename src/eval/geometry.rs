@@ -236,18 +236,31 @@ impl ClampedReference {
 
     /// The distance from `query` to the nearest point if it is at most the clamp.
     pub fn distance_within_clamp(&self, query: &Vec3) -> Option<f64> {
+        self.distance_within_clamp_from(query, &mut 0)
+    }
+
+    /// The distance from `query` to the nearest point if it is at most the clamp, searched from
+    /// the bound of the point at `hint` (a position in the tree's order, which the nearest point's
+    /// replaces).
+    fn distance_within_clamp_from(&self, query: &Vec3, hint: &mut usize) -> Option<f64> {
+        if !self.near(query) {
+            return None;
+        }
+        let (distance, at) = self
+            .tree
+            .nearest_within_from(query, self.max_dist_m, *hint)?;
+        *hint = at;
+        Some(distance)
+    }
+
+    /// Whether a point can be within the clamp of `query`: one is in its cell or a neighbour.
+    fn near(&self, query: &Vec3) -> bool {
         let [i, j, k] = self.grid.index(query);
-        let near = self.occupied.contains(&[i, j, k])
+        self.occupied.contains(&[i, j, k])
             || (-1..=1).any(|di| {
                 (-1..=1)
                     .any(|dj| (-1..=1).any(|dk| self.occupied.contains(&[i + di, j + dj, k + dk])))
-            });
-        if !near {
-            return None;
-        }
-        self.tree
-            .nearest_within(query, self.max_dist_m)
-            .map(|n| n.distance)
+            })
     }
 
     /// The cloud's points in its tree's order (nearby points together): the order to query
@@ -269,9 +282,12 @@ impl ClampedReference {
         let runs: Vec<(f64, usize, Vec<usize>)> = queries
             .par_chunks(SUMMARY_RUN)
             .map(|run| {
+                // Queries in a run are mostly near each other: each searches from the bound the
+                // nearest point of the one before sets.
+                let mut hint = 0;
                 run.iter()
                     .fold(zero(), |(mut sum, mut clamped, mut within), q| {
-                        match self.distance_within_clamp(q) {
+                        match self.distance_within_clamp_from(q, &mut hint) {
                             Some(distance) => {
                                 sum += distance;
                                 for (count, tau_m) in within.iter_mut().zip(thresholds_m) {

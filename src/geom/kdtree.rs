@@ -252,6 +252,15 @@ impl KdTree {
     /// The nearest point strictly nearer `query` than `limit` (a squared distance), if any; of
     /// points equally near, the first the search meets (the same in every run).
     fn nearest_below(&self, query: &Vec3, limit: f64) -> Option<Neighbour> {
+        self.nearest_position_below(query, limit)
+            .map(|at| Neighbour {
+                index: self.index[at] as usize,
+                distance: squared_distance(&self.points[at], query).sqrt(),
+            })
+    }
+
+    /// [`KdTree::nearest_below`]'s point, as its position in the tree's order.
+    fn nearest_position_below(&self, query: &Vec3, limit: f64) -> Option<usize> {
         let mut best = None;
         self.search(query, limit, |node, mut limit| {
             let (start, points) = self.leaf(node);
@@ -264,10 +273,25 @@ impl KdTree {
             }
             limit
         });
-        best.map(|at| Neighbour {
-            index: self.index[at] as usize,
-            distance: squared_distance(&self.points[at], query).sqrt(),
-        })
+        best
+    }
+
+    /// The nearest point to `query` if one lies within `max_distance` (inclusive), searched from
+    /// the bound that the point at `hint` (a position in [`KdTree::points_in_order`], e.g. the
+    /// nearest of the query before, nearby) sets: its distance and position in the tree's order.
+    /// The distance is [`KdTree::nearest_within`]'s to the bit; of points equally near, the one
+    /// found may differ.
+    pub fn nearest_within_from(
+        &self,
+        query: &Vec3,
+        max_distance: f64,
+        hint: usize,
+    ) -> Option<(f64, usize)> {
+        let limit = (max_distance * max_distance)
+            .next_up()
+            .min(squared_distance(&self.points[hint], query).next_up());
+        self.nearest_position_below(query, limit)
+            .map(|at| (squared_distance(&self.points[at], query).sqrt(), at))
     }
 
     /// The nearest point to `query`.
@@ -439,6 +463,30 @@ mod tests {
             tree.nearest_within(&points[5], 0.0).map(|n| n.index),
             Some(5)
         );
+    }
+
+    /// From any hint, near the query or far from it, within the bound or beyond it, the
+    /// distance is the bounded search's to the bit, and the position holds a point that far.
+    #[test]
+    fn a_search_from_a_hint_finds_the_bounded_nearest_distance() {
+        let mut rng = rng(43);
+        let points: Vec<Vec3> = (0..2000).map(|_| random_vector(&mut rng, 3.0)).collect();
+        let tree = KdTree::new(&points).unwrap();
+        let mut hint = 0;
+        for i in 0..600 {
+            let q = random_vector(&mut rng, 8.0);
+            if i % 3 == 0 {
+                hint = (i * 7919) % points.len();
+            }
+            let bounded = tree.nearest_within(&q, 2.0).map(|n| n.distance);
+            let from = tree.nearest_within_from(&q, 2.0, hint);
+            assert_eq!(from.map(|(d, _)| d.to_bits()), bounded.map(f64::to_bits));
+            if let Some((distance, at)) = from {
+                let found = tree.points_in_order()[at];
+                assert_eq!((found - q).norm(), distance);
+                hint = at;
+            }
+        }
     }
 
     #[test]
