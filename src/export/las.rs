@@ -6,8 +6,6 @@
 //! completed last.
 
 use std::io::{Cursor, Seek, SeekFrom, Write};
-use std::sync::mpsc::{Receiver, SyncSender, channel, sync_channel};
-use std::thread::JoinHandle;
 
 use las::point::Format;
 use las::raw::header::LargeFile;
@@ -41,7 +39,7 @@ pub fn coordinate_system_note(data: &RunData, metric_from_gt: bool) -> String {
 /// The LAS 1.4 file of `data`'s run, written as its points come ([`LasStream`]), with its offset
 /// the whole metre nearest the centre of the reference camera's trajectory: the points are not
 /// all known when the header is written.
-pub fn run_las<W: Write + Seek + Send + 'static>(
+pub fn run_las<W: Write + Seek>(
     out: W,
     data: &RunData,
     metric_from_gt: bool,
@@ -90,14 +88,8 @@ fn nearest_metre_to_centre(points: &[Vec3]) -> [f64; 3] {
 /// point records are encoded here and written as they are, and the header's counts and bounds
 /// (taken from the stored integers) are filled in when the file is finished. The crate's own
 /// writer kept these statistics with a hash-map entry per point, a sixth of the export's time.
-/// A thread of the stream's own writes each batch's records while the next batch is encoded:
-/// writing 25 MB into the page cache took 40–80 ms here, longer than encoding them.
-pub struct LasStream<W: Write + Seek + Send + 'static> {
-    /// The writing thread (taken when it is joined), which gives `out` back when it ends; the
-    /// channel that hands it a batch's records, and the one on which it gives the buffer back.
-    writing: Option<JoinHandle<std::io::Result<W>>>,
-    to_write: Option<SyncSender<Vec<u8>>>,
-    written: Receiver<Vec<u8>>,
+pub struct LasStream<W: Write + Seek> {
+    out: W,
     /// The header as written first, without points.
     header: Header,
     /// Where the header starts in `out`.
@@ -108,12 +100,14 @@ pub struct LasStream<W: Write + Seek + Send + 'static> {
     count: u64,
     /// The least and greatest stored integer of every axis.
     bounds: IntegerBounds,
+    /// The records of a batch, kept from one batch to the next.
+    records: Vec<u8>,
 }
 
 /// Bytes of a point record of format 7 (LAS 1.4 R15, tables 16 and 17).
 const RECORD_BYTES: usize = 36;
 
-impl<W: Write + Seek + Send + 'static> LasStream<W> {
+impl<W: Write + Seek> LasStream<W> {
     /// Writes the header with millimetre integers about `offset` and `note` as the
     /// coordinate-system VLR.
     pub fn create(mut out: W, offset: [f64; 3], note: &str) -> std::result::Result<Self, String> {
@@ -142,28 +136,15 @@ impl<W: Write + Seek + Send + 'static> LasStream<W> {
         debug_assert_eq!(header.point_format().len() as usize, RECORD_BYTES);
         let start = out.stream_position().map_err(cannot_write)?;
         header.write_to(&mut out).map_err(|e| format!("LAS: {e}"))?;
-        // A rendezvous: a batch is handed over once the one before is written, so that two
-        // buffers serve, one written while the other is filled.
-        let (to_write, batches) = sync_channel::<Vec<u8>>(0);
-        let (give_back, written) = channel();
-        let writing = std::thread::spawn(move || {
-            for batch in batches {
-                out.write_all(&batch)?;
-                // Refused only when the stream is being finished.
-                let _ = give_back.send(batch);
-            }
-            Ok(out)
-        });
         Ok(LasStream {
-            writing: Some(writing),
-            to_write: Some(to_write),
-            written,
+            out,
             header,
             start,
             offset,
             times: Vec::new(),
             count: 0,
             bounds: IntegerBounds::EMPTY,
+            records: Vec::new(),
         })
     }
 
@@ -207,9 +188,11 @@ impl<W: Write + Seek + Send + 'static> LasStream<W> {
             }
         }
         let times = &self.times;
-        let mut records = self.written.try_recv().unwrap_or_default();
-        records.resize(positions.len() * RECORD_BYTES, 0);
-        let bounds = records
+        let bytes = positions.len() * RECORD_BYTES;
+        if self.records.len() < bytes {
+            self.records.resize(bytes, 0);
+        }
+        let bounds = self.records[..bytes]
             .par_chunks_exact_mut(RECORD_BYTES)
             .with_min_len(4096)
             .enumerate()
@@ -230,36 +213,16 @@ impl<W: Write + Seek + Send + 'static> LasStream<W> {
                 },
             )
             .reduce(|| IntegerBounds::EMPTY, IntegerBounds::union);
-        let sender = self.to_write.as_ref().expect("a stream being written");
-        if sender.send(records).is_err() {
-            // The writing thread ended, at an error: it ends at nothing else while it is sent to.
-            return Err(self
-                .written_out()
-                .err()
-                .unwrap_or_else(|| "LAS: the writing of the points ended early".into()));
-        }
+        self.out
+            .write_all(&self.records[..bytes])
+            .map_err(|e| format!("LAS: cannot write points from {}: {e}", self.count))?;
         self.bounds = self.bounds.union(bounds);
         self.count += positions.len() as u64;
         Ok(())
     }
 
-    /// Ends the writing thread once it has written every batch, and gives the output back (the
-    /// error it ended at, if any).
-    fn written_out(&mut self) -> std::result::Result<W, String> {
-        self.to_write = None;
-        let writing = self
-            .writing
-            .take()
-            .ok_or("LAS: the points could not all be written")?;
-        writing
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-            .map_err(|e| format!("LAS: cannot write the points: {e}"))
-    }
-
     /// Completes the header and gives the output back.
     pub fn finish(mut self) -> std::result::Result<W, String> {
-        let mut out = self.written_out()?;
         let mut raw = self
             .header
             .into_raw()
@@ -283,11 +246,12 @@ impl<W: Write + Seek + Send + 'static> LasStream<W> {
             (raw.max_x, raw.max_y, raw.max_z) =
                 (stored(0, max[0]), stored(1, max[1]), stored(2, max[2]));
         }
-        out.seek(SeekFrom::Start(self.start))
+        self.out
+            .seek(SeekFrom::Start(self.start))
             .map_err(cannot_write)?;
-        raw.write_to(&mut out)
+        raw.write_to(&mut self.out)
             .map_err(|e| format!("LAS: cannot finish the header: {e}"))?;
-        Ok(out)
+        Ok(self.out)
     }
 }
 
@@ -506,56 +470,6 @@ mod tests {
             assert_eq!(round_half_away(x), x.round() as i32, "{x}");
         }
         assert_eq!(round_half_away(i32::MAX as f64 - 0.4), i32::MAX);
-    }
-
-    /// A file that takes `room` bytes, then refuses to grow: a full disk.
-    struct Full {
-        written: Cursor<Vec<u8>>,
-        room: usize,
-    }
-
-    impl Write for Full {
-        fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-            let left = self.room.saturating_sub(self.written.get_ref().len());
-            if left == 0 {
-                return Err(std::io::Error::other("no space left on the device"));
-            }
-            self.written.write(&bytes[..bytes.len().min(left)])
-        }
-
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-
-    impl Seek for Full {
-        fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
-            self.written.seek(to)
-        }
-    }
-
-    #[test]
-    fn a_failed_write_is_an_error_of_the_batch_after_or_of_the_finish() {
-        let mut cloud = ExportCloud::with_capacity(1000);
-        for i in 0..1000 {
-            cloud.push(Vec3::new(i as f64 * 0.01, 0.0, 1.0), [0; 3], 1.0, 0, 0);
-        }
-        let full = Full {
-            written: Cursor::new(Vec::new()),
-            room: 4096,
-        };
-        let mut las = LasStream::create(full, [0.0; 3], "note").unwrap();
-        // The first batch is handed to the writing thread, which fails on it; the error comes
-        // with the next batch or with the finish, whichever is first.
-        las.add(&cloud, &|_| Ok(0.0)).unwrap();
-        let message = match las.add(&cloud, &|_| Ok(0.0)) {
-            Err(message) => message,
-            Ok(()) => las.finish().err().expect("the finish fails"),
-        };
-        assert!(
-            message.contains("cannot write") && message.contains("no space left"),
-            "{message}"
-        );
     }
 
     #[test]
