@@ -472,6 +472,50 @@ mod tests {
         assert_eq!(round_half_away(i32::MAX as f64 - 0.4), i32::MAX);
     }
 
+    /// A file that takes `room` bytes, then refuses to grow: a full disk.
+    struct Full {
+        written: Cursor<Vec<u8>>,
+        room: usize,
+    }
+
+    impl Write for Full {
+        fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+            let left = self.room.saturating_sub(self.written.get_ref().len());
+            if left == 0 {
+                return Err(std::io::Error::other("no space left on the device"));
+            }
+            self.written.write(&bytes[..bytes.len().min(left)])
+        }
+
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Seek for Full {
+        fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+            self.written.seek(to)
+        }
+    }
+
+    #[test]
+    fn a_failed_write_is_an_error_with_its_cause() {
+        let mut cloud = ExportCloud::with_capacity(1000);
+        for i in 0..1000 {
+            cloud.push(Vec3::new(i as f64 * 0.01, 0.0, 1.0), [0; 3], 1.0, 0, 0);
+        }
+        let full = Full {
+            written: Cursor::new(Vec::new()),
+            room: 4096,
+        };
+        let mut las = LasStream::create(full, [0.0; 3], "note").unwrap();
+        let message = las.add(&cloud, &|_| Ok(0.0)).unwrap_err();
+        assert!(
+            message.contains("cannot write points from 0") && message.contains("no space left"),
+            "{message}"
+        );
+    }
+
     #[test]
     fn a_point_beyond_millimetre_integers_of_the_offset_is_refused() {
         let mut cloud = ExportCloud::with_capacity(2);
