@@ -227,11 +227,8 @@ impl<W: Write + Seek> LasStream<W> {
             .header
             .into_raw()
             .map_err(|e| format!("LAS: cannot finish the header: {e}"))?;
-        // The legacy counts hold the count where it fits in 32 bits, as the `las` crate writes
-        // them; a single return per point.
-        let legacy = u32::try_from(self.count).unwrap_or(0);
-        raw.number_of_point_records = legacy;
-        raw.number_of_points_by_return = [legacy, 0, 0, 0, 0];
+        // Every point a single, first return. The legacy 32-bit counts stay zero, as LAS 1.4
+        // R15 requires for point formats 6–10 (the `las` crate's writer fills them in).
         let mut by_return = [0; 15];
         by_return[0] = self.count;
         raw.large_file = Some(LargeFile {
@@ -358,13 +355,23 @@ mod tests {
             2,
             "point count"
         );
+        assert_eq!(
+            u64::from_le_bytes(bytes[255..263].try_into().unwrap()),
+            2,
+            "first returns"
+        );
+        assert!(
+            bytes[107..131].iter().all(|&b| b == 0),
+            "legacy counts zero for point format 7"
+        );
     }
 
-    /// The file is the `las` crate's own writer's, point by point, except the header's bounds:
-    /// those are the least and greatest stored coordinates (read back by the crate's reader),
-    /// within a millimetre step of the crate's, which it takes from the unrounded points.
+    /// The file is the `las` crate's own writer's, point by point, except two header fields: the
+    /// legacy counts, zero as format 7 requires, and the bounds, the least and greatest stored
+    /// coordinates (read back by the crate's reader), within a millimetre step of the crate's,
+    /// which it takes from the unrounded points.
     #[test]
-    fn the_file_is_the_las_crates_own_but_for_exact_bounds() {
+    fn the_file_is_the_las_crates_own_but_for_legacy_counts_and_exact_bounds() {
         use las::{Color, Point, Reader, Writer};
         let point = |i: usize| {
             let t = i as f64;
@@ -414,9 +421,18 @@ mod tests {
         assert_eq!(ours.len(), theirs.len());
         let records = ours.len() - 300 * RECORD_BYTES;
         assert_eq!(ours[records..], theirs[records..], "the point records");
+        // The legacy point counts (header bytes 107–130) are zero in ours, as point format 7
+        // requires, and the count in the crate's.
+        let legacy = 107..131;
+        assert!(ours[legacy.clone()].iter().all(|&b| b == 0));
+        assert_eq!(theirs[107..111], 300u32.to_le_bytes());
         // Max and min x, y, z: header bytes 179–226.
         let bounds = 179..227;
-        assert_eq!(ours[..bounds.start], theirs[..bounds.start]);
+        assert_eq!(ours[..legacy.start], theirs[..legacy.start]);
+        assert_eq!(
+            ours[legacy.end..bounds.start],
+            theirs[legacy.end..bounds.start]
+        );
         assert_eq!(ours[bounds.end..records], theirs[bounds.end..records]);
         for o in bounds.clone().step_by(8) {
             let at = |b: &[u8]| f64::from_le_bytes(b[o..o + 8].try_into().unwrap());
