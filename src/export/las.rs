@@ -100,12 +100,17 @@ pub struct LasStream<W: Write + Seek> {
     count: u64,
     /// The least and greatest stored integer of every axis.
     bounds: IntegerBounds,
-    /// The records of a batch, kept from one batch to the next.
+    /// The records of a chunk of [`CHUNK_POINTS`], kept from one chunk to the next.
     records: Vec<u8>,
 }
 
 /// Bytes of a point record of format 7 (LAS 1.4 R15, tables 16 and 17).
 const RECORD_BYTES: usize = 36;
+
+/// Points encoded and written at a time: their records (576 KiB) stay in the processor's cache
+/// until the kernel copies them into the file's pages (a window's 25 MB written at once cost 60%
+/// more system time, and 50 MB of memory).
+const CHUNK_POINTS: usize = 16384;
 
 impl<W: Write + Seek> LasStream<W> {
     /// Writes the header with millimetre integers about `offset` and `note` as the
@@ -188,35 +193,43 @@ impl<W: Write + Seek> LasStream<W> {
             }
         }
         let times = &self.times;
-        let bytes = positions.len() * RECORD_BYTES;
-        if self.records.len() < bytes {
-            self.records.resize(bytes, 0);
+        let chunk_bytes = CHUNK_POINTS * RECORD_BYTES;
+        if self.records.len() < chunk_bytes {
+            self.records.resize(chunk_bytes, 0);
         }
-        let bounds = self.records[..bytes]
-            .par_chunks_exact_mut(RECORD_BYTES)
-            .with_min_len(4096)
-            .enumerate()
-            .fold(
-                || IntegerBounds::EMPTY,
-                |bounds, (i, record)| {
-                    let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
-                    let camera = points.camera[i].min(u16::MAX as u32) as u16;
-                    let steps = encode(
-                        record,
-                        positions[i],
-                        offset,
-                        times[points.frame[i] as usize],
-                        rgb,
-                        camera,
-                    );
-                    bounds.with(steps)
-                },
-            )
-            .reduce(|| IntegerBounds::EMPTY, IntegerBounds::union);
-        self.out
-            .write_all(&self.records[..bytes])
-            .map_err(|e| format!("LAS: cannot write points from {}: {e}", self.count))?;
-        self.bounds = self.bounds.union(bounds);
+        for first in (0..positions.len()).step_by(CHUNK_POINTS) {
+            let n = CHUNK_POINTS.min(positions.len() - first);
+            let records = &mut self.records[..n * RECORD_BYTES];
+            let bounds = records
+                .par_chunks_exact_mut(RECORD_BYTES)
+                .with_min_len(4096)
+                .enumerate()
+                .fold(
+                    || IntegerBounds::EMPTY,
+                    |bounds, (j, record)| {
+                        let i = first + j;
+                        let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
+                        let camera = points.camera[i].min(u16::MAX as u32) as u16;
+                        let steps = encode(
+                            record,
+                            positions[i],
+                            offset,
+                            times[points.frame[i] as usize],
+                            rgb,
+                            camera,
+                        );
+                        bounds.with(steps)
+                    },
+                )
+                .reduce(|| IntegerBounds::EMPTY, IntegerBounds::union);
+            self.out.write_all(records).map_err(|e| {
+                format!(
+                    "LAS: cannot write points from {}: {e}",
+                    self.count + first as u64
+                )
+            })?;
+            self.bounds = self.bounds.union(bounds);
+        }
         self.count += positions.len() as u64;
         Ok(())
     }
@@ -389,8 +402,10 @@ mod tests {
         let offset = [1.0, -2.0, 0.0];
         let mut ours = LasStream::create(Cursor::new(Vec::new()), offset, "note").unwrap();
         let header = ours.header.clone();
-        // Two batches, the second smaller than the first, as windows come.
-        for batch in [0..200, 200..300] {
+        // Two batches, the second smaller than the first, as windows come; the first spans
+        // three chunks of records.
+        let n = 2 * CHUNK_POINTS + 300;
+        for batch in [0..n - 100, n - 100..n] {
             let mut cloud = ExportCloud::with_capacity(batch.len());
             for (p, rgb, frame, camera) in batch.map(point) {
                 cloud.push(p, rgb, 1.0, frame, camera);
@@ -400,7 +415,7 @@ mod tests {
         let ours = ours.finish().unwrap().into_inner();
 
         let mut writer = Writer::new(Cursor::new(Vec::new()), header).unwrap();
-        for (p, rgb, frame, camera) in (0..300).map(point) {
+        for (p, rgb, frame, camera) in (0..n).map(point) {
             let wide = |c: u8| c as u16 * 257;
             writer
                 .write_point(Point {
@@ -419,13 +434,13 @@ mod tests {
         let theirs = writer.into_inner().unwrap().into_inner();
 
         assert_eq!(ours.len(), theirs.len());
-        let records = ours.len() - 300 * RECORD_BYTES;
+        let records = ours.len() - n * RECORD_BYTES;
         assert_eq!(ours[records..], theirs[records..], "the point records");
         // The legacy point counts (header bytes 107–130) are zero in ours, as point format 7
         // requires, and the count in the crate's.
         let legacy = 107..131;
         assert!(ours[legacy.clone()].iter().all(|&b| b == 0));
-        assert_eq!(theirs[107..111], 300u32.to_le_bytes());
+        assert_eq!(theirs[107..111], (n as u32).to_le_bytes());
         // Max and min x, y, z: header bytes 179–226.
         let bounds = 179..227;
         assert_eq!(ours[..legacy.start], theirs[..legacy.start]);
@@ -450,7 +465,7 @@ mod tests {
             stored.z().collect(),
         ];
         for (a, values) in axes.iter().enumerate() {
-            assert_eq!(values.len(), 300);
+            assert_eq!(values.len(), n);
             let least = values.iter().copied().fold(f64::INFINITY, f64::min);
             let greatest = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             assert_eq!(
