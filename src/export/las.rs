@@ -10,7 +10,6 @@ use std::io::{Cursor, Seek, SeekFrom, Write};
 use las::point::Format;
 use las::raw::header::LargeFile;
 use las::{Builder, Header, Transform, Vector, Vlr};
-use rayon::prelude::*;
 
 use super::{ExportCloud, RunData};
 use crate::error::Result;
@@ -85,9 +84,11 @@ fn nearest_metre_to_centre(points: &[Vec3]) -> [f64; 3] {
 }
 
 /// A LAS 1.4 file written a batch of points at a time. The `las` crate makes the header; the
-/// point records are encoded here and written as they are, and the header's counts and bounds
-/// (taken from the stored integers) are filled in when the file is finished. The crate's own
-/// writer kept these statistics with a hash-map entry per point, a sixth of the export's time.
+/// point records are encoded here, [`CHUNK_POINTS`] at a time on the caller's thread, and
+/// written as they are, and the header's counts and bounds (taken from the stored integers) are
+/// filled in when the file is finished. The crate's own writer kept these statistics with a
+/// hash-map entry per point, a sixth of the export's time; encoding on rayon's pool, beside the
+/// next window's warp there, cost a quarter more time than on the caller's thread.
 pub struct LasStream<W: Write + Seek> {
     out: W,
     /// The header as written first, without points.
@@ -154,30 +155,12 @@ impl<W: Write + Seek> LasStream<W> {
     }
 
     /// Appends `points`, with GPS times `time_s(frame)`. A point farther from the offset than
-    /// millimetre integers reach is refused. The records are encoded in parallel.
+    /// millimetre integers reach is refused.
     pub fn add(
         &mut self,
         points: &ExportCloud,
         time_s: &dyn Fn(u32) -> Result<f64>,
     ) -> std::result::Result<(), String> {
-        let positions = &points.cloud.positions;
-        let offset = self.offset;
-        let out_of_reach = positions.par_iter().enumerate().find_map_first(|(i, p)| {
-            (0..3)
-                .find(|&a| {
-                    let steps = (p[a] - offset[a]).abs() / LAS_SCALE_M;
-                    steps.is_nan() || steps > i32::MAX as f64
-                })
-                .map(|a| (i, a))
-        });
-        if let Some((i, a)) = out_of_reach {
-            return Err(format!(
-                "LAS: point {} lies {} m from the file's offset {} on axis {a}, more than millimetre integers hold",
-                self.count + i as u64,
-                (positions[i][a] - offset[a]).abs(),
-                offset[a]
-            ));
-        }
         let mut previous = None;
         for &frame in &points.frame {
             if previous == Some(frame) {
@@ -192,7 +175,8 @@ impl<W: Write + Seek> LasStream<W> {
                 self.times[at] = time_s(frame).map_err(|e| e.to_string())?;
             }
         }
-        let times = &self.times;
+        let positions = &points.cloud.positions;
+        let (offset, count) = (self.offset, self.count);
         let chunk_bytes = CHUNK_POINTS * RECORD_BYTES;
         if self.records.len() < chunk_bytes {
             self.records.resize(chunk_bytes, 0);
@@ -200,35 +184,32 @@ impl<W: Write + Seek> LasStream<W> {
         for first in (0..positions.len()).step_by(CHUNK_POINTS) {
             let n = CHUNK_POINTS.min(positions.len() - first);
             let records = &mut self.records[..n * RECORD_BYTES];
-            let bounds = records
-                .par_chunks_exact_mut(RECORD_BYTES)
-                .with_min_len(4096)
-                .enumerate()
-                .fold(
-                    || IntegerBounds::EMPTY,
-                    |bounds, (j, record)| {
-                        let i = first + j;
-                        let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
-                        let camera = points.camera[i].min(u16::MAX as u32) as u16;
-                        let steps = encode(
-                            record,
-                            positions[i],
-                            offset,
-                            times[points.frame[i] as usize],
-                            rgb,
-                            camera,
-                        );
-                        bounds.with(steps)
-                    },
-                )
-                .reduce(|| IntegerBounds::EMPTY, IntegerBounds::union);
+            for (record, i) in records.chunks_exact_mut(RECORD_BYTES).zip(first..) {
+                let steps = millimetre_steps(positions[i], offset).map_err(|a| {
+                    format!(
+                        "LAS: point {} lies {} m from the file's offset {} on axis {a}, more than millimetre integers hold",
+                        count + i as u64,
+                        (positions[i][a] - offset[a]).abs(),
+                        offset[a]
+                    )
+                })?;
+                let rgb = points.cloud.rgb.as_ref().map_or([0; 3], |c| c[i]);
+                let camera = points.camera[i].min(u16::MAX as u32) as u16;
+                encode(
+                    record,
+                    steps,
+                    self.times[points.frame[i] as usize],
+                    rgb,
+                    camera,
+                );
+                self.bounds = self.bounds.with(steps);
+            }
             self.out.write_all(records).map_err(|e| {
                 format!(
                     "LAS: cannot write points from {}: {e}",
-                    self.count + first as u64
+                    count + first as u64
                 )
             })?;
-            self.bounds = self.bounds.union(bounds);
         }
         self.count += positions.len() as u64;
         Ok(())
@@ -297,19 +278,25 @@ impl IntegerBounds {
     }
 }
 
-/// One point record of format 7 into `record`: the coordinates in millimetre integers about
-/// `offset` (rounded half away from zero, as the `las` crate's transform), intensity 0, a single
-/// return, no classification or flags, scan angle 0, `camera` as the point source id, the GPS
-/// time, and the colour widened to 16 bits (× 257, so that 255 is 65535); the stored integers.
-fn encode(
-    record: &mut [u8],
-    position: Vec3,
-    offset: [f64; 3],
-    gps_time: f64,
-    rgb: [u8; 3],
-    camera: u16,
-) -> [i32; 3] {
-    let steps = std::array::from_fn(|a| round_half_away((position[a] - offset[a]) / LAS_SCALE_M));
+/// The millimetre integers of `position` about `offset`, rounded half away from zero as the `las`
+/// crate's transform; or the first axis on which the integer is beyond `i32` (or not a number).
+fn millimetre_steps(position: Vec3, offset: [f64; 3]) -> std::result::Result<[i32; 3], usize> {
+    let mut steps = [0; 3];
+    for a in 0..3 {
+        let x = (position[a] - offset[a]) / LAS_SCALE_M;
+        if !(x.abs() <= i32::MAX as f64) {
+            return Err(a);
+        }
+        steps[a] = round_half_away(x);
+    }
+    Ok(steps)
+}
+
+/// One point record of format 7 into `record`: the coordinates as the millimetre integers
+/// `steps`, intensity 0, a single return, no classification or flags, scan angle 0, `camera` as
+/// the point source id, the GPS time, and the colour widened to 16 bits (× 257, so that 255 is
+/// 65535).
+fn encode(record: &mut [u8], steps: [i32; 3], gps_time: f64, rgb: [u8; 3], camera: u16) {
     for a in 0..3 {
         record[4 * a..4 * a + 4].copy_from_slice(&steps[a].to_le_bytes());
     }
@@ -321,7 +308,6 @@ fn encode(
     for (k, &c) in rgb.iter().enumerate() {
         record[30 + 2 * k..32 + 2 * k].copy_from_slice(&(c as u16 * 257).to_le_bytes());
     }
-    steps
 }
 
 /// `x.round() as i32` for `|x|` within `i32`'s range, without `round`'s call into libm (a tenth
@@ -531,10 +517,7 @@ mod tests {
 
     #[test]
     fn a_failed_write_is_an_error_with_its_cause() {
-        let mut cloud = ExportCloud::with_capacity(1000);
-        for i in 0..1000 {
-            cloud.push(Vec3::new(i as f64 * 0.01, 0.0, 1.0), [0; 3], 1.0, 0, 0);
-        }
+        let cloud = cloud_of(1000, None);
         let full = Full {
             written: Cursor::new(Vec::new()),
             room: 4096,
@@ -555,8 +538,29 @@ mod tests {
         let mut las = LasStream::create(Cursor::new(Vec::new()), [0.0; 3], "note").unwrap();
         let message = las.add(&cloud, &|_| Ok(0.0)).unwrap_err();
         assert!(
-            message.contains("point 1") && message.contains("axis 1"),
+            message.contains("point 1 ") && message.contains("axis 1"),
             "{message}"
         );
+        // Counted over the batches and chunks before it; not a number is refused too.
+        let mut las = LasStream::create(Cursor::new(Vec::new()), [0.0; 3], "note").unwrap();
+        las.add(&cloud_of(3, None), &|_| Ok(0.0)).unwrap();
+        let message = las
+            .add(&cloud_of(CHUNK_POINTS + 2, Some(f64::NAN)), &|_| Ok(0.0))
+            .unwrap_err();
+        let expected = format!("point {} ", 3 + CHUNK_POINTS + 1);
+        assert!(
+            message.contains(&expected) && message.contains("axis 2"),
+            "{message}"
+        );
+    }
+
+    /// `n` points near the origin, the last with `z` `last_z` if given.
+    fn cloud_of(n: usize, last_z: Option<f64>) -> ExportCloud {
+        let mut cloud = ExportCloud::with_capacity(n);
+        for i in 0..n {
+            let z = last_z.filter(|_| i + 1 == n).unwrap_or(1.0);
+            cloud.push(Vec3::new(i as f64 * 0.01, 0.0, z), [0; 3], 1.0, 0, 0);
+        }
+        cloud
     }
 }
