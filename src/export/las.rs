@@ -88,7 +88,7 @@ fn nearest_metre_to_centre(points: &[Vec3]) -> [f64; 3] {
 /// written as they are, and the header's counts and bounds (taken from the stored integers) are
 /// filled in when the file is finished. The crate's own writer kept these statistics with a
 /// hash-map entry per point, a sixth of the export's time; encoding on rayon's pool, beside the
-/// next window's warp there, cost a quarter more time than on the caller's thread.
+/// next window's warp there, took a fifth more time than on the caller's thread.
 pub struct LasStream<W: Write + Seek> {
     out: W,
     /// The header as written first, without points.
