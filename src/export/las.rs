@@ -264,16 +264,9 @@ impl IntegerBounds {
     };
 
     fn with(self, steps: [i32; 3]) -> IntegerBounds {
-        self.union(IntegerBounds {
-            min: steps,
-            max: steps,
-        })
-    }
-
-    fn union(self, other: IntegerBounds) -> IntegerBounds {
         IntegerBounds {
-            min: std::array::from_fn(|a| self.min[a].min(other.min[a])),
-            max: std::array::from_fn(|a| self.max[a].max(other.max[a])),
+            min: std::array::from_fn(|a| self.min[a].min(steps[a])),
+            max: std::array::from_fn(|a| self.max[a].max(steps[a])),
         }
     }
 }
