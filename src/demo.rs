@@ -57,6 +57,7 @@ pub fn run(out_dir: &Path, progress: &ProgressBar) -> Result<DemoOutputs> {
         align: AlignMethod::Talo(TaloConfig::default()),
         stream: false,
         follow: None,
+        drop_windows: false,
     };
     progress.reset();
     reconstruct::run(&options, progress)?;

@@ -65,6 +65,10 @@ pub struct ReconstructOptions {
     pub stream: bool,
     /// Follow a scene whose manifest grows (`--follow`).
     pub follow: Option<Follow>,
+    /// Keep no window predictions (`--drop-windows`): each window is made when the alignment
+    /// reaches it and its file leaves the cache once read, so that the run folder's disk use does
+    /// not grow with the drive beyond its outputs.
+    pub drop_windows: bool,
 }
 
 /// `--follow`: align the windows of a growing scene as their frames arrive.
@@ -146,6 +150,32 @@ impl Predictions {
         Ok(prediction)
     }
 
+    /// The prediction of `window`, made by `predictor` (or reused from the cache) and then read as
+    /// [`Self::load`] reads it, with the seconds the making took: for a run that makes each window
+    /// as the alignment reaches it (`--follow`, `--drop-windows`). Windows come in schedule order;
+    /// one made again (a followed scene re-read) replaces its record and every later one. With
+    /// `drop`, the window leaves the cache once read.
+    fn make_and_load(
+        &mut self,
+        predictor: &Predictor,
+        scene: &Scene,
+        scene_dir: &Path,
+        window: &Window,
+        drop: bool,
+    ) -> Result<(WindowPrediction, f64)> {
+        let making = Instant::now();
+        let record =
+            predictor.prepare(&self.cache, scene, scene_dir, window, self.windows.first())?;
+        self.windows.truncate(window.index);
+        self.windows.push(record);
+        let made_s = making.elapsed().as_secs_f64();
+        let prediction = self.load(window)?;
+        if drop {
+            self.cache.forget(window.index);
+        }
+        Ok((prediction, made_s))
+    }
+
     /// The identities of the window files, as the alignment read them; an error naming the first
     /// window not read.
     pub fn files(&self) -> Result<Vec<WindowFile>> {
@@ -222,19 +252,38 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
     let schedule = plan(&scene, &options.schedule)?;
     let schedule_s = started.elapsed().as_secs_f64();
 
+    let predictor = Predictor::new(&scene, &scene_dir, options)?;
+    let cache = WindowCache::open(
+        &options.run_dir,
+        &predictor.cache_key(&scene, &scene_dir, &schedule),
+    )?;
     let predicting = Instant::now();
-    let predictions = predict(&scene, &scene_dir, &schedule, options, progress)?;
-    let predictions_s = predicting.elapsed().as_secs_f64();
+    let mut predictions = match options.drop_windows {
+        // Made as the alignment reaches them, below.
+        true => Predictions::new(cache, predictor.record.clone(), Vec::new()),
+        false => predict_all(&predictor, cache, &scene, &scene_dir, &schedule, progress)?,
+    };
+    let mut predictions_s = predicting.elapsed().as_secs_f64();
 
     let aligning = Instant::now();
     let mut streamer = Streamer::new(options.stream);
     let mut outputs = RunOutputs::new(&options.run_dir)?;
+    let load = |k: usize| {
+        let window = &schedule.windows[k];
+        if !options.drop_windows {
+            return predictions.load(window).map(Some);
+        }
+        let (prediction, made_s) =
+            predictions.make_and_load(&predictor, &scene, &scene_dir, window, true)?;
+        predictions_s += made_s;
+        Ok(Some(prediction))
+    };
     let (outcome, mut alignment) = align(
         &options.align,
         schedule.windows.len(),
-        |k| predictions.load(&schedule.windows[k]).map(Some),
+        load,
         schedule.cameras[0],
-        predictions.model.scale.is_metric(),
+        predictor.record.scale.is_metric(),
         progress,
         &mut |event| {
             take(event, &mut outputs, |placed| {
@@ -243,10 +292,14 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         },
     )?;
     streamer.finish(&mut alignment);
+    let align_s = match options.drop_windows {
+        true => aligning.elapsed().as_secs_f64() - predictions_s,
+        false => aligning.elapsed().as_secs_f64(),
+    };
     let timings = Timings {
         schedule_s,
         predictions_s,
-        align_s: aligning.elapsed().as_secs_f64(),
+        align_s,
         outputs_s: 0.0,
         total_s: 0.0,
     };
@@ -373,18 +426,16 @@ fn follow_stages(
             &options.run_dir,
             &predictor.cache_key(&scene, &scene_dir, &schedule),
         )?;
-        let window = &schedule.windows[k];
-        let record = predictor.prepare(
-            &predictions.cache,
+        let opening_s = preparing.elapsed().as_secs_f64();
+        let (prediction, made_s) = predictions.make_and_load(
+            &predictor,
             &scene,
             &scene_dir,
-            window,
-            predictions.windows.first(),
+            &schedule.windows[k],
+            options.drop_windows,
         )?;
-        predictions.windows.truncate(k);
-        predictions.windows.push(record);
-        predictions_s += preparing.elapsed().as_secs_f64();
-        predictions.load(window).map(Some)
+        predictions_s += opening_s + made_s;
+        Ok(Some(prediction))
     };
     let (outcome, mut alignment) = align(
         &options.align,
@@ -699,19 +750,15 @@ pub fn plan(scene: &Scene, options: &ScheduleOptions) -> Result<Schedule> {
     Schedule::plan(&frames, &cameras, options)
 }
 
-/// Makes (or reuses from the cache) every window's prediction.
-pub fn predict(
+/// Makes (or reuses from `cache`) every window's prediction, before any is aligned.
+fn predict_all(
+    predictor: &Predictor,
+    cache: WindowCache,
     scene: &Scene,
     scene_dir: &Path,
     schedule: &Schedule,
-    options: &ReconstructOptions,
     progress: &ProgressBar,
 ) -> Result<Predictions> {
-    let predictor = Predictor::new(scene, scene_dir, options)?;
-    let cache = WindowCache::open(
-        &options.run_dir,
-        &predictor.cache_key(scene, scene_dir, schedule),
-    )?;
     progress.set_length(schedule.windows.len() as u64);
     let mut windows = Vec::with_capacity(schedule.windows.len());
     for window in &schedule.windows {
@@ -719,7 +766,7 @@ pub fn predict(
         windows.push(record);
         progress.inc(1);
     }
-    Ok(Predictions::new(cache, predictor.record, windows))
+    Ok(Predictions::new(cache, predictor.record.clone(), windows))
 }
 
 /// What makes the windows' predictions: the model (none for an import) and its record.

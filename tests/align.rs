@@ -402,6 +402,72 @@ fn assert_outputs_equal(followed: &Path, batch: &Path) {
     }
 }
 
+/// The window files in `run_dir`'s cache.
+fn window_files(run_dir: &Path) -> usize {
+    std::fs::read_dir(run_dir.join("windows")).map_or(0, |entries| {
+        (entries.filter_map(|e| e.ok()))
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".npz"))
+            .count()
+    })
+}
+
+#[test]
+fn drop_windows_keeps_at_most_two_window_files_and_writes_what_a_run_that_keeps_them_writes() {
+    use std::io::BufRead;
+    let scene = scene("waymo5", "drop");
+    let dir = scratch("align-drop");
+    let (dropped, kept) = (dir.join("dropped"), dir.join("kept"));
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_talo"))
+        .args(["-q", "reconstruct", scene.to_str().unwrap(), "-o"])
+        .arg(&dropped)
+        .args(FOLLOW_COMMON)
+        .arg("--drop-windows")
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // As each window is streamed, the cache holds at most the next one, being made or read.
+    let mut most = 0;
+    let mut lines = Vec::new();
+    for line in std::io::BufReader::new(child.stdout.take().unwrap()).lines() {
+        most = most.max(window_files(&dropped));
+        lines.push(without_latency(&line.unwrap()));
+    }
+    assert!(child.wait().unwrap().success());
+    assert_eq!(lines.len(), 5, "10 frames, 2 new per window");
+    assert!(most <= 2, "{most} window files at once");
+    assert_eq!(window_files(&dropped), 0);
+    assert_eq!(lines, batch_stream(&scene, &kept, &[]));
+    assert_eq!(window_files(&kept), 5);
+    assert_outputs_equal(&dropped, &kept);
+
+    // What needs the windows says so; the evaluation goes on without the truth error.
+    let ply = dir.join("export.ply");
+    let output = talo(&[
+        "export",
+        dropped.to_str().unwrap(),
+        "--ply",
+        ply.to_str().unwrap(),
+    ]);
+    assert_eq!(output.status.code(), Some(2), "{}", describe(&output));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("w00000.npz") && stderr.contains("--drop-windows"),
+        "{stderr}"
+    );
+    assert!(!ply.exists());
+    let (metrics, with_windows) = (metrics(&dropped), metrics(&kept));
+    assert_eq!(metrics["trajectory"], with_windows["trajectory"]);
+    assert!(with_windows["geometry"]["truth_error_mean_m"].is_f64());
+    assert!(
+        metrics["geometry"]["truth_error_mean_m"].is_null(),
+        "{metrics}"
+    );
+    assert!(
+        metrics["notes"].to_string().contains("w00000.npz"),
+        "{metrics}"
+    );
+}
+
 #[test]
 fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_aligned() {
     use std::io::BufRead;
@@ -411,7 +477,8 @@ fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_alig
     let write_frames = growing_copy(&full, &growing);
     let (followed, batch) = (dir.join("followed"), dir.join("batch"));
     write_frames(7);
-    let mut child = follow(&growing, &followed, &[]);
+    // Keeping no windows, as a live drive too long to cache would.
+    let mut child = follow(&growing, &followed, &["--drop-windows"]);
     let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
     let mut streamed = Vec::new();
     for _ in 0..3 {
@@ -443,6 +510,7 @@ fn a_followed_run_stopped_by_a_signal_is_finished_as_a_run_of_the_frames_it_alig
         "the streamed windows are the batch run's"
     );
     assert_outputs_equal(&followed, &batch);
+    assert_eq!((window_files(&followed), window_files(&batch)), (0, 3));
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(followed.join("run.json")).unwrap()).unwrap();
     assert_eq!(manifest["frames"].as_array().unwrap().len(), 6);

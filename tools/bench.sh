@@ -6,7 +6,8 @@
 #      from the cache by TALO / Sim(3) / SL(4) (per-window median and the TPS refits), export to
 #      PLY and LAS (points per second), eval (Chamfer and F-score against the LiDAR);
 #   2. the scaling study: reconstruct at each of SCALING frames, once each, with per-window times,
-#      peak memory and the window cache's bytes per frame.
+#      peak memory and the window cache's bytes per frame; then again with --drop-windows, with
+#      the run folder's peak on disk.
 #
 #   tools/bench.sh [OUT_DIR]            # defaults below; override with the environment:
 #   FRAMES=40 RUNS=3 SCALING="20 40 80 160" TALO=target/release/talo tools/bench.sh /tmp/talo-bench
@@ -37,6 +38,16 @@ measure() {
   /usr/bin/time -f '%e %M' -o "$OUT/time.txt" "$@" > /dev/null
   read -r wall rss_kb < "$OUT/time.txt"
   printf '{"name": "%s", "run": "%s", "wall_s": %s, "rss_kb": %s}\n' "$name" "$run" "$wall" "$rss_kb" >> "$log"
+}
+
+# watch_disk DIR FILE: writes to FILE the most bytes DIR has held, polled every 0.1 s until killed.
+watch_disk() {
+  local peak=0 bytes
+  while :; do
+    bytes=$(du -sb "$1" 2>/dev/null | cut -f1) || bytes=0
+    if [ "${bytes:-0}" -gt "$peak" ]; then peak=$bytes; echo "$peak" > "$2"; fi
+    sleep 0.1
+  done
 }
 
 scene="$OUT/scene-$FRAMES"
@@ -71,6 +82,18 @@ for frames in $SCALING; do
   measure "scaling-$frames" "$OUT/scaling-$frames" -- "$TALO" -q reconstruct "$OUT/scaling-scene" \
     -o "$OUT/scaling-$frames" "${SIM[@]}"
   du -sb "$OUT/scaling-$frames/windows" | cut -f1 > "$OUT/scaling-$frames/windows.bytes"
+  # The same run keeping no windows: the run folder's peak on disk.
+  rm -rf "$OUT/dropping-$frames"
+  echo 0 > "$OUT/dropping-$frames.peak"
+  watch_disk "$OUT/dropping-$frames" "$OUT/dropping-$frames.peak" &
+  watcher=$!
+  measure "dropping-$frames" "$OUT/dropping-$frames" -- "$TALO" -q reconstruct "$OUT/scaling-scene" \
+    -o "$OUT/dropping-$frames" "${SIM[@]}" --drop-windows
+  kill "$watcher"
+  wait "$watcher" 2>/dev/null || true
+  cmp -s "$OUT/scaling-$frames/map.ply" "$OUT/dropping-$frames/map.ply" \
+    || { echo "tools/bench.sh: --drop-windows wrote another map.ply at $frames frames" >&2; exit 1; }
+  rm -rf "$OUT/dropping-$frames"
 done
 rm -rf "$OUT/scaling-scene"
 
@@ -150,4 +173,16 @@ for g in [x for x in rows if x["name"].startswith("scaling-")]:
     print(f"| {n} | {len(r['windows'])} | {g['wall_s']:.1f} | {t['predictions_s']:.1f} | {t['align_s']:.1f} | "
           f"{t['outputs_s']:.1f} | {median(per_window):.0f} | {g['rss_kb'] / 1024:.0f} | "
           f"{cache / n / 1e6:.1f} | {ply / 1e6:.0f} |")
+print()
+print("With `--drop-windows` (each window predicted as the alignment reaches it and its file removed once")
+print("read; `map.ply` checked equal to the run above): the run folder's peak on disk, polled every 0.1 s.")
+print()
+print("| frames | wall s | peak RSS MB | run folder peak MB | per frame MB | kept windows' cache MB |")
+print("|---:|---:|---:|---:|---:|---:|")
+for g in [x for x in rows if x["name"].startswith("dropping-")]:
+    n = int(g["name"].split("-")[1])
+    peak = int(open(g["run"] + ".peak").read())
+    cache = int(open(os.path.join(os.path.dirname(g["run"]), f"scaling-{n}", "windows.bytes")).read())
+    print(f"| {n} | {g['wall_s']:.1f} | {g['rss_kb'] / 1024:.0f} | {peak / 1e6:.0f} | {peak / n / 1e6:.1f} | "
+          f"{cache / 1e6:.0f} |")
 PY

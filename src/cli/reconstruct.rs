@@ -83,6 +83,13 @@ pub struct ReconstructArgs {
     /// a run of those frames would be (trajectories, map.ply, alignment.json). Example: --until-frames 40
     #[arg(long, value_name = "N", requires = "follow", value_parser = clap::value_parser!(u64).range(1..))]
     until_frames: Option<u64>,
+    /// Keep no window predictions: predict each window when the alignment reaches it and remove
+    /// its file from RUN_DIR/windows/ once read, so that the run folder's disk use stays flat
+    /// however long the drive (the outputs aside). `talo export` and eval's truth error, which
+    /// re-derive the map's points from the windows, then have none to read; a re-run predicts
+    /// them again.
+    #[arg(long, conflicts_with = "predictions")]
+    drop_windows: bool,
     #[command(flatten)]
     sim: SimArgs,
     #[command(flatten)]
@@ -425,6 +432,7 @@ pub fn run(args: ReconstructArgs, quiet: bool) -> talo::Result<()> {
         follow: args.follow.then_some(talo::reconstruct::Follow {
             until_frames: args.until_frames.map(|n| n as usize),
         }),
+        drop_windows: args.drop_windows,
     };
     if options.follow.is_some() {
         talo::reconstruct::stop_following_on_signals();

@@ -112,7 +112,7 @@ impl Alignment {
         k: usize,
         wanted: Option<&dyn Fn(u32, u32) -> bool>,
     ) -> Result<WindowPrediction> {
-        let path = window_path(run_dir, k);
+        let path = kept_window_path(run_dir, k)?;
         let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());
         let file = std::fs::File::open(&path)
             .map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
@@ -131,7 +131,7 @@ impl Alignment {
         k: usize,
         checked: bool,
     ) -> Result<WindowPrediction> {
-        let path = window_path(run_dir, k);
+        let path = kept_window_path(run_dir, k)?;
         if !checked {
             return read_poses(&path);
         }
@@ -436,6 +436,18 @@ pub fn deform(clouds: &mut [&mut [f32]], tps: Option<&ThinPlateSpline>, lattice_
 /// The cache file of window `k` in `run_dir`.
 fn window_path(run_dir: &Path, k: usize) -> PathBuf {
     run_dir.join(WINDOWS_DIR).join(window_file_name(k))
+}
+
+/// [`window_path`], refused where the run kept no such file.
+fn kept_window_path(run_dir: &Path, k: usize) -> Result<PathBuf> {
+    let path = window_path(run_dir, k);
+    if !path.exists() {
+        return Err(Error::input(
+            &path,
+            "missing: talo re-derives a run's points and per-image poses from its window predictions, and this run kept none (made with `talo reconstruct --drop-windows`, or its windows/ emptied); its map.ply and trajectories are as it wrote them, or re-run `talo reconstruct` without --drop-windows",
+        ));
+    }
+    Ok(path)
 }
 
 /// The largest magnitude of a number in the alignment state: a world of a million kilometres in

@@ -140,7 +140,8 @@ pub struct Timings {
     /// Making, importing or reusing the window predictions.
     pub predictions_s: f64,
     /// Aligning the windows (including every TPS refit), and deforming and writing each window's
-    /// points into the map as soon as it is final.
+    /// points into the map as soon as it is final. Where each window is made as the alignment
+    /// reaches it (`--follow`, `--drop-windows`), the alignment's time beyond `predictions_s`.
     #[serde(default)]
     pub align_s: f64,
     /// Writing the trajectories, and the map's header with its count (its vertices are written
