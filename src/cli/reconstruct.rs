@@ -21,6 +21,7 @@ pub const EXAMPLES: &str = "Examples:
   talo reconstruct street -o street-sim3 --predictions street-run/windows --align sim3
   talo reconstruct street -o street-vggt --model vggt.onnx --model-kind vggt --sky-model skyseg.onnx
   talo reconstruct growing-scene -o live --simulate case3 --follow --until-frames 40 --stream
+  talo reconstruct hour-long-drive -o drive-run --simulate case3 --drop-windows
 
 A re-run into the same run folder reuses its cached windows (RUN_DIR/windows/) when the scene,
 schedule and model settings are the same, and refuses, naming what differs, when they are not.
