@@ -364,20 +364,24 @@ const FOLLOW_COMMON: [&str; 5] = [
     "--stream",
 ];
 
-/// `talo reconstruct SCENE -o RUN_DIR` with [`FOLLOW_COMMON`], `--follow` and `extra`, its
+/// `talo reconstruct SCENE -o RUN_DIR` with [`FOLLOW_COMMON`] and `extra`, started with its
 /// stdout and stderr piped.
-fn follow(scene: &Path, run_dir: &Path, extra: &[&str]) -> std::process::Child {
+fn spawn_reconstruct(scene: &Path, run_dir: &Path, extra: &[&str]) -> std::process::Child {
     use std::process::{Command, Stdio};
     Command::new(env!("CARGO_BIN_EXE_talo"))
         .args(["-q", "reconstruct", scene.to_str().unwrap(), "-o"])
         .arg(run_dir)
         .args(FOLLOW_COMMON)
-        .arg("--follow")
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap()
+}
+
+/// [`spawn_reconstruct`] with `--follow` and `extra`.
+fn follow(scene: &Path, run_dir: &Path, extra: &[&str]) -> std::process::Child {
+    spawn_reconstruct(scene, run_dir, &[&["--follow"], extra].concat())
 }
 
 /// The stream lines (without latency) of a batch run of `scene` into `run_dir` with
@@ -417,14 +421,7 @@ fn drop_windows_keeps_at_most_two_window_files_and_writes_what_a_run_that_keeps_
     let scene = scene("waymo5", "drop");
     let dir = scratch("align-drop");
     let (dropped, kept) = (dir.join("dropped"), dir.join("kept"));
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_talo"))
-        .args(["-q", "reconstruct", scene.to_str().unwrap(), "-o"])
-        .arg(&dropped)
-        .args(FOLLOW_COMMON)
-        .arg("--drop-windows")
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_reconstruct(&scene, &dropped, &["--drop-windows"]);
     // As each window is streamed, the cache holds at most the next one, being made or read.
     let mut most = 0;
     let mut lines = Vec::new();
@@ -432,7 +429,8 @@ fn drop_windows_keeps_at_most_two_window_files_and_writes_what_a_run_that_keeps_
         most = most.max(window_files(&dropped));
         lines.push(without_latency(&line.unwrap()));
     }
-    assert!(child.wait().unwrap().success());
+    let output = child.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", describe(&output));
     assert_eq!(lines.len(), 5, "10 frames, 2 new per window");
     assert!(most <= 2, "{most} window files at once");
     assert_eq!(window_files(&dropped), 0);
