@@ -189,7 +189,9 @@ fn run(cli: Cli) -> talo::Result<()> {
             export::run(args, quiet)?
         }
         Command::Reconstruct(args) => {
-            crate::keep_freed_memory();
+            if !args.drop_windows {
+                crate::keep_freed_memory();
+            }
             reconstruct::run(args, quiet)?
         }
     }

@@ -90,7 +90,7 @@ pub struct ReconstructArgs {
     /// re-derive the map's points from the windows, then have none to read; a re-run predicts
     /// them again.
     #[arg(long, conflicts_with = "predictions")]
-    drop_windows: bool,
+    pub drop_windows: bool,
     #[command(flatten)]
     sim: SimArgs,
     #[command(flatten)]
