@@ -14,7 +14,7 @@ fn main() -> std::process::ExitCode {
 /// re-alignment's time (BENCHMARKS.md), for about 30 MB more peak memory. `eval`, which grows
 /// large buffers once, keeps the defaults: with the memory kept, its peak rose from 1.4 to 2.1 GB.
 /// So does `reconstruct --drop-windows`, which makes each window beside the alignment of the one
-/// before: the memory one of them freed and kept did not serve the other, and its peak was
+/// before (most likely, the memory one of them freed and kept did not serve the other): its peak was
 /// 434–557 MB with it kept against 360–434 MB without, at the same speed. Call it before any other
 /// thread exists.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
