@@ -455,6 +455,7 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<()> {
 pub fn read_ply(path: &Path) -> Result<PointCloud> {
     let file = std::fs::File::open(path)
         .map_err(|e| Error::input(path, format!("cannot read the PLY file: {e}")))?;
+    let file_len = file.metadata().map_or(0, |m| m.len()) as usize;
     let mut reader = Reader::new(BufReader::new(file));
     let not_ply = |e: ply_rs_bw::parser::ParseError| {
         Error::input(path, format!("not a readable PLY file: {e}"))
@@ -485,14 +486,25 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
     );
 
     // Every declared element is read, so that one the file lacks (a declared `element face`
-    // without its faces) is refused rather than ignored.
-    let mut vertices = Vec::new();
+    // without its faces) is refused rather than ignored. The vertices go straight into the
+    // cloud's arrays, one at a time, never held whole as ply-rs-bw's records.
+    let mut cloud = PointCloud {
+        positions: Vec::new(),
+        rgb: has_rgb.then(Vec::new),
+        confidence: has_confidence.then(Vec::new),
+    };
     let skip = Parser::<DefaultElement>::new();
     for (name, element) in &header.elements {
         if name == "vertex" {
-            vertices = parser
-                .read_payload_for_element(&mut reader, element, &header)
-                .map_err(not_ply)?;
+            read_vertices(
+                &parser,
+                &mut reader,
+                element,
+                header.encoding,
+                file_len,
+                &mut cloud,
+            )
+            .map_err(|e| Error::input(path, format!("not a readable PLY file: {e}")))?;
         } else {
             skip.read_payload_for_element(&mut reader, element, &header)
                 .map_err(not_ply)?;
@@ -515,11 +527,8 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
             ),
         ));
     }
-    let positions = vertices
-        .iter()
-        .map(|v| Vec3::from(v.position))
-        .collect::<Vec<_>>();
-    if let Some(bad) = positions
+    if let Some(bad) = cloud
+        .positions
         .iter()
         .position(|p| !p.iter().all(|c| c.is_finite()))
     {
@@ -528,11 +537,58 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
             format!("vertex {bad} has a coordinate that is not a finite number"),
         ));
     }
-    Ok(PointCloud {
-        positions,
-        rgb: has_rgb.then(|| vertices.iter().map(|v| v.rgb).collect()),
-        confidence: has_confidence.then(|| vertices.iter().map(|v| v.confidence).collect()),
-    })
+    Ok(cloud)
+}
+
+/// Appends the `element` vertices that `reader` holds next, in `encoding`, to `cloud` (whose
+/// colours and confidences are `Some` where the file has them); `file_len` is the file's size in
+/// bytes. The error says which vertex.
+fn read_vertices(
+    parser: &Parser<PlyVertex>,
+    reader: &mut Reader<BufReader<std::fs::File>>,
+    element: &ElementDef,
+    encoding: Encoding,
+    file_len: usize,
+    cloud: &mut PointCloud,
+) -> std::result::Result<(), String> {
+    // The count is the header's claim: reserved only as far as the file's bytes could hold it
+    // (a vertex takes at least 6 bytes, `0 0 0` and a line end in ASCII, 12 in binary).
+    let reserve = element.count.min(file_len / 6);
+    cloud.positions.reserve(reserve);
+    if let Some(rgb) = &mut cloud.rgb {
+        rgb.reserve(reserve);
+    }
+    if let Some(confidence) = &mut cloud.confidence {
+        confidence.reserve(reserve);
+    }
+    let mut line = String::new();
+    for i in 0..element.count {
+        let read = match encoding {
+            Encoding::BinaryLittleEndian => {
+                parser.read_little_endian_element(reader.get_mut(), element)
+            }
+            Encoding::BinaryBigEndian => parser.read_big_endian_element(reader.get_mut(), element),
+            Encoding::Ascii => {
+                line.clear();
+                match std::io::BufRead::read_line(reader.get_mut(), &mut line) {
+                    Ok(0) => {
+                        return Err(format!("the file ends at vertex {i} of {}", element.count));
+                    }
+                    Ok(_) => parser.read_ascii_element(&line, element),
+                    Err(e) => Err(e.into()),
+                }
+            }
+        };
+        let vertex = read.map_err(|e| format!("vertex {i} of {}: {e}", element.count))?;
+        cloud.positions.push(Vec3::from(vertex.position));
+        if let Some(rgb) = &mut cloud.rgb {
+            rgb.push(vertex.rgb);
+        }
+        if let Some(confidence) = &mut cloud.confidence {
+            confidence.push(vertex.confidence);
+        }
+    }
+    Ok(())
 }
 
 /// Whether `reader` holds more than the end of the file: any byte of a binary file, anything but
@@ -717,6 +773,34 @@ mod tests {
     }
 
     #[test]
+    fn reads_big_endian_binary() {
+        let dir = scratch("big-endian");
+        let path = dir.join("cloud.ply");
+        let mut bytes = b"ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty float x\n\
+            property float y\nproperty float z\nproperty uchar red\nproperty uchar green\n\
+            property uchar blue\nend_header\n"
+            .to_vec();
+        for (p, rgb) in [
+            ([1.5f32, -2.0, 3.25], [1u8, 2, 3]),
+            ([0.0, 1e-3, -7.0], [250, 0, 9]),
+        ] {
+            p.iter().for_each(|c| bytes.extend(c.to_be_bytes()));
+            bytes.extend(rgb);
+        }
+        std::fs::write(&path, &bytes).unwrap();
+        let cloud = read_ply(&path).unwrap();
+        assert_eq!(
+            cloud.positions,
+            vec![
+                Vec3::new(1.5, -2.0, 3.25),
+                Vec3::new(0.0, f64::from(1e-3f32), -7.0)
+            ]
+        );
+        assert_eq!(cloud.rgb, Some(vec![[1, 2, 3], [250, 0, 9]]));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn bad_files_name_the_file() {
         let dir = scratch("bad");
         let path = dir.join("broken.ply");
@@ -737,12 +821,20 @@ mod tests {
         let mut bytes = Vec::new();
         write_ply_to(&mut bytes, &example()).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 5]).unwrap();
+        let last = example().len() - 1;
+        let message = read_ply(&path).unwrap_err().to_string();
         assert!(
-            read_ply(&path)
-                .unwrap_err()
-                .to_string()
-                .contains("broken.ply")
+            message.contains("broken.ply") && message.contains(&format!("vertex {last} of")),
+            "{message}"
         );
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+             property float z\nend_header\n1 2 3\n4 5 6\n",
+        )
+        .unwrap();
+        let message = read_ply(&path).unwrap_err().to_string();
+        assert!(message.contains("ends at vertex 2 of 3"), "{message}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
