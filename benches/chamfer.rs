@@ -42,15 +42,17 @@ fn main() {
     let mut seconds = Vec::new();
     let mut cpu_seconds = Vec::new();
     for _ in 0..5 {
+        // The metrics take their clouds; the copies are made outside the time.
+        let (predicted, gt) = (predicted.clone(), gt.clone());
         let (start, cpu_start) = (Instant::now(), process_cpu_seconds());
-        let metrics = geometry_metrics(&predicted, &gt, &GeometrySettings::default())
+        let metrics = geometry_metrics(predicted, gt, &GeometrySettings::default())
             .expect("non-empty clouds");
         seconds.push(start.elapsed().as_secs_f64());
         cpu_seconds.push(process_cpu_seconds() - cpu_start);
         std::hint::black_box(metrics);
     }
     let metrics =
-        geometry_metrics(&predicted, &gt, &GeometrySettings::default()).expect("non-empty clouds");
+        geometry_metrics(predicted, gt, &GeometrySettings::default()).expect("non-empty clouds");
     seconds.sort_by(f64::total_cmp);
     println!(
         "accuracy {:.4} m, completeness {:.4} m, chamfer {:.4} m",

@@ -216,18 +216,22 @@ pub struct ClampedReference {
 }
 
 impl ClampedReference {
-    /// `None` for an empty cloud or a non-finite coordinate.
-    pub fn new(points: &[Vec3], max_dist_m: f64) -> Option<ClampedReference> {
+    /// `None` for an empty cloud or a non-finite coordinate. The tree takes the points, ordered
+    /// in place: the cloud is never held twice.
+    pub fn new(points: Vec<Vec3>, max_dist_m: f64) -> Option<ClampedReference> {
         let grid = VoxelGrid {
             origin: Vec3::zeros(),
             cell: max_dist_m,
         };
-        let (tree, occupied) = rayon::join(
-            || KdTree::new(points),
-            || points.iter().map(|p| grid.index(p)).collect(),
-        );
+        let tree = KdTree::from_vec(points)?;
+        // The cells are inserted one by one: `collect` would reserve a slot for every point
+        // (hundreds of MB on a map of millions), though the cells are far fewer.
+        let mut occupied = CellSet::default();
+        for p in tree.points_in_order() {
+            occupied.insert(grid.index(p));
+        }
         Some(ClampedReference {
-            tree: tree?,
+            tree,
             grid,
             occupied,
             max_dist_m,
@@ -323,12 +327,13 @@ const SUMMARY_RUN: usize = 4096;
 /// which needs the run's windows). An empty cloud or a non-finite coordinate fails (exit 1); bad
 /// settings, or no ground-truth point within the range, are input errors (exit 2).
 pub fn geometry_metrics(
-    predicted: &[Vec3],
-    gt: &[Vec3],
+    predicted: Vec<Vec3>,
+    gt: Vec<Vec3>,
     settings: &GeometrySettings,
 ) -> Result<GeometryMetrics> {
     settings.validate()?;
     let max_dist_m = settings.max_dist_m;
+    let (predicted_points, gt_points) = (predicted.len(), gt.len());
     let empty =
         || Error::Failed("eval: a point cloud is empty or not finite after alignment".into());
     let (gt_reference, predicted_reference) = rayon::join(
@@ -350,8 +355,7 @@ pub fn geometry_metrics(
             if counted.is_empty() {
                 return Err(Error::Input(format!(
                     "eval: none of the {} ground-truth points lies within --max-range {} m of the trajectory",
-                    gt.len(),
-                    range.max_range_m
+                    gt_points, range.max_range_m
                 )));
             }
             Some(counted)
@@ -380,8 +384,8 @@ pub fn geometry_metrics(
         chamfer_m: 0.5 * (accuracy.mean_m + completeness.mean_m),
         max_dist_m,
         voxel_m: None,
-        predicted_points: predicted.len(),
-        gt_points: gt.len(),
+        predicted_points,
+        gt_points,
         accuracy_clamped_fraction: accuracy.clamped_fraction,
         completeness_clamped_fraction: completeness.clamped_fraction,
         fscore,
@@ -433,7 +437,7 @@ mod tests {
         let queries: Vec<Vec3> = (0..60_000)
             .map(|_| random_vector(&mut rng, 2.0).map(|v| (v * 8.0).round() / 8.0))
             .collect();
-        let reference = ClampedReference::new(&cloud_near(&queries, 72), 0.5).unwrap();
+        let reference = ClampedReference::new(cloud_near(&queries, 72), 0.5).unwrap();
         let summary = |threads: usize| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -501,7 +505,8 @@ mod tests {
             .map(|i| random_vector(&mut rng, if i % 3 == 0 { 30.0 } else { 4.0 }))
             .collect();
         for max_dist_m in [1.5, DEFAULT_MAX_DIST_M] {
-            let m = geometry_metrics(&predicted, &gt, &clamped_at(max_dist_m)).unwrap();
+            let m =
+                geometry_metrics(predicted.clone(), gt.clone(), &clamped_at(max_dist_m)).unwrap();
             let accuracy = brute_force_mean(&predicted, &gt, max_dist_m);
             let completeness = brute_force_mean(&gt, &predicted, max_dist_m);
             assert!(
@@ -518,7 +523,8 @@ mod tests {
             assert_eq!((m.predicted_points, m.gt_points), (2500, 3000));
         }
         let unclamped = brute_force_mean(&predicted, &gt, f64::INFINITY);
-        let clamped = geometry_metrics(&predicted, &gt, &GeometrySettings::default()).unwrap();
+        let clamped =
+            geometry_metrics(predicted.clone(), gt.clone(), &GeometrySettings::default()).unwrap();
         assert!(
             unclamped > clamped.accuracy_m + 0.1,
             "the clamp changes the result"
@@ -538,7 +544,7 @@ mod tests {
             fscore_at_m: vec![0.2, 0.5, 2.0],
             range: None,
         };
-        let m = geometry_metrics(&predicted, &gt, &settings).unwrap();
+        let m = geometry_metrics(predicted.clone(), gt.clone(), &settings).unwrap();
         assert_eq!(m.fscore.len(), 3);
         for (f, &tau_m) in m.fscore.iter().zip(&settings.fscore_at_m) {
             let precision = brute_force_within(&predicted, &gt, tau_m);
@@ -598,8 +604,8 @@ mod tests {
             fscore_at_m: vec![0.2, 0.5],
             ..GeometrySettings::default()
         };
-        let clean = geometry_metrics(&predicted, &gt, &settings).unwrap();
-        let noisy = geometry_metrics(&with_strays, &gt, &settings).unwrap();
+        let clean = geometry_metrics(predicted.clone(), gt.clone(), &settings).unwrap();
+        let noisy = geometry_metrics(with_strays.clone(), gt.clone(), &settings).unwrap();
         assert!(
             noisy.completeness_m < clean.completeness_m - 1.0,
             "the strays improve completeness: {} → {}",
@@ -640,12 +646,12 @@ mod tests {
             ..GeometrySettings::default()
         };
         // All points: the far third is 40 m from the prediction, clamped at 10 m.
-        let all = geometry_metrics(&near, &gt, &settings(None)).unwrap();
+        let all = geometry_metrics(near.clone(), gt.clone(), &settings(None)).unwrap();
         assert!((all.completeness_m - 10.0 / 3.0).abs() < 1e-12, "{all:?}");
         assert!((all.fscore[0].recall - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(all.gt_points_in_range, 150);
         // Within 20 m of the trajectory: only the near points count, and they are covered.
-        let ranged = geometry_metrics(&near, &gt, &settings(Some(20.0))).unwrap();
+        let ranged = geometry_metrics(near.clone(), gt.clone(), &settings(Some(20.0))).unwrap();
         assert_eq!(ranged.completeness_m, 0.0);
         assert_eq!(ranged.fscore[0].recall, 1.0);
         assert_eq!((ranged.gt_points_in_range, ranged.gt_points), (100, 150));
@@ -655,21 +661,21 @@ mod tests {
         assert_eq!(ranged.fscore[0].precision, all.fscore[0].precision);
         // A range that holds no ground truth is the user's mistake.
         assert!(matches!(
-            geometry_metrics(&near, &gt, &settings(Some(1.0))),
+            geometry_metrics(near.clone(), gt.clone(), &settings(Some(1.0))),
             Err(Error::Input(_))
         ));
     }
 
     #[test]
     fn thresholds_beyond_the_clamp_are_refused() {
-        let cloud = [Vec3::zeros()];
+        let cloud = vec![Vec3::zeros()];
         let settings = GeometrySettings {
             max_dist_m: 1.0,
             fscore_at_m: vec![0.5, 2.0],
             range: None,
         };
         assert!(matches!(
-            geometry_metrics(&cloud, &cloud, &settings),
+            geometry_metrics(cloud.clone(), cloud.clone(), &settings),
             Err(Error::Input(message)) if message.contains("--fscore-at 2")
         ));
     }
@@ -678,13 +684,14 @@ mod tests {
     fn identical_clouds_have_zero_chamfer() {
         let mut rng = rng(51);
         let cloud: Vec<Vec3> = (0..500).map(|_| random_vector(&mut rng, 3.0)).collect();
-        let m = geometry_metrics(&cloud, &cloud, &GeometrySettings::default()).unwrap();
+        let m =
+            geometry_metrics(cloud.clone(), cloud.clone(), &GeometrySettings::default()).unwrap();
         assert_eq!(
             (m.accuracy_m, m.completeness_m, m.chamfer_m),
             (0.0, 0.0, 0.0)
         );
         assert!(m.fscore.iter().all(|f| f.fscore == 1.0));
-        assert!(geometry_metrics(&[], &cloud, &GeometrySettings::default()).is_err());
+        assert!(geometry_metrics(Vec::new(), cloud.clone(), &GeometrySettings::default()).is_err());
     }
 
     #[test]

@@ -682,8 +682,7 @@ fn score_geometry(
         ),
         None => (predicted, gt),
     };
-    let mut metrics =
-        geometry_metrics(&predicted, &gt, &options.geometry_settings(camera_centres))?;
+    let mut metrics = geometry_metrics(predicted, gt, &options.geometry_settings(camera_centres))?;
     metrics.voxel_m = options.voxel_m;
     Ok(metrics)
 }

@@ -125,7 +125,7 @@ pub fn write_map_plot(
         return Err(Error::input(path, "--plot-map needs a run to evaluate"));
     };
     register_font()?;
-    let reference = ClampedReference::new(gt, max_dist_m)
+    let reference = ClampedReference::new(gt.to_vec(), max_dist_m)
         .ok_or_else(|| Error::input(path, "--plot-map: the ground truth has no finite point"))?;
     let sample: Vec<&Vec3> = strided(map, MAP_POINTS).collect();
     let mut points: Vec<(f64, f64, f64)> = sample

@@ -20,7 +20,8 @@ use super::Vec3;
 /// One neighbour of a query point.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Neighbour {
-    /// Index of the neighbour in the slice the tree was built from.
+    /// Index of the neighbour in the slice the tree was built from (for a tree that took its
+    /// points, [`KdTree::from_vec`], its position in [`KdTree::points_in_order`]).
     pub index: usize,
     /// Euclidean distance from the query point, in the units of the points.
     pub distance: f64,
@@ -83,9 +84,10 @@ impl Bounds {
 
 /// A kd-tree over a non-empty set of 3D points, built once and then queried.
 pub struct KdTree {
-    /// The points in leaf order, and each one's index in the input.
+    /// The points in leaf order, and each one's index in the input (`None`: the points were the
+    /// input, [`KdTree::from_vec`]).
     points: Vec<Vec3>,
-    index: Vec<u32>,
+    index: Option<Vec<u32>>,
     /// The bounding box of every node's points, in heap order: node `i`'s children are `2i + 1`
     /// and `2i + 2`, and the leaves are the last `2^depth` nodes.
     bounds: Vec<Bounds>,
@@ -122,17 +124,7 @@ impl KdTree {
     /// A tree over `points`; `None` when there are none (or more than `u32::MAX`) or a coordinate
     /// is not finite.
     pub fn new(points: &[Vec3]) -> Option<KdTree> {
-        if points.is_empty()
-            || points.len() > u32::MAX as usize
-            || points.iter().any(|p| !p.iter().all(|c| c.is_finite()))
-        {
-            return None;
-        }
-        let n = points.len();
-        let mut depth = 0;
-        while n.div_ceil(1 << depth) > LEAF {
-            depth += 1;
-        }
+        let depth = depth_for(points)?;
         let mut items: Vec<(Vec3, u32)> = points
             .par_iter()
             .enumerate()
@@ -144,6 +136,24 @@ impl KdTree {
         let index: Vec<u32> = items.par_iter().map(|&(_, i)| i).collect();
         let mut points: Vec<Vec3> = items.into_iter().map(|(p, _)| p).collect();
         points.shrink_to_fit();
+        Some(KdTree::over_leaves(points, Some(index), depth))
+    }
+
+    /// A tree that takes `points` and orders them in place, for the callers that need no index
+    /// into their own input: a neighbour's index is its position in
+    /// [`KdTree::points_in_order`]. It needs no memory beyond the points' own (a tree from a
+    /// slice holds a copy, an index, and while it is built a third copy beside them: on a map of
+    /// 14 million points, 0.8 GB). `None` as for [`KdTree::new`].
+    pub fn from_vec(mut points: Vec<Vec3>) -> Option<KdTree> {
+        let depth = depth_for(&points)?;
+        split(&mut points, depth);
+        Some(KdTree::over_leaves(points, None, depth))
+    }
+
+    /// The tree over `points`, already in the leaf order of `depth` levels ([`split`]), with
+    /// each one's index in the input where it was not the input itself.
+    fn over_leaves(points: Vec<Vec3>, index: Option<Vec<u32>>, depth: usize) -> KdTree {
+        let n = points.len();
 
         // A range splits into its first half (rounded down) and the rest, down to the leaves.
         let mut leaf_start = vec![0u32];
@@ -177,12 +187,12 @@ impl KdTree {
                     *b = lower[2 * j].union(&lower[2 * j + 1]);
                 });
         }
-        Some(KdTree {
+        KdTree {
             points,
             index,
             bounds,
             leaf_start,
-        })
+        }
     }
 
     /// The tree's points in its own order, leaf after leaf: nearby points together. Queries made
@@ -200,6 +210,11 @@ impl KdTree {
     /// Always false: a tree holds at least one point.
     pub fn is_empty(&self) -> bool {
         false
+    }
+
+    /// The index in the input of the point at `at` in the tree's order.
+    fn input_index(&self, at: usize) -> u32 {
+        self.index.as_ref().map_or(at as u32, |index| index[at])
     }
 
     /// The index of the first leaf among the nodes.
@@ -254,7 +269,7 @@ impl KdTree {
     fn nearest_below(&self, query: &Vec3, limit: f64) -> Option<Neighbour> {
         self.nearest_position_below(query, limit)
             .map(|at| Neighbour {
-                index: self.index[at] as usize,
+                index: self.input_index(at) as usize,
                 distance: squared_distance(&self.points[at], query).sqrt(),
             })
     }
@@ -326,7 +341,7 @@ impl KdTree {
                 if d >= limit {
                     continue;
                 }
-                found.push(candidate(d, self.index[start + i]));
+                found.push(candidate(d, self.input_index(start + i)));
                 if found.len() == 2 * k {
                     found.select_nth_unstable(k - 1);
                     found.truncate(k);
@@ -368,17 +383,64 @@ impl KdTree {
     }
 }
 
+/// The levels below the leaves of a tree over `points`, so that a leaf holds at most [`LEAF`];
+/// `None` when there are no points (or more than `u32::MAX`) or a coordinate is not finite.
+fn depth_for(points: &[Vec3]) -> Option<usize> {
+    if points.is_empty()
+        || points.len() > u32::MAX as usize
+        || points.iter().any(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return None;
+    }
+    let mut depth = 0;
+    while points.len().div_ceil(1 << depth) > LEAF {
+        depth += 1;
+    }
+    Some(depth)
+}
+
+/// What a tree is built from: a point, alone or with its index in the input.
+trait Item: Send {
+    fn position(&self) -> &Vec3;
+    /// The order of two items at the same coordinate along an axis, so that which of them go
+    /// into each half does not depend on the input's order: by index, or by the whole point
+    /// (equal points are alike).
+    fn tie(&self, other: &Self) -> std::cmp::Ordering;
+}
+
+impl Item for (Vec3, u32) {
+    fn position(&self) -> &Vec3 {
+        &self.0
+    }
+    fn tie(&self, other: &Self) -> std::cmp::Ordering {
+        self.1.cmp(&other.1)
+    }
+}
+
+impl Item for Vec3 {
+    fn position(&self) -> &Vec3 {
+        self
+    }
+    fn tie(&self, other: &Self) -> std::cmp::Ordering {
+        (0..3).fold(std::cmp::Ordering::Equal, |order, a| {
+            order.then(self[a].total_cmp(&other[a]))
+        })
+    }
+}
+
 /// Orders `items` into the leaves of a tree of `depth` levels below them: the first half (rounded
-/// down) holds the points lowest along the widest axis of their box (ties by index), each half is
-/// split the same way, and so on.
-fn split(items: &mut [(Vec3, u32)], depth: usize) {
+/// down) holds the points lowest along the widest axis of their box (ties by [`Item::tie`]), each
+/// half is split the same way, and so on.
+fn split<T: Item>(items: &mut [T], depth: usize) {
     if depth == 0 || items.len() < 2 {
         return;
     }
-    let axis = Bounds::of(items.iter().map(|(p, _)| p)).widest_axis();
+    let axis = Bounds::of(items.iter().map(Item::position)).widest_axis();
     let half = items.len() / 2;
-    items.select_nth_unstable_by(half, |(p, i), (q, j)| {
-        p[axis].total_cmp(&q[axis]).then(i.cmp(j))
+    items.select_nth_unstable_by(half, |a, b| {
+        a.position()[axis]
+            .total_cmp(&b.position()[axis])
+            .then_with(|| a.tie(b))
     });
     let (low, high) = items.split_at_mut(half);
     if low.len() + high.len() > SPLIT_IN_PARALLEL {
@@ -422,6 +484,35 @@ mod tests {
             assert!((f.distance - truth.distance).abs() < 1e-12);
             assert_eq!(*d, f.distance);
         }
+    }
+
+    /// A tree that took its points (with duplicates, whose ties the points themselves break)
+    /// holds them all, finds what a tree over a copy finds, and names each neighbour by its
+    /// place in its order.
+    #[test]
+    fn a_tree_that_takes_its_points_finds_the_same_neighbours() {
+        let mut rng = rng(44);
+        let mut points: Vec<Vec3> = (0..3000).map(|_| random_vector(&mut rng, 4.0)).collect();
+        points.extend_from_within(..500);
+        let copied = KdTree::new(&points).unwrap();
+        let taken = KdTree::from_vec(points.clone()).unwrap();
+        let sorted = |points: &[Vec3]| {
+            let mut points = points.to_vec();
+            points.sort_by(|a, b| a.tie(b));
+            points
+        };
+        assert_eq!(sorted(taken.points_in_order()), sorted(&points));
+        for _ in 0..300 {
+            let q = random_vector(&mut rng, 6.0);
+            let (a, b) = (copied.nearest(&q), taken.nearest(&q));
+            assert_eq!(a.distance, b.distance);
+            assert_eq!(taken.points_in_order()[b.index], points[a.index]);
+            let (ka, kb) = (copied.nearest_k(&q, 16), taken.nearest_k(&q, 16));
+            let distances = |k: &[Neighbour]| k.iter().map(|n| n.distance).collect::<Vec<_>>();
+            assert_eq!(distances(&ka), distances(&kb));
+        }
+        assert!(KdTree::from_vec(Vec::new()).is_none());
+        assert!(KdTree::from_vec(vec![Vec3::new(f64::NAN, 0.0, 0.0)]).is_none());
     }
 
     #[test]
