@@ -189,8 +189,9 @@ fn run(cli: Cli) -> talo::Result<()> {
             export::run(args, quiet)?
         }
         Command::Reconstruct(args) => {
-            if !args.drop_windows {
-                crate::keep_freed_memory();
+            match args.drop_windows {
+                true => crate::one_arena_per_core(),
+                false => crate::keep_freed_memory(),
             }
             reconstruct::run(args, quiet)?
         }

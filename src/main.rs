@@ -13,10 +13,8 @@ fn main() -> std::process::ExitCode {
 /// in and zeroed page by page again: on this project's machines that was a third of a
 /// re-alignment's time (BENCHMARKS.md), for about 30 MB more peak memory. `eval`, which grows
 /// large buffers once, keeps the defaults: with the memory kept, its peak rose from 1.4 to 2.1 GB.
-/// So does `reconstruct --drop-windows`, which makes each window beside the alignment of the one
-/// before (most likely, the memory one of them freed and kept did not serve the other): its peak was
-/// 434–557 MB with it kept against 360–434 MB without, at the same speed. Call it before any other
-/// thread exists.
+/// So does `reconstruct --drop-windows` ([`one_arena_per_core`]). Call it before any other thread
+/// exists.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn keep_freed_memory() {
     const LIMIT: libc::c_int = 1 << 30;
@@ -30,3 +28,25 @@ fn keep_freed_memory() {
 
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 fn keep_freed_memory() {}
+
+/// Limits glibc's allocator to one arena per core (its default allows eight), for `reconstruct
+/// --drop-windows`, which makes each window on one thread while the alignment of the one before
+/// runs on others: with an arena to each thread, the memory one freed did not serve the next, and
+/// the peak grew with the drive's length, 371 → 420 MB from 20 to 160 frames, against 341–360 MB
+/// with an arena per core (BENCHMARKS.md). With the freed memory also kept, as for the other
+/// runs, it was 366–418 MB, no faster beyond noise. Call it before any other thread exists.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn one_arena_per_core() {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // SAFETY: mallopt only sets the allocator's arena limit, called before any other thread
+    // exists; a value it refuses leaves the limit as it was.
+    unsafe {
+        libc::mallopt(
+            libc::M_ARENA_MAX,
+            cores.min(libc::c_int::MAX as usize) as libc::c_int,
+        );
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn one_arena_per_core() {}
