@@ -32,9 +32,9 @@ fn keep_freed_memory() {}
 /// Limits glibc's allocator to one arena per core (its default allows eight), for `reconstruct
 /// --drop-windows`, which makes each window on one thread while the alignment of the one before
 /// runs on others: with an arena to each thread, the memory one freed did not serve the next, and
-/// the peak grew with the drive's length, 371 → 420 MB from 20 to 160 frames, against 341–360 MB
+/// the peak grew with the drive's length, 363 → 410 MB from 20 to 160 frames, against 333–351 MB
 /// with an arena per core (BENCHMARKS.md). With the freed memory also kept, as for the other
-/// runs, it was 366–418 MB, no faster beyond noise. Call it before any other thread exists.
+/// runs, it was 357–408 MB, no faster beyond noise. Call it before any other thread exists.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn one_arena_per_core() {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
