@@ -457,11 +457,10 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
         .map_err(|e| Error::input(path, format!("cannot read the PLY file: {e}")))?;
     let file_len = file.metadata().map_or(0, |m| m.len()) as usize;
     let mut reader = Reader::new(BufReader::new(file));
-    let not_ply = |e: ply_rs_bw::parser::ParseError| {
-        Error::input(path, format!("not a readable PLY file: {e}"))
-    };
+    let not_ply =
+        |e: &dyn std::fmt::Display| Error::input(path, format!("not a readable PLY file: {e}"));
     let parser = Parser::<PlyVertex>::new();
-    let header = parser.read_header(&mut reader).map_err(not_ply)?;
+    let header = parser.read_header(&mut reader).map_err(|e| not_ply(&e))?;
     let Some(vertex) = header.elements.get("vertex") else {
         return Err(Error::input(path, "the PLY file has no `vertex` element"));
     };
@@ -504,10 +503,10 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
                 file_len,
                 &mut cloud,
             )
-            .map_err(|e| Error::input(path, format!("not a readable PLY file: {e}")))?;
+            .map_err(|e| not_ply(&e))?;
         } else {
             skip.read_payload_for_element(&mut reader, element, &header)
-                .map_err(not_ply)?;
+                .map_err(|e| not_ply(&e))?;
         }
     }
     let ascii = header.encoding == Encoding::Ascii;
