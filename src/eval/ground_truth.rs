@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Vec3};
-use crate::run::ply::read_ply;
+use crate::run::ply::read_ply_positions;
 use crate::scene::{Camera, DistortionModel, Frame, read_lidar};
 
 /// The ground-truth pose of `camera` in `frame`: the ego pose at that camera's image (its own
@@ -152,7 +152,7 @@ pub fn read_cloud_positions(path: &Path) -> Result<Vec<Vec3>> {
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
     match extension.as_str() {
-        "ply" => Ok(read_ply(path)?.positions),
+        "ply" => read_ply_positions(path),
         "las" | "laz" => read_las_positions(path),
         _ => Err(Error::input(
             path,

@@ -38,7 +38,7 @@ use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Sim3, Vec3};
 use crate::run::RunManifest;
-use crate::run::ply::read_ply;
+use crate::run::ply::read_ply_positions;
 use crate::run::tum::{TumPose, read_tum, timestamp_s_from_ns};
 use crate::scene::{Camera, Frame, MANIFEST, Scene, validate_scene};
 
@@ -306,7 +306,7 @@ pub fn evaluate_run(
             ));
         }
         progress.inc(1);
-        let predicted = read_nonempty_cloud(&map_path, read_ply(&map_path)?.positions)?;
+        let predicted = read_nonempty_cloud(&map_path, read_ply_positions(&map_path)?)?;
         let map_points = predicted.len();
         let (predicted, placement, refinement) =
             place_map(&alignment, predicted, &gt_points, options)?;

@@ -453,6 +453,17 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<()> {
 
 /// Reads the `vertex` element of a PLY file. Errors name the file and say what was expected.
 pub fn read_ply(path: &Path) -> Result<PointCloud> {
+    read_cloud(path, true)
+}
+
+/// Reads the positions of a PLY file's vertices, as [`read_ply`] does, without keeping their
+/// colours and confidences (98 of the 438 MB that reading a run's map of 14 million points took).
+pub fn read_ply_positions(path: &Path) -> Result<Vec<Vec3>> {
+    read_cloud(path, false).map(|cloud| cloud.positions)
+}
+
+/// [`read_ply`], keeping the colours and confidences the file has only if `attributes`.
+fn read_cloud(path: &Path, attributes: bool) -> Result<PointCloud> {
     let file = std::fs::File::open(path)
         .map_err(|e| Error::input(path, format!("cannot read the PLY file: {e}")))?;
     let file_len = file.metadata().map_or(0, |m| m.len()) as usize;
@@ -476,13 +487,15 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
             ));
         }
     }
-    let has_rgb = ["red", "green", "blue"]
-        .iter()
-        .all(|c| kind(c) == Some(ScalarType::UChar));
-    let has_confidence = matches!(
-        kind("confidence"),
-        Some(ScalarType::Float | ScalarType::Double)
-    );
+    let has_rgb = attributes
+        && ["red", "green", "blue"]
+            .iter()
+            .all(|c| kind(c) == Some(ScalarType::UChar));
+    let has_confidence = attributes
+        && matches!(
+            kind("confidence"),
+            Some(ScalarType::Float | ScalarType::Double)
+        );
 
     // Every declared element is read, so that one the file lacks (a declared `element face`
     // without its faces) is refused rather than ignored. The vertices go straight into the
@@ -634,6 +647,8 @@ mod tests {
         let cloud = example();
         write_ply(&path, &cloud).unwrap();
         assert_eq!(read_ply(&path).unwrap(), cloud);
+        assert!(cloud.rgb.is_some() && cloud.confidence.is_some());
+        assert_eq!(read_ply_positions(&path).unwrap(), cloud.positions);
         let plain = PointCloud::from_positions(cloud.positions.clone());
         write_ply(&path, &plain).unwrap();
         assert_eq!(read_ply(&path).unwrap(), plain);
