@@ -553,7 +553,7 @@ fn read_cloud(path: &Path, attributes: bool) -> Result<PointCloud> {
 }
 
 /// Appends the `element` vertices that `reader` holds next, in `encoding`, to `cloud` (whose
-/// colours and confidences are `Some` where the file has them); `file_len` is the file's size in
+/// colours and confidences are `Some` where they are kept); `file_len` is the file's size in
 /// bytes. The error says which vertex.
 fn read_vertices(
     parser: &Parser<PlyVertex>,
