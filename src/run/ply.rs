@@ -497,9 +497,9 @@ fn read_cloud(path: &Path, attributes: bool) -> Result<PointCloud> {
             Some(ScalarType::Float | ScalarType::Double)
         );
 
-    // Every declared element is read, so that one the file lacks (a declared `element face`
-    // without its faces) is refused rather than ignored. The vertices go straight into the
-    // cloud's arrays, one at a time, never held whole as ply-rs-bw's records.
+    // Every declared element is read, one record at a time, so that one the file lacks (a
+    // declared `element face` without its faces) is refused rather than ignored. The vertices go
+    // straight into the cloud's arrays, never held whole as ply-rs-bw's records.
     let mut cloud = PointCloud {
         positions: Vec::new(),
         rgb: has_rgb.then(Vec::new),
@@ -507,20 +507,15 @@ fn read_cloud(path: &Path, attributes: bool) -> Result<PointCloud> {
     };
     let skip = Parser::<DefaultElement>::new();
     for (name, element) in &header.elements {
-        if name == "vertex" {
-            read_vertices(
-                &parser,
-                &mut reader,
-                element,
-                header.encoding,
-                file_len,
-                &mut cloud,
-            )
-            .map_err(|e| not_ply(&e))?;
+        let read = if name == "vertex" {
+            reserve_vertices(&mut cloud, element.count.min(file_len / 6));
+            read_elements(&parser, reader.get_mut(), element, header.encoding, |v| {
+                push_vertex(&mut cloud, v);
+            })
         } else {
-            skip.read_payload_for_element(&mut reader, element, &header)
-                .map_err(|e| not_ply(&e))?;
-        }
+            read_elements(&skip, reader.get_mut(), element, header.encoding, |_| ())
+        };
+        read.map_err(|e| not_ply(&e))?;
     }
     let ascii = header.encoding == Encoding::Ascii;
     if has_data_left(reader.get_mut(), ascii)
@@ -552,53 +547,56 @@ fn read_cloud(path: &Path, attributes: bool) -> Result<PointCloud> {
     Ok(cloud)
 }
 
-/// Appends the `element` vertices that `reader` holds next, in `encoding`, to `cloud` (whose
-/// colours and confidences are `Some` where they are kept); `file_len` is the file's size in
-/// bytes. The error says which vertex.
-fn read_vertices(
-    parser: &Parser<PlyVertex>,
-    reader: &mut Reader<BufReader<std::fs::File>>,
-    element: &ElementDef,
-    encoding: Encoding,
-    file_len: usize,
-    cloud: &mut PointCloud,
-) -> std::result::Result<(), String> {
-    // The count is the header's claim: reserved only as far as the file's bytes could hold it
-    // (a vertex takes at least 6 bytes, `0 0 0` and a line end in ASCII, 12 in binary).
-    let reserve = element.count.min(file_len / 6);
-    cloud.positions.reserve(reserve);
+/// Reserves room for `n` more vertices in `cloud`'s arrays: the header's count, capped by what the
+/// file's bytes could hold (a vertex takes at least 6 bytes, `0 0 0` and a line end in ASCII, 12
+/// in binary), since the count is only the file's claim.
+fn reserve_vertices(cloud: &mut PointCloud, n: usize) {
+    cloud.positions.reserve(n);
     if let Some(rgb) = &mut cloud.rgb {
-        rgb.reserve(reserve);
+        rgb.reserve(n);
     }
     if let Some(confidence) = &mut cloud.confidence {
-        confidence.reserve(reserve);
+        confidence.reserve(n);
     }
+}
+
+/// Appends `vertex` to `cloud`: its position, and its colour and confidence where they are kept.
+fn push_vertex(cloud: &mut PointCloud, vertex: PlyVertex) {
+    cloud.positions.push(Vec3::from(vertex.position));
+    if let Some(rgb) = &mut cloud.rgb {
+        rgb.push(vertex.rgb);
+    }
+    if let Some(confidence) = &mut cloud.confidence {
+        confidence.push(vertex.confidence);
+    }
+}
+
+/// Reads the `element` records that `reader` holds next, in `encoding`, one at a time, handing
+/// each to `each`. The error names the element and which of its records failed, counted from 0
+/// (ply-rs-bw's own line numbers would not count the lines read here).
+fn read_elements<E: PropertyAccess>(
+    parser: &Parser<E>,
+    reader: &mut impl std::io::BufRead,
+    element: &ElementDef,
+    encoding: Encoding,
+    mut each: impl FnMut(E),
+) -> std::result::Result<(), String> {
+    let (name, count) = (&element.name, element.count);
     let mut line = String::new();
-    for i in 0..element.count {
+    for i in 0..count {
         let read = match encoding {
-            Encoding::BinaryLittleEndian => {
-                parser.read_little_endian_element(reader.get_mut(), element)
-            }
-            Encoding::BinaryBigEndian => parser.read_big_endian_element(reader.get_mut(), element),
+            Encoding::BinaryLittleEndian => parser.read_little_endian_element(reader, element),
+            Encoding::BinaryBigEndian => parser.read_big_endian_element(reader, element),
             Encoding::Ascii => {
                 line.clear();
-                match std::io::BufRead::read_line(reader.get_mut(), &mut line) {
-                    Ok(0) => {
-                        return Err(format!("the file ends at vertex {i} of {}", element.count));
-                    }
+                match reader.read_line(&mut line) {
+                    Ok(0) => return Err(format!("the file ends at {name} {i} of {count}")),
                     Ok(_) => parser.read_ascii_element(&line, element),
                     Err(e) => Err(e.into()),
                 }
             }
         };
-        let vertex = read.map_err(|e| format!("vertex {i} of {}: {e}", element.count))?;
-        cloud.positions.push(Vec3::from(vertex.position));
-        if let Some(rgb) = &mut cloud.rgb {
-            rgb.push(vertex.rgb);
-        }
-        if let Some(confidence) = &mut cloud.confidence {
-            confidence.push(vertex.confidence);
-        }
+        each(read.map_err(|e| format!("{name} {i} of {count}: {e}"))?);
     }
     Ok(())
 }
@@ -849,6 +847,15 @@ mod tests {
         .unwrap();
         let message = read_ply(&path).unwrap_err().to_string();
         assert!(message.contains("ends at vertex 2 of 3"), "{message}");
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+             property float z\nelement face 2\nproperty list uchar int vertex_indices\n\
+             end_header\n1 2 3\n3 0 0 0\n3 0 x 0\n",
+        )
+        .unwrap();
+        let message = read_ply_positions(&path).unwrap_err().to_string();
+        assert!(message.contains("face 1 of 2"), "{message}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
