@@ -151,6 +151,11 @@ fn trajectory_metrics_agree_with_evo_ape_and_rpe() {
         "rre-sim3",
         &[&["-as", "--pose_relation", "angle_deg"][..], &rpe].concat(),
     );
+    let are_sim3 = evo(
+        "evo_ape",
+        "are-sim3",
+        &["-as", "--pose_relation", "angle_deg"],
+    );
     let ape_se3 = evo("evo_ape", "ape-se3", &["-a"]);
 
     let ate = number(&sim3, "/trajectory/ate_m");
@@ -168,10 +173,18 @@ fn trajectory_metrics_agree_with_evo_ape_and_rpe() {
         (rre - rre_sim3).abs() < 1e-6,
         "RRE talo {rre} evo {rre_sim3}"
     );
+    let are = number(&sim3, "/trajectory/are_deg");
+    assert!(
+        (are - are_sim3).abs() < 1e-6,
+        "ARE talo {are} evo {are_sim3}"
+    );
     assert!((number(&se3, "/trajectory/ate_m") - ape_se3).abs() < 1e-6);
     // The estimate is noisy and scaled: the metrics are far from zero, so the agreement means
     // something, and the scale is recovered.
-    assert!(ate > 0.03 && rte > 0.03 && rre > 0.2, "{ate} {rte} {rre}");
+    assert!(
+        ate > 0.03 && rte > 0.03 && rre > 0.2 && are > 0.2,
+        "{ate} {rte} {rre} {are}"
+    );
     assert!((number(&sim3, "/trajectory/scale") - 2.5).abs() < 0.05);
     assert_eq!(sim3["trajectory"]["poses"], 50);
     assert_eq!(sim3["trajectory"]["failure"], false);

@@ -37,6 +37,7 @@ pub fn format_report(report: &Report) -> String {
         let _ = writeln!(text, "  ATE           {:>12.6} m", t.ate_m);
         let _ = writeln!(text, "  RTE           {:>12.6} m", t.rte_m);
         let _ = writeln!(text, "  RRE           {:>12.6} deg", t.rre_deg);
+        let _ = writeln!(text, "  ARE           {:>12.6} deg", t.are_deg);
         let _ = writeln!(text, "  status        {}", status_words(t));
     }
     if !report.cameras.is_empty() {
@@ -271,6 +272,7 @@ mod tests {
             ate_m,
             rte_m: 0.25,
             rre_deg: 0.5,
+            are_deg: 0.75,
             path_length_m: 10.0,
             T_world_from_estimate: Sim3::identity(),
         };

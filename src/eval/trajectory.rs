@@ -54,6 +54,12 @@ pub struct TrajectoryMetrics {
     pub rte_m: f64,
     /// Relative rotation error, RMSE over consecutive pairs, degrees.
     pub rre_deg: f64,
+    /// Absolute rotation error, RMSE of the angle between each aligned camera's orientation and
+    /// its true one, degrees (evo's APE of `angle_deg`). The alignment fits the centres only, so
+    /// on a straight drive it leaves the roll about the path loose; this says by how much the
+    /// cameras, and the map with them, were turned. Absent from metrics.json of older talos.
+    #[serde(default)]
+    pub are_deg: f64,
     /// Length of the ground-truth path through the matched poses, metres.
     pub path_length_m: f64,
     /// Catastrophic failure: `ate_m > 0.05 · path_length_m`.
@@ -70,6 +76,7 @@ pub struct TrajectoryErrors {
     pub ate_m: f64,
     pub rte_m: f64,
     pub rre_deg: f64,
+    pub are_deg: f64,
     pub path_length_m: f64,
     /// Estimate to ground-truth world.
     pub T_world_from_estimate: Sim3,
@@ -110,7 +117,7 @@ pub fn align_trajectory(gt: &[Rigid3], est: &[Rigid3], align: TrajAlign) -> Opti
     })
 }
 
-/// ATE, RTE, RRE and the path length of paired poses after `alignment` (estimate to ground
+/// ATE, RTE, RRE, ARE and the path length of paired poses after `alignment` (estimate to ground
 /// truth). Pairs are taken in the given order; RTE and RRE need at least 2 poses (else 0).
 pub fn errors_after_alignment(gt: &[Rigid3], est: &[Rigid3], alignment: &Sim3) -> TrajectoryErrors {
     let aligned: Vec<Rigid3> = est.iter().map(|p| alignment.transform_pose(p)).collect();
@@ -118,6 +125,11 @@ pub fn errors_after_alignment(gt: &[Rigid3], est: &[Rigid3], alignment: &Sim3) -
         gt.iter()
             .zip(&aligned)
             .map(|(g, p)| (g.translation - p.translation).norm()),
+    );
+    let are_deg = rmse(
+        gt.iter()
+            .zip(&aligned)
+            .map(|(g, p)| rotation_angle_deg_precise(&(g.rotation.transpose() * p.rotation))),
     );
     let relative = |a: &Rigid3, b: &Rigid3| a.inverse() * *b;
     let errors: Vec<Rigid3> = gt
@@ -139,6 +151,7 @@ pub fn errors_after_alignment(gt: &[Rigid3], est: &[Rigid3], alignment: &Sim3) -
         ate_m,
         rte_m,
         rre_deg,
+        are_deg,
         path_length_m,
         T_world_from_estimate: *alignment,
     }
@@ -178,6 +191,7 @@ impl TrajectoryMetrics {
             ate_m: errors.ate_m,
             rte_m: errors.rte_m,
             rre_deg: errors.rre_deg,
+            are_deg: errors.are_deg,
             path_length_m: errors.path_length_m,
             failure: errors.ate_m > FAILURE_ATE_FRACTION_OF_PATH * errors.path_length_m,
             scale: similarity.scale,
@@ -273,7 +287,10 @@ mod tests {
         let est: Vec<Rigid3> = gt.iter().map(|p| s.transform_pose(p)).collect();
         let errors = trajectory_errors(&gt, &est, TrajAlign::Sim3).unwrap();
         assert!(
-            errors.ate_m < 1e-9 && errors.rte_m < 1e-9 && errors.rre_deg < 1e-6,
+            errors.ate_m < 1e-9
+                && errors.rte_m < 1e-9
+                && errors.rre_deg < 1e-6
+                && errors.are_deg < 1e-6,
             "{errors:?}"
         );
         assert!((errors.T_world_from_estimate.scale - 1.0 / 0.37).abs() < 1e-9);
@@ -369,11 +386,34 @@ mod tests {
     }
 
     #[test]
+    fn cameras_turned_in_place_show_in_the_absolute_rotation_error() {
+        // Every camera turned by the same 2° about its own centre, in the world frame: the
+        // centres, and so the alignment and the ATE, are untouched, consecutive cameras still
+        // agree in rotation (RRE 0), and the absolute rotation error is the turn.
+        let gt = circle(20);
+        let turn = nalgebra::Rotation3::from_axis_angle(
+            &nalgebra::Unit::new_normalize(Vec3::new(1.0, -2.0, 0.5)),
+            2f64.to_radians(),
+        )
+        .into_inner();
+        let est: Vec<Rigid3> = gt
+            .iter()
+            .map(|p| Rigid3::new(turn * p.rotation, p.translation))
+            .collect();
+        let errors = trajectory_errors(&gt, &est, TrajAlign::Sim3).unwrap();
+        assert!(errors.ate_m < 1e-9 && errors.rre_deg < 1e-9, "{errors:?}");
+        assert!((errors.are_deg - 2.0).abs() < 1e-9, "{errors:?}");
+        let exact = trajectory_errors(&gt, &gt, TrajAlign::Sim3).unwrap();
+        assert!(exact.are_deg < 1e-9, "{exact:?}");
+    }
+
+    #[test]
     fn failure_flag_is_ate_over_five_percent_of_the_path() {
         let errors = |ate_m| TrajectoryErrors {
             ate_m,
             rte_m: 0.0,
             rre_deg: 0.0,
+            are_deg: 0.0,
             path_length_m: 100.0,
             T_world_from_estimate: Sim3::identity(),
         };
