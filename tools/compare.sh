@@ -3,8 +3,9 @@
 # (VGGT-SLAM) alignments on the same cached predictions, over synthetic scenes: every rig × case ×
 # seed is synthesised, predicted once by the simulated model (cached in the TALO run), re-aligned by
 # each other method from that cache, evaluated, and summarised as the paper-style table with the
-# F-score at 0.2 and 0.5 m and the mean per-point truth error beside it (per scene, then averaged per
-# case and method; failures, ATE > 5% of the path length, marked with !).
+# ARE (how far the alignment turned the cameras), the F-score at 0.2 and 0.5 m and the mean
+# per-point truth error beside it (per scene, then averaged per case and method; failures, ATE >
+# 5% of the path length, marked with !).
 #
 #   tools/compare.sh [OUT_DIR]          # defaults below; override with the environment:
 #   RIGS="waymo5 nuscenes6 mono" CASES="case1 case2 case3" SEEDS="0 1" FRAMES=16 SIZE=320x192 \
@@ -61,7 +62,7 @@ import json, sys
 m = json.load(sys.stdin); t = m['trajectory']; g = m['geometry']
 f = {round(s['tau_m'], 6): s['fscore'] for s in g.get('fscore', [])}
 print(json.dumps({'scene': '$rig-seed$seed', 'case': '$case', 'method': '$method', 'ate': t['ate_m'], 'rte': t['rte_m'],
-  'rre': t['rre_deg'], 'acc': g['accuracy_m'], 'comp': g['completeness_m'], 'chamfer': g['chamfer_m'],
+  'rre': t['rre_deg'], 'are': t['are_deg'], 'acc': g['accuracy_m'], 'comp': g['completeness_m'], 'chamfer': g['chamfer_m'],
   'f02': f.get(0.2), 'f05': f.get(0.5), 'truth': g.get('truth_error_mean_m'), 'failure': t['failure']}))" >> "$results"
       done
       if [ -n "$PRUNE" ]; then
@@ -75,12 +76,12 @@ done
 python3 - "$results" <<'PY'
 import json, sys
 rows = [json.loads(line) for line in open(sys.argv[1])]
-keys = ['ate', 'rte', 'rre', 'acc', 'comp', 'chamfer', 'f02', 'f05', 'truth']
-header = "ATE m | RTE m | RRE ° | Acc m | Comp m | Chamfer m | F@0.2 | F@0.5 | Truth m"
+keys = ['ate', 'rte', 'rre', 'are', 'acc', 'comp', 'chamfer', 'f02', 'f05', 'truth']
+header = "ATE m | RTE m | RRE ° | ARE ° | Acc m | Comp m | Chamfer m | F@0.2 | F@0.5 | Truth m"
 def cell(row, k):
     if row[k] is None:
         return "–"
-    return f"{row[k]:.3f}" + ("!" if row['failure'] and k in ('ate', 'rte', 'rre') else "")
+    return f"{row[k]:.3f}" + ("!" if row['failure'] and k in ('ate', 'rte', 'rre', 'are') else "")
 def mean(group, k):
     values = [r[k] for r in group if r[k] is not None]
     return f"{sum(values) / len(values):.3f}" if values else "–"
