@@ -206,6 +206,7 @@ fn a_manifest_runs_on_local_ray_with_retries_failures_and_skips_and_matches_the_
         for (column, value) in [
             ("ate_m", &metrics["trajectory"]["ate_m"]),
             ("rre_deg", &metrics["trajectory"]["rre_deg"]),
+            ("are_deg", &metrics["trajectory"]["are_deg"]),
             ("chamfer_m", &metrics["geometry"]["chamfer_m"]),
             ("fscore_0.2", &metrics["geometry"]["fscore"][0]["fscore"]),
             (

@@ -256,7 +256,7 @@ def result_row(record, out):
         except (OSError, json.JSONDecodeError):
             pass
     trajectory, geometry = metrics.get("trajectory", {}), metrics.get("geometry", {})
-    for key in ("ate_m", "rte_m", "rre_deg", "failure"):
+    for key in ("ate_m", "rte_m", "rre_deg", "are_deg", "failure"):
         row[key] = trajectory.get(key)
     for key in ("accuracy_m", "completeness_m", "chamfer_m", "truth_error_mean_m"):
         row[key] = geometry.get(key)
@@ -280,8 +280,8 @@ def write_table(rows, out):
 
 def summary(rows):
     """The paper-style summary: per method, the scenes, the failures and the mean metrics."""
-    keys = [("ate_m", "ATE m"), ("rte_m", "RTE m"), ("rre_deg", "RRE °"), ("accuracy_m", "Acc m"),
-            ("completeness_m", "Comp m"), ("chamfer_m", "Chamfer m"), ("fscore_0.2", "F@0.2"),
+    keys = [("ate_m", "ATE m"), ("rte_m", "RTE m"), ("rre_deg", "RRE °"), ("are_deg", "ARE °"),
+            ("accuracy_m", "Acc m"), ("completeness_m", "Comp m"), ("chamfer_m", "Chamfer m"), ("fscore_0.2", "F@0.2"),
             ("fscore_0.5", "F@0.5"), ("truth_error_mean_m", "Truth m")]
     lines = ["| method | scenes | failures | " + " | ".join(h for _, h in keys) + " |",
              "|---|---|---|" + "---|" * len(keys)]
