@@ -537,7 +537,7 @@ fn several_runs_give_one_comparison_table_with_failures_marked() {
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), 4, "{stdout}");
     assert!(
-        lines[0].starts_with("run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,fscore_at_0.2_m,fscore_at_0.5_m,truth_error_mean_m,status")
+        lines[0].starts_with("run,ate_m,rte_m,rre_deg,are_deg,accuracy_m,completeness_m,chamfer_m,fscore_at_0.2_m,fscore_at_0.5_m,truth_error_mean_m,status")
     );
     assert!(
         lines[1].starts_with(s(&good)) && lines[1].contains(",ok,"),
@@ -560,7 +560,7 @@ fn several_runs_give_one_comparison_table_with_failures_marked() {
     assert!(output.status.success(), "{}", describe(&output));
     let table = String::from_utf8_lossy(&output.stdout);
     assert!(table.starts_with(
-        "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | F@0.2 | F@0.5 | Truth (m) | status |"
+        "| run | ATE (m) | RTE (m) | RRE (deg) | ARE (deg) | Acc (m) | Comp (m) | Chamfer (m) | F@0.2 | F@0.5 | Truth (m) | status |"
     ));
     assert!(
         table

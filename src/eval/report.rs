@@ -47,14 +47,14 @@ pub fn format_report(report: &Report) -> String {
         );
         let _ = writeln!(
             text,
-            "  {:<20} {:>12} {:>12} {:>12}",
-            "camera", "ATE (m)", "RTE (m)", "RRE (deg)"
+            "  {:<20} {:>12} {:>12} {:>12} {:>12}",
+            "camera", "ATE (m)", "RTE (m)", "RRE (deg)", "ARE (deg)"
         );
         for c in &report.cameras {
             let _ = writeln!(
                 text,
-                "  {:<20} {:>12.6} {:>12.6} {:>12.6}",
-                c.camera, c.ate_m, c.rte_m, c.rre_deg
+                "  {:<20} {:>12.6} {:>12.6} {:>12.6} {:>12.6}",
+                c.camera, c.ate_m, c.rte_m, c.rre_deg, c.are_deg
             );
         }
     }
@@ -161,7 +161,7 @@ fn fscore_thresholds(rows: &[ComparisonRow]) -> Vec<f64> {
     taus
 }
 
-/// The comparison table of `rows`: columns run, ATE, RTE, RRE, accuracy, completeness, Chamfer,
+/// The comparison table of `rows`: columns run, ATE, RTE, RRE, ARE, accuracy, completeness, Chamfer,
 /// the F-score at each threshold the rows have, the mean truth error, status (`ok`, `failed` for
 /// a catastrophic failure, `error` for a run that could not be evaluated; markdown also bolds a
 /// failed run's ATE). Missing values are empty (CSV) or `–`.
@@ -173,9 +173,9 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
             let fscores: String = taus.iter().map(|tau| format!(" F@{tau} |")).collect();
             let _ = writeln!(
                 text,
-                "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) |{fscores} Truth (m) | status |"
+                "| run | ATE (m) | RTE (m) | RRE (deg) | ARE (deg) | Acc (m) | Comp (m) | Chamfer (m) |{fscores} Truth (m) | status |"
             );
-            let _ = writeln!(text, "|---|{}---|", "---:|".repeat(7 + taus.len()));
+            let _ = writeln!(text, "|---|{}---|", "---:|".repeat(8 + taus.len()));
         }
         TableFormat::Csv => {
             let fscores: String = taus
@@ -184,7 +184,7 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
                 .collect();
             let _ = writeln!(
                 text,
-                "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,{fscores}truth_error_mean_m,status,message"
+                "run,ate_m,rte_m,rre_deg,are_deg,accuracy_m,completeness_m,chamfer_m,{fscores}truth_error_mean_m,status,message"
             );
         }
     }
@@ -197,6 +197,7 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
                     t.map(|t| t.ate_m),
                     t.map(|t| t.rte_m),
                     t.map(|t| t.rre_deg),
+                    t.map(|t| t.are_deg),
                     g.map(|g| g.accuracy_m),
                     g.map(|g| g.completeness_m),
                     g.map(|g| g.chamfer_m),
@@ -209,7 +210,7 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
                 let status = if report.failed() { "failed" } else { "ok" };
                 (values, status, String::new())
             }
-            Err(message) => (vec![None; 7 + taus.len()], "error", message.clone()),
+            Err(message) => (vec![None; 8 + taus.len()], "error", message.clone()),
         };
         match format {
             TableFormat::Markdown => {
@@ -311,14 +312,14 @@ mod tests {
         assert_eq!(lines.len(), 5);
         assert_eq!(
             lines[2],
-            "| runs/talo | 0.1250 | 0.2500 | 0.5000 | – | – | – | – | ok |"
+            "| runs/talo | 0.1250 | 0.2500 | 0.5000 | 0.7500 | – | – | – | – | ok |"
         );
         assert_eq!(
             lines[3],
-            "| runs/sl4 | **2.0000** | 0.2500 | 0.5000 | – | – | – | – | failed |"
+            "| runs/sl4 | **2.0000** | 0.2500 | 0.5000 | 0.7500 | – | – | – | – | failed |"
         );
         assert!(lines[4].starts_with(
-            "| runs/broken | – | – | – | – | – | – | – | error: runs/broken/run.json"
+            "| runs/broken | – | – | – | – | – | – | – | – | error: runs/broken/run.json"
         ));
     }
 
@@ -328,13 +329,13 @@ mod tests {
         let lines: Vec<&str> = table.lines().collect();
         assert_eq!(
             lines[0],
-            "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,truth_error_mean_m,status,message"
+            "run,ate_m,rte_m,rre_deg,are_deg,accuracy_m,completeness_m,chamfer_m,truth_error_mean_m,status,message"
         );
-        assert_eq!(lines[1], "runs/talo,0.125,0.25,0.5,,,,,ok,");
-        assert_eq!(lines[2], "runs/sl4,2,0.25,0.5,,,,,failed,");
+        assert_eq!(lines[1], "runs/talo,0.125,0.25,0.5,0.75,,,,,ok,");
+        assert_eq!(lines[2], "runs/sl4,2,0.25,0.5,0.75,,,,,failed,");
         assert_eq!(
             lines[3],
-            "runs/broken,,,,,,,,error,\"runs/broken/run.json: cannot read, \"\"missing\"\"\""
+            "runs/broken,,,,,,,,,error,\"runs/broken/run.json: cannot read, \"\"missing\"\"\""
         );
     }
 
@@ -391,26 +392,26 @@ mod tests {
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(
             lines[0],
-            "run,ate_m,rte_m,rre_deg,accuracy_m,completeness_m,chamfer_m,fscore_at_0.2_m,fscore_at_0.5_m,truth_error_mean_m,status,message"
+            "run,ate_m,rte_m,rre_deg,are_deg,accuracy_m,completeness_m,chamfer_m,fscore_at_0.2_m,fscore_at_0.5_m,truth_error_mean_m,status,message"
         );
         assert_eq!(
             lines[1],
-            "a,0.125,0.25,0.5,0.25,0.5,0.375,0.75,0.875,0.0625,ok,"
+            "a,0.125,0.25,0.5,0.75,0.25,0.5,0.375,0.75,0.875,0.0625,ok,"
         );
-        assert_eq!(lines[2], "b,0.125,0.25,0.5,0.25,0.5,0.375,,0.5,,ok,");
+        assert_eq!(lines[2], "b,0.125,0.25,0.5,0.75,0.25,0.5,0.375,,0.5,,ok,");
         let markdown = comparison_table(&rows, TableFormat::Markdown);
         let lines: Vec<&str> = markdown.lines().collect();
         assert_eq!(
             lines[0],
-            "| run | ATE (m) | RTE (m) | RRE (deg) | Acc (m) | Comp (m) | Chamfer (m) | F@0.2 | F@0.5 | Truth (m) | status |"
+            "| run | ATE (m) | RTE (m) | RRE (deg) | ARE (deg) | Acc (m) | Comp (m) | Chamfer (m) | F@0.2 | F@0.5 | Truth (m) | status |"
         );
         assert_eq!(
             lines[1],
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"
         );
         assert_eq!(
             lines[2],
-            "| a | 0.1250 | 0.2500 | 0.5000 | 0.2500 | 0.5000 | 0.3750 | 0.7500 | 0.8750 | 0.0625 | ok |"
+            "| a | 0.1250 | 0.2500 | 0.5000 | 0.7500 | 0.2500 | 0.5000 | 0.3750 | 0.7500 | 0.8750 | 0.0625 | ok |"
         );
         let text = format_report(&rows[0].outcome.clone().unwrap());
         for needle in [
