@@ -161,10 +161,14 @@ fn fscore_thresholds(rows: &[ComparisonRow]) -> Vec<f64> {
     taus
 }
 
-/// The comparison table of `rows`: columns run, ATE, RTE, RRE, ARE, accuracy, completeness, Chamfer,
-/// the F-score at each threshold the rows have, the mean truth error, status (`ok`, `failed` for
-/// a catastrophic failure, `error` for a run that could not be evaluated; markdown also bolds a
-/// failed run's ATE). Missing values are empty (CSV) or `–`.
+/// The value columns of a comparison table besides its F-scores: ATE, RTE, RRE, ARE, accuracy,
+/// completeness, Chamfer and (after the F-scores) the truth error.
+const VALUE_COLUMNS: usize = 8;
+
+/// The comparison table of `rows`: columns run, ATE, RTE, RRE, ARE, accuracy, completeness,
+/// Chamfer, the F-score at each threshold the rows have, the mean truth error, status (`ok`,
+/// `failed` for a catastrophic failure, `error` for a run that could not be evaluated; markdown
+/// also bolds a failed run's ATE). Missing values are empty (CSV) or `–`.
 pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
     let taus = fscore_thresholds(rows);
     let mut text = String::new();
@@ -175,7 +179,11 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
                 text,
                 "| run | ATE (m) | RTE (m) | RRE (deg) | ARE (deg) | Acc (m) | Comp (m) | Chamfer (m) |{fscores} Truth (m) | status |"
             );
-            let _ = writeln!(text, "|---|{}---|", "---:|".repeat(8 + taus.len()));
+            let _ = writeln!(
+                text,
+                "|---|{}---|",
+                "---:|".repeat(VALUE_COLUMNS + taus.len())
+            );
         }
         TableFormat::Csv => {
             let fscores: String = taus
@@ -210,7 +218,11 @@ pub fn comparison_table(rows: &[ComparisonRow], format: TableFormat) -> String {
                 let status = if report.failed() { "failed" } else { "ok" };
                 (values, status, String::new())
             }
-            Err(message) => (vec![None; 8 + taus.len()], "error", message.clone()),
+            Err(message) => (
+                vec![None; VALUE_COLUMNS + taus.len()],
+                "error",
+                message.clone(),
+            ),
         };
         match format {
             TableFormat::Markdown => {
