@@ -1,16 +1,19 @@
 //! Windows: the temporal window schedule (paper eq. 1) and the window prediction a model makes
 //! for one window, with its `.npz` file format (DESIGN.md §3.2, `schemas/predictions.md`), which is
-//! also the run folder's cache, and the truth the simulated model records about its predictions.
+//! also the run folder's cache (there in a compact layout of its confident pixels), and the truth
+//! the simulated model records about its predictions.
 
 mod npz;
+mod pixels;
 mod schedule;
 mod truth;
 
 pub use npz::{
     ARRAYS, ROTATION_TOLERANCE, WindowFile, read_layout, read_poses, read_poses_hashed,
     read_prediction, read_window, read_window_file, read_window_images, window_file_name,
-    write_prediction,
+    write_confident, write_prediction,
 };
+pub use pixels::DROPPED_CONFIDENCE;
 pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
     Window,

@@ -1,7 +1,9 @@
 //! The `.npz` file of one window prediction (DESIGN.md §3.2, `schemas/predictions.md`): a zip of
 //! `.npy` arrays `frame`, `camera`, `K`, `T_window_from_camera`, `points`, `conf` and optionally
 //! `rgb`, written with `npyz` (stored, uncompressed, as `numpy.savez` does) and read back with every
-//! shape, dtype and value checked, so that predictions made elsewhere can be imported safely.
+//! shape, dtype and value checked, so that predictions made elsewhere can be imported safely. The
+//! files talo caches the predictions it makes in hold, for `points`, `conf` and `rgb`, one `pixels`
+//! array of their confident pixels compressed ([`write_confident`], `super::pixels`).
 
 use std::borrow::Cow;
 use std::fs::File;
@@ -16,7 +18,7 @@ use npyz::{DType, Endianness, NpyFile, Order, TypeChar};
 use serde::{Deserialize, Serialize};
 use twox_hash::XxHash3_64;
 
-use super::WindowPrediction;
+use super::{WindowPrediction, pixels};
 use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Mat3, Mat4, Rigid3, is_rotation};
@@ -56,7 +58,25 @@ pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()
         |why: String| Error::Failed(format!("{}: not written: {why}", path.display()));
     prediction.check_sizes().map_err(not_written)?;
     let indices = Indices::of(prediction).map_err(not_written)?;
-    atomic::stage_owned(path, |file| encode(prediction, &indices, file))?.commit()
+    atomic::stage_owned(path, |file| encode(prediction, &indices, None, file))?.commit()
+}
+
+/// [`write_prediction`] in the cache's compact layout: the pixels whose confidence is positive and
+/// at least `threshold`, exactly, and of the others only whether their confidence was positive
+/// (`super::pixels`). Read back, the prediction has the same threshold at every confidence
+/// percentile at or above the one `threshold` is at, with the same pixels, points, confidences
+/// and colours above it.
+pub fn write_confident(path: &Path, prediction: &WindowPrediction, threshold: f32) -> Result<()> {
+    let not_written =
+        |why: String| Error::Failed(format!("{}: not written: {why}", path.display()));
+    prediction.check_sizes().map_err(not_written)?;
+    let indices = Indices::of(prediction).map_err(not_written)?;
+    let pixels = pixels::encode(prediction, threshold)
+        .map_err(|e| not_written(format!("cannot compress its pixels: {e}")))?;
+    atomic::stage_owned(path, |file| {
+        encode(prediction, &indices, Some(&pixels), file)
+    })?
+    .commit()
 }
 
 /// Reads and validates a window prediction. Every problem is an input error (exit 2) naming the
@@ -736,14 +756,36 @@ fn decode_pixels(
     images: Images,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
+    if !has(archive, "points") && has(archive, "pixels") {
+        let (shape, bytes) =
+            read_u8(archive, Some(file), "pixels").map_err(|why| bad("pixels", why))?;
+        expect_shape("pixels", &shape, &[bytes.len()]).map_err(|why| bad("pixels", why))?;
+        let s = images.frame.len();
+        let p = pixels::decode(&bytes, s).map_err(|why| bad("pixels", why))?;
+        let (h, w) = (p.height, p.width);
+        let rgb = p.rgb.map(|rgb| (vec![s, h, w, 3], rgb));
+        return checked_pixels(
+            path,
+            images,
+            (vec![s, h, w, 3], p.points),
+            (vec![s, h, w], p.conf),
+            rgb,
+        );
+    }
     let points = read_f32(archive, Some(file), "points").map_err(|why| bad("points", why))?;
     let conf = read_f32(archive, Some(file), "conf").map_err(|why| bad("conf", why))?;
-    let rgb = if archive.file_names().any(|n| n == "rgb.npy") {
+    let rgb = if has(archive, "rgb") {
         Some(read_u8(archive, Some(file), "rgb").map_err(|why| bad("rgb", why))?)
     } else {
         None
     };
     checked_pixels(path, images, points, conf, rgb)
+}
+
+/// Whether the archive holds the array `name`.
+fn has(archive: &ZipArchive<impl Read + Seek>, name: &str) -> bool {
+    let file_name = npyz::npz::file_name_from_array_name(name);
+    archive.file_names().any(|n| n == file_name)
 }
 
 /// The prediction of `images` with the pixel arrays read from the file `path`, each (shape,
@@ -852,8 +894,14 @@ impl Indices {
     }
 }
 
-/// Writes the window file of `p` (with its `indices`) to `out`.
-fn encode<W: Write + Seek>(p: &WindowPrediction, indices: &Indices, out: W) -> std::io::Result<W> {
+/// Writes the window file of `p` (with its `indices`) to `out`; with the `pixels` array given in
+/// place of `points`, `conf` and `rgb` ([`write_confident`]).
+fn encode<W: Write + Seek>(
+    p: &WindowPrediction,
+    indices: &Indices,
+    pixels: Option<&[u8]>,
+    out: W,
+) -> std::io::Result<W> {
     let s = p.len() as u64;
     let (h, w) = (p.height as u64, p.width as u64);
     let mut zip = ZipWriter::new(out);
@@ -873,6 +921,10 @@ fn encode<W: Write + Seek>(p: &WindowPrediction, indices: &Indices, out: W) -> s
     add_array(&mut zip, "camera", &[s], &indices.camera)?;
     add_array(&mut zip, "K", &[s, 3, 3], &k)?;
     add_array(&mut zip, "T_window_from_camera", &[s, 4, 4], &t)?;
+    if let Some(pixels) = pixels {
+        add_array(&mut zip, "pixels", &[pixels.len() as u64], pixels)?;
+        return Ok(zip.finish()?);
+    }
     add_array(&mut zip, "points", &[s, h, w, 3], &p.points)?;
     add_array(&mut zip, "conf", &[s, h, w], &p.conf)?;
     if let Some(rgb) = &p.rgb {
@@ -1249,7 +1301,7 @@ mod tests {
 
     fn encoded(p: &WindowPrediction) -> Vec<u8> {
         let indices = Indices::of(p).unwrap();
-        encode(p, &indices, Cursor::new(Vec::new()))
+        encode(p, &indices, None, Cursor::new(Vec::new()))
             .unwrap()
             .into_inner()
     }
@@ -1287,6 +1339,77 @@ mod tests {
         assert_eq!(poses, no_pixels);
         // With the resolution its `points` header declares.
         assert_eq!(read_layout(&path).unwrap(), (no_pixels, [3, 5]));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_compact_file_reads_back_the_pixels_it_keeps() {
+        let dir = scratch("compact");
+        let path = dir.join(window_file_name(0));
+        let prediction = example(3, 20, 25);
+        // Confidences 0, 0.5, 1, 1.5, 2 in turn: 1.5 keeps the pixels at 1.5 and 2.
+        write_confident(&path, &prediction, 1.5).unwrap();
+        let back = read_prediction(&path).unwrap();
+        for (i, (&c, &read)) in prediction.conf.iter().zip(&back.conf).enumerate() {
+            let kept = c >= 1.5;
+            let expected = match (kept, c > 0.0) {
+                (true, _) => c,
+                (false, true) => crate::window::DROPPED_CONFIDENCE,
+                (false, false) => 0.0,
+            };
+            assert_eq!(read, expected, "pixel {i}");
+            let point = |p: &WindowPrediction| p.points[3 * i..3 * i + 3].to_vec();
+            let colour = |p: &WindowPrediction| p.rgb.as_ref().unwrap()[3 * i..3 * i + 3].to_vec();
+            if kept {
+                assert_eq!(
+                    (point(&back), colour(&back)),
+                    (point(&prediction), colour(&prediction))
+                );
+            } else {
+                assert_eq!((point(&back), colour(&back)), (vec![0.0; 3], vec![0; 3]));
+            }
+        }
+        let images = |p: &WindowPrediction| {
+            (
+                p.frame.clone(),
+                p.camera.clone(),
+                p.K.clone(),
+                p.T_window_from_camera.clone(),
+            )
+        };
+        assert_eq!(images(&back), images(&prediction));
+        assert_eq!(read_layout(&path).unwrap().1, [20, 25]);
+        let full = dir.join(window_file_name(1));
+        write_prediction(&full, &prediction).unwrap();
+        let size = |path: &Path| std::fs::metadata(path).unwrap().len();
+        assert!(
+            size(&path) < size(&full) / 2,
+            "{} against {} bytes",
+            size(&path),
+            size(&full)
+        );
+        // A damaged `pixels` array is refused by its CRC-32, and where the file is known (its
+        // CRC-32s not checked) by zstd's checksum.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let frame = bytes
+            .windows(4)
+            .position(|b| b == [0x28, 0xb5, 0x2f, 0xfd])
+            .unwrap();
+        bytes[frame + 40] ^= 0x40;
+        std::fs::write(&path, &bytes).unwrap();
+        let error = read_prediction(&path).unwrap_err().to_string();
+        assert!(
+            error.contains("array `pixels`") && error.contains("CRC-32"),
+            "{error}"
+        );
+        let known = WindowFile::of(&bytes);
+        let error = read_window_file(&path, Some(&known))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.contains("w00000.npz") && error.contains("array `pixels`"),
+            "{error}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 
