@@ -33,7 +33,17 @@ trap 'rm -rf "$work"' EXIT
 "$TALO" -q export "$work/run" --las "$work/map.las"
 cp "$work/scene/scene.json" "$corpus/scene_json/"
 cp "$work/run/alignment.json" "$corpus/alignment_json/"
-cp "$work/run/windows/w00000.npz" "$corpus/npz/"
+# The cache's window file is in its compact layout (a `pixels` array); numpy writes the full one.
+cp "$work/run/windows/w00000.npz" "$corpus/npz/compact.npz"
+python3 - "$corpus/npz/full.npz" <<'PY' || echo "fuzz/seed.sh: no numpy: no full-layout npz seed" >&2
+import sys
+import numpy as np
+K = np.array([[[50.0, 0, 3], [0, 50.0, 2], [0, 0, 1]]])
+np.savez(sys.argv[1], frame=np.array([0], np.int32), camera=np.array([0], np.int32), K=K,
+         T_window_from_camera=np.eye(4)[None], points=np.ones((1, 4, 6, 3), np.float32),
+         conf=np.linspace(0, 2, 24, dtype=np.float32).reshape(1, 4, 6),
+         rgb=np.zeros((1, 4, 6, 3), np.uint8))
+PY
 cp "$work/run/trajectory.tum" "$corpus/tum/"
 cp "$work/run/map.ply" "$corpus/ply/"
 cp "$work/map.las" "$corpus/las/"

@@ -48,6 +48,17 @@ pub enum AlignMethod {
     Sl4(Sl4Config),
 }
 
+impl AlignMethod {
+    /// The percentile of a window's positive confidences its pixels are trusted at and above.
+    pub fn confidence_percentile(&self) -> f64 {
+        match self {
+            AlignMethod::Talo(config) => config.confidence_percentile,
+            AlignMethod::Sim3(config) => config.confidence_percentile,
+            AlignMethod::Sl4(config) => config.confidence_percentile,
+        }
+    }
+}
+
 /// What `talo reconstruct` is asked to do.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReconstructOptions {
@@ -773,6 +784,9 @@ fn predict_all(
 struct Predictor {
     model: Option<Box<dyn WindowModel>>,
     record: ModelRecord,
+    /// The run's confidence percentile: the pixels its predictions are cached with are those at
+    /// and above it.
+    percentile: f64,
 }
 
 impl Predictor {
@@ -796,7 +810,11 @@ impl Predictor {
                 },
             ),
         };
-        Ok(Predictor { model, record })
+        Ok(Predictor {
+            model,
+            record,
+            percentile: options.align.confidence_percentile(),
+        })
     }
 
     /// The key of the cache holding `schedule`'s windows as this predictor makes them.
@@ -812,7 +830,8 @@ impl Predictor {
     }
 
     /// The record of `window`, whose prediction is reused from `cache` where it holds one of the
-    /// window's frames, else made (or imported) and cached; `first` is the first window's record.
+    /// window's frames with every pixel the run trusts, else made (or imported) and cached; `first`
+    /// is the first window's record.
     fn prepare(
         &self,
         cache: &WindowCache,
@@ -823,6 +842,9 @@ impl Predictor {
     ) -> Result<WindowRecord> {
         if let Some(record) = cache.lookup(window.index)?
             && record.frames == window.frames
+            && record
+                .kept_percentile
+                .is_none_or(|kept| kept <= self.percentile)
         {
             check_resolution(first, &record, &cache.prediction_path(window.index))?;
             return Ok(WindowRecord {
@@ -845,12 +867,19 @@ impl Predictor {
         };
         check_resolution(first, &made.record, &source)?;
         let writing = Instant::now();
-        match &made.prediction {
-            Some(prediction) => cache.write_prediction(window.index, prediction)?,
-            None => cache.import_prediction(window.index, &source)?,
-        }
+        let kept_percentile = match &made.prediction {
+            Some(prediction) => {
+                cache.write_prediction(window.index, prediction, self.percentile)?;
+                Some(self.percentile)
+            }
+            None => {
+                cache.import_prediction(window.index, &source)?;
+                None
+            }
+        };
         let record = WindowRecord {
             write_s: writing.elapsed().as_secs_f64(),
+            kept_percentile,
             ..made.record
         };
         cache.write_record(window.index, &record)?;
@@ -1007,6 +1036,7 @@ fn record(
         write_s: 0.0,
         truth,
         intrinsics: Vec::new(),
+        kept_percentile: None,
     }
 }
 

@@ -136,7 +136,8 @@ fn an_imported_window_damaged_in_its_values_is_refused_and_not_kept_in_the_cache
     let damaged = predictions.join("w00001.npz");
     let good = std::fs::read(&damaged).unwrap();
     let mut bytes = good.clone();
-    // The middle of the file lies in the values of `points`, its largest array by far.
+    // The middle of the file lies in the bytes of `pixels` (the cache's compact layout), its
+    // largest array by far.
     let middle = bytes.len() / 2;
     bytes[middle] ^= 0x40;
     std::fs::write(&damaged, &bytes).unwrap();
@@ -147,7 +148,7 @@ fn an_imported_window_damaged_in_its_values_is_refused_and_not_kept_in_the_cache
     let untouched: Vec<&Path> = outputs.iter().map(PathBuf::as_path).collect();
     refuses(
         &args,
-        &[path(&damaged), "array `points`", "CRC-32"],
+        &[path(&damaged), "array `pixels`", "CRC-32"],
         &untouched,
     );
     let cache = run.join("windows");

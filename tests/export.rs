@@ -317,8 +317,9 @@ fn voxel_min_conf_and_max_depth_reduce_the_points() {
         all > fine && fine > coarse && coarse > 0,
         "{all} {fine} {coarse}"
     );
-    // A higher confidence percentile keeps fewer points.
-    let loose = count("conf-50.ply", &["--min-conf", "50"]);
+    // A higher confidence percentile keeps fewer points (the cache keeps those at and above the
+    // run's 60th).
+    let loose = count("conf-70.ply", &["--min-conf", "70"]);
     let strict = count("conf-90.ply", &["--min-conf", "90"]);
     assert!(strict < loose && strict > 0, "{strict} vs {loose}");
     let near = count("near.ply", &["--max-depth", "10"]);

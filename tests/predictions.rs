@@ -1297,3 +1297,156 @@ fn measure_pose_and_point_errors_on_a_default_scene() {
     common::synth(&scene_dir, &["--no-lidar", "--seed", "3"]);
     case3_error_table(&scene_dir, NetworkSize::Auto, 6);
 }
+
+/// The cache keeps a run's confident pixels alone (`schemas/predictions.md`, "The cache's compact
+/// layout"): the same predictions imported as full files and as compact ones give the same
+/// trajectory and map, bit for bit, at the percentile the compact files keep and above, and the
+/// same export; below it an import and an export are refused, and a simulated run predicts again.
+#[test]
+fn compact_window_files_give_what_full_ones_give_at_their_percentile_and_above() {
+    let scene_dir = synth("compact-cache", "waymo5", 8);
+    let scene = Scene::read(&scene_dir).unwrap();
+    let (full, compact) = (
+        scene_dir.with_file_name("full"),
+        scene_dir.with_file_name("compact"),
+    );
+    for dir in [&full, &compact] {
+        std::fs::create_dir_all(dir).unwrap();
+    }
+    let windows = schedule(&scene).windows.len();
+    assert!(windows >= 4, "{windows} windows");
+    for k in 0..windows {
+        let settings = SimulatedSettings::for_case(Case::Case3);
+        let prediction = simulate(&scene_dir, settings, k).2.prediction;
+        let name = talo::window::window_file_name(k);
+        talo::window::write_prediction(&full.join(&name), &prediction).unwrap();
+        let threshold = talo::align::confidence_threshold(&prediction.conf, 60.0);
+        talo::window::write_confident(&compact.join(&name), &prediction, threshold).unwrap();
+        let size = |dir: &Path| std::fs::metadata(dir.join(&name)).unwrap().len();
+        assert!(
+            3 * size(&compact) < size(&full),
+            "window {k}: {} bytes compact, {} full",
+            size(&compact),
+            size(&full)
+        );
+    }
+    let run = |predictions: &Path, run_dir: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "-q",
+            "reconstruct",
+            path(&scene_dir),
+            "-o",
+            path(run_dir),
+            "--predictions",
+            path(predictions),
+        ];
+        args.extend_from_slice(extra);
+        talo(&args)
+    };
+    let read = |run_dir: &Path, file: &str| std::fs::read(run_dir.join(file)).unwrap();
+    let (from_full, from_compact) = (
+        scene_dir.with_file_name("run-full"),
+        scene_dir.with_file_name("run-compact"),
+    );
+    for extra in [
+        &[][..],
+        &["--confidence-percentile", "70"],
+        &["--align", "sim3", "--confidence-percentile", "60"],
+    ] {
+        for (predictions, run_dir) in [(&full, &from_full), (&compact, &from_compact)] {
+            let output = run(predictions, run_dir, extra);
+            assert!(output.status.success(), "{extra:?}: {}", describe(&output));
+        }
+        for file in ["trajectory.tum", "map.ply"] {
+            assert!(
+                read(&from_full, file) == read(&from_compact, file),
+                "{extra:?}: {file} differs"
+            );
+        }
+    }
+    let export = |run_dir: &Path, percentile: &str| {
+        let ply = run_dir.join("export.ply");
+        let args = [
+            "-q",
+            "export",
+            path(run_dir),
+            "--ply",
+            path(&ply),
+            "--min-conf",
+            percentile,
+        ];
+        (talo(&args), ply)
+    };
+    let (exported_full, ply_full) = export(&from_full, "80");
+    let (exported_compact, ply_compact) = export(&from_compact, "80");
+    assert!(
+        exported_full.status.success(),
+        "{}",
+        describe(&exported_full)
+    );
+    assert!(
+        exported_compact.status.success(),
+        "{}",
+        describe(&exported_compact)
+    );
+    assert!(std::fs::read(&ply_full).unwrap() == std::fs::read(&ply_compact).unwrap());
+
+    // Below the compact files' percentile: their pixels there are gone.
+    let refused = |output: std::process::Output| {
+        assert_eq!(output.status.code(), Some(2), "{}", describe(&output));
+        let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+        assert!(
+            stderr.contains("windows/w00000.npz") && stderr.contains("percentile 40"),
+            "{stderr}"
+        );
+    };
+    let exported = std::fs::read(&ply_compact).unwrap();
+    refused(export(&from_compact, "40").0);
+    assert!(
+        std::fs::read(&ply_compact).unwrap() == exported,
+        "the refused export's file"
+    );
+    let names = std::fs::read_dir(&from_compact).unwrap();
+    let names: Vec<String> = names
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert!(
+        !names.iter().any(|n| n.starts_with(".export.ply")),
+        "{names:?}"
+    );
+    refused(run(
+        &compact,
+        &from_compact,
+        &["--confidence-percentile", "40"],
+    ));
+    assert!(export(&from_full, "40").0.status.success());
+
+    // A simulated run caches its windows at its percentile, and predicts them again for a
+    // lower one.
+    let simulated = scene_dir.with_file_name("run-simulated");
+    let simulate_at = |percentile: &str| {
+        let args = [
+            "-q",
+            "reconstruct",
+            path(&scene_dir),
+            "-o",
+            path(&simulated),
+            "--simulate",
+            "case3",
+            "--confidence-percentile",
+            percentile,
+        ];
+        let output = talo(&args);
+        assert!(output.status.success(), "{}", describe(&output));
+        let manifest = RunManifest::read(&simulated).unwrap();
+        let windows = manifest.windows.iter();
+        windows
+            .map(|w| (w.cached, w.kept_percentile))
+            .collect::<Vec<_>>()
+    };
+    let at = |cached: bool, kept: f64| vec![(cached, Some(kept)); windows];
+    assert_eq!(simulate_at("60"), at(false, 60.0));
+    assert_eq!(simulate_at("75"), at(true, 60.0));
+    assert_eq!(simulate_at("40"), at(false, 40.0));
+    assert_eq!(simulate_at("60"), at(true, 40.0));
+}

@@ -21,7 +21,7 @@ mod talo;
 #[cfg(test)]
 mod testing;
 
-pub use placed::confidence_threshold;
+pub use placed::{confidence_threshold, kept_threshold};
 pub use sim3::{Sim3Config, align_sim3};
 pub use sl4::{Sl4Config, align_sl4};
 pub use talo::{AlignStats, Outcome, TpsRefit, WindowStats, align_talo};

@@ -69,7 +69,7 @@ pub fn align_pairwise(
         let Some(prediction) = load(k)? else {
             break;
         };
-        let window = Placed::new(k, prediction, confidence_percentile);
+        let window = Placed::new(k, prediction, confidence_percentile)?;
         let started = Instant::now();
         let mut window_stats = WindowStats {
             window: k,

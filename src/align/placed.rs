@@ -6,8 +6,10 @@ use rayon::prelude::*;
 
 use super::propagation::Observation;
 use super::rig::WindowPoses;
+use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Vec3};
-use crate::window::WindowPrediction;
+use crate::run::WINDOWS_DIR;
+use crate::window::{DROPPED_CONFIDENCE, WindowPrediction, window_file_name};
 
 pub struct Placed {
     /// Position of the window in the sequence.
@@ -21,15 +23,21 @@ pub struct Placed {
 }
 
 impl Placed {
-    pub fn new(index: usize, prediction: WindowPrediction, confidence_percentile: f64) -> Self {
-        let threshold = confidence_threshold(&prediction.conf, confidence_percentile);
-        Placed {
+    /// Window `index`'s `prediction`, trusted at and above its `confidence_percentile`
+    /// ([`kept_threshold`]), unscaled and not yet placed.
+    pub fn new(
+        index: usize,
+        prediction: WindowPrediction,
+        confidence_percentile: f64,
+    ) -> Result<Self> {
+        let threshold = kept_threshold(&prediction.conf, confidence_percentile, index)?;
+        Ok(Placed {
             index,
             prediction,
             scale: 1.0,
             threshold,
             T_world_from_window: Rigid3::identity(),
-        }
+        })
     }
 
     /// Multiplies the scale the window's points and pose translations are read at by `factor`.
@@ -224,6 +232,20 @@ pub fn confidence_threshold(conf: &[f32], percentile: f64) -> f32 {
         .1
 }
 
+/// [`confidence_threshold`] of window `k`'s confidences `conf`, refused (exit 2) where the
+/// `percentile` ranks among the pixels that the window's file, in the cache's compact layout, did
+/// not keep ([`DROPPED_CONFIDENCE`]): their points are not in it.
+pub fn kept_threshold(conf: &[f32], percentile: f64, k: usize) -> Result<f32> {
+    let threshold = confidence_threshold(conf, percentile);
+    if threshold != DROPPED_CONFIDENCE {
+        return Ok(threshold);
+    }
+    Err(Error::Input(format!(
+        "{WINDOWS_DIR}/{}: the confidence percentile {percentile} is below the one the window's pixels were cached at (expected that percentile or a higher one: talo's cache keeps only the pixels a run trusts; reconstruct again at the lower percentile, which predicts the window again)",
+        window_file_name(k)
+    )))
+}
+
 /// The images two consecutive windows share, `(image in the earlier, image in the later)`, and
 /// of each the pixels confident in both windows: what the scale, the control points and both
 /// propagations walk, found once for all of them.
@@ -342,7 +364,7 @@ mod tests {
                     }
                 })
                 .collect();
-            Placed::new(index, prediction, 60.0)
+            Placed::new(index, prediction, 60.0).unwrap()
         };
         let (earlier, later) = (placed(0, 0..4), placed(1, 2..6));
         let overlap = Overlap::between(&earlier, &later);

@@ -222,8 +222,8 @@ mod tests {
         let (p, w) = window_pair_truth();
         for registration in [Registration::AllImages, Registration::Reference] {
             let (p, lonely) = (
-                Placed::new(0, p.clone(), 60.0),
-                Placed::new(1, w.clone(), 60.0),
+                Placed::new(0, p.clone(), 60.0).unwrap(),
+                Placed::new(1, w.clone(), 60.0).unwrap(),
             );
             let none = Overlap {
                 pairs: vec![],

@@ -93,7 +93,7 @@ pub fn align_talo(
 
     // Each window is read while the previous one is worked on.
     for_each_prefetched(count, load, |k, prediction| {
-        let mut window = Placed::new(k, prediction, config.confidence_percentile);
+        let mut window = Placed::new(k, prediction, config.confidence_percentile)?;
         let started = Instant::now();
         let mut window_stats = WindowStats {
             window: k,

@@ -169,8 +169,8 @@ pub fn register_all_images(previous: &Placed, window: &Placed, overlap: &Overlap
 }
 
 pub fn two_windows(scale: f64, pose_noise: f64) -> (Placed, Placed, Overlap, Rigid3) {
-    let previous = Placed::new(0, window(0..4, 1.0, 0.0), 60.0);
-    let later = Placed::new(1, window(2..6, scale, pose_noise), 60.0);
+    let previous = Placed::new(0, window(0..4, 1.0, 0.0), 60.0).unwrap();
+    let later = Placed::new(1, window(2..6, scale, pose_noise), 60.0).unwrap();
     let overlap = Overlap::between(&previous, &later);
     let truth = T_world_from_camera(0, 0).inverse() * T_world_from_camera(2, 0);
     (previous, later, overlap, truth)

@@ -11,7 +11,7 @@ pub const EXAMPLES: &str = "Examples:
   talo export street-run --tum traj.tum --kitti traj.kitti --cameras FRONT
   talo export street-run --tum per-camera/ --cameras all
   talo export street-run --ply map.ply --ascii --ply-indices --frames 0..8 --max-depth 40
-  talo export street-run --las map.las --voxel 0.05 --min-conf 30
+  talo export street-run --las map.las --voxel 0.05 --min-conf 80
   talo export street-run --colmap colmap/ --nerfstudio ns/
   talo export street-run --mcap street.mcap --voxel 0.1
   talo export street-run --las gt.las --tum gt.tum --metric-from-gt
@@ -79,7 +79,8 @@ pub struct ExportArgs {
     #[arg(long, value_name = "M")]
     voxel: Option<f64>,
     /// Keep points at or above this percentile (0–100) of each window's confidences instead of the
-    /// run's own threshold. Example: --min-conf 30
+    /// run's own threshold; at or above the run's `--confidence-percentile` (60), the pixels its
+    /// cache keeps. Example: --min-conf 80
     #[arg(long, value_name = "PERCENTILE")]
     min_conf: Option<f64>,
     /// Keep the points of scene frames A..B (B exclusive; either end may be left open). Example: --frames 0..8

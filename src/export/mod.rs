@@ -302,7 +302,7 @@ pub fn for_each_window_points(
             alignment.read_window_images(run_dir, k, wanted).map(Some)
         },
         |k, prediction, (points, last_frame): &mut (ExportCloud, u32)| {
-            *last_frame = window_points(data, filter, &keep_camera, k, &prediction, points);
+            *last_frame = window_points(data, filter, &keep_camera, k, &prediction, points)?;
             Ok(())
         },
         |_, (points, last_frame)| {
@@ -314,7 +314,8 @@ pub fn for_each_window_points(
 }
 
 /// The points of window `k` (its `prediction`) that `filter` admits from the cameras
-/// `keep_camera`, into `points`; the last frame the window owns.
+/// `keep_camera`, into `points`; the last frame the window owns. A `--min-conf` below the
+/// percentile the window was cached at is refused ([`crate::align::kept_threshold`]).
 fn window_points(
     data: &RunData,
     filter: &PointFilter,
@@ -322,11 +323,11 @@ fn window_points(
     k: usize,
     prediction: &WindowPrediction,
     points: &mut ExportCloud,
-) -> u32 {
+) -> Result<u32> {
     let alignment = &data.alignment;
     let mut window = alignment.windows[k].clone();
     if let Some(p) = filter.min_conf_percentile {
-        window.confidence_threshold = crate::align::confidence_threshold(&prediction.conf, p);
+        window.confidence_threshold = crate::align::kept_threshold(&prediction.conf, p, k)?;
     }
     let pixels = prediction.height * prediction.width;
     let owned =
@@ -382,7 +383,7 @@ fn window_points(
             .camera
             .extend(std::iter::repeat_n(prediction.camera[s], n));
     }
-    owned.map(|s| prediction.frame[s]).max().unwrap_or(0)
+    Ok(owned.map(|s| prediction.frame[s]).max().unwrap_or(0))
 }
 
 /// Cameras the scene has no calibration for (`unknown.intrinsics`, e.g. an ingested video) get the

@@ -162,10 +162,17 @@ impl WindowCache {
         let _ = std::fs::remove_file(self.prediction_path(k));
     }
 
-    /// Writes window `k`'s prediction atomically. Write its record after it: the record marks the
-    /// window as cached.
-    pub fn write_prediction(&self, k: usize, prediction: &WindowPrediction) -> Result<()> {
-        window::write_prediction(&self.prediction_path(k), prediction)
+    /// Writes window `k`'s prediction atomically, keeping the pixels at and above the confidence
+    /// `percentile` ([`window::write_confident`]). Write its record after it: the record marks
+    /// the window as cached.
+    pub fn write_prediction(
+        &self,
+        k: usize,
+        prediction: &WindowPrediction,
+        percentile: f64,
+    ) -> Result<()> {
+        let threshold = crate::align::confidence_threshold(&prediction.conf, percentile);
+        window::write_confident(&self.prediction_path(k), prediction, threshold)
     }
 
     /// Places the imported file `source` as window `k`'s prediction (its arrays and values are

@@ -130,6 +130,11 @@ pub struct WindowRecord {
     /// (ONNX models; the prediction's `K` is in network pixels).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub intrinsics: Vec<Intrinsics>,
+    /// The confidence percentile the cached file keeps the pixels at and above (the cache's
+    /// compact layout, `schemas/predictions.md`): a run at a lower percentile predicts the window
+    /// again. Absent where the file keeps every pixel (an import).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kept_percentile: Option<f64>,
 }
 
 /// Wall-clock seconds per stage of a run.
