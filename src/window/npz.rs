@@ -158,9 +158,9 @@ pub fn read_window_images(
         reader.read_to_end(&mut bytes).map_err(cannot)?;
         let found = WindowFile::of(&bytes);
         let prediction = if known == Some(&found) {
-            decode_known_prediction(path, &bytes)?
+            decode_known_prediction(path, &bytes, wanted)?
         } else {
-            decode_prediction(path, &bytes)?
+            decode_prediction(path, &bytes, wanted)?
         };
         return Ok((picked(prediction, wanted), found));
     };
@@ -563,34 +563,39 @@ fn read_through(
     Ok((kept, hasher.finish()))
 }
 
-/// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
-fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
-    decode(
-        path,
-        InPlace {
-            bytes,
-            check_crc: true,
-        },
-    )
+/// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read. Of a
+/// file in the compact layout, only the images `wanted` picks (where given) are decoded; of any
+/// other, every image (for the caller to pick from).
+fn decode_prediction(path: &Path, bytes: &[u8], wanted: Wanted<'_>) -> Result<WindowPrediction> {
+    let file = InPlace {
+        bytes,
+        check_crc: true,
+    };
+    decode(path, file, wanted)
 }
 
 /// [`decode_prediction`] of bytes known to be those of a file decoded before, by a hash of the
 /// whole file that matched: the arrays' CRC-32s are not computed again (their values are still
 /// validated).
-fn decode_known_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
-    decode(
-        path,
-        InPlace {
-            bytes,
-            check_crc: false,
-        },
-    )
+fn decode_known_prediction(
+    path: &Path,
+    bytes: &[u8],
+    wanted: Wanted<'_>,
+) -> Result<WindowPrediction> {
+    let file = InPlace {
+        bytes,
+        check_crc: false,
+    };
+    decode(path, file, wanted)
 }
 
-fn decode(path: &Path, file: InPlace<'_>) -> Result<WindowPrediction> {
+/// Which images of a window to keep, by `(frame, camera)`; `None` keeps them all.
+type Wanted<'a> = Option<&'a dyn Fn(u32, u32) -> bool>;
+
+fn decode(path: &Path, file: InPlace<'_>, wanted: Wanted<'_>) -> Result<WindowPrediction> {
     let mut archive = open_archive(path, Cursor::new(file.bytes))?;
     let images = decode_images(path, &mut archive)?;
-    decode_pixels(path, &mut archive, file, images)
+    decode_pixels(path, &mut archive, file, images, wanted)
 }
 
 /// A window file's bytes in memory, where its large arrays are parsed in place.
@@ -637,22 +642,32 @@ fn poses_of(path: &Path, file: File) -> Result<WindowPrediction> {
 }
 
 /// [`read_poses`] with the network resolution `[H, W]` that the file's `points` array declares in
-/// its `.npy` header, reading no pixel: what an import needs to place the file in the schedule
-/// before the alignment reads it whole, checking every value. A file whose header does not
-/// declare `[S, H, W, 3]` is read whole here, for the error that names what is wrong with it.
+/// its `.npy` header (or the header of its compact `pixels`), reading no pixel: what an import
+/// needs to place the file in the schedule before the alignment reads it whole, checking every
+/// value. A file whose header does not declare `[S, H, W, 3]` (or `H, W ≥ 1`) is read whole here,
+/// for the error that names what is wrong with it.
 pub fn read_layout(path: &Path) -> Result<(WindowPrediction, [usize; 2])> {
     let file = File::open(path).map_err(|e| Error::input(path, format!("cannot read: {e}")))?;
     let mut archive = open_archive(path, BufReader::new(file))?;
     let images = decode_images(path, &mut archive)?;
-    let declared = archive
-        .by_name(&npyz::npz::file_name_from_array_name("points"))
-        .ok()
-        .and_then(|mut entry| npy_header(&mut entry))
-        .and_then(|header| NpyFile::new(header.as_slice()).ok().map(|npy| dims(&npy)));
+    let s = images.frame.len();
+    let declared = if has(&archive, "points") {
+        archive
+            .by_name(&npyz::npz::file_name_from_array_name("points"))
+            .ok()
+            .and_then(|mut entry| npy_header(&mut entry))
+            .and_then(|header| NpyFile::new(header.as_slice()).ok().map(|npy| dims(&npy)))
+    } else {
+        archive
+            .by_name(&npyz::npz::file_name_from_array_name("pixels"))
+            .ok()
+            .and_then(|mut entry| {
+                npy_header(&mut entry)?;
+                pixels::resolution(entry).map(|(h, w)| vec![s, h, w, 3])
+            })
+    };
     match declared.as_deref() {
-        Some(&[s, h, w, 3]) if s == images.frame.len() && h > 0 && w > 0 => {
-            Ok((without_pixels(images), [h, w]))
-        }
+        Some(&[n, h, w, 3]) if n == s && h > 0 && w > 0 => Ok((without_pixels(images), [h, w])),
         _ => {
             let (prediction, _) = read_window_file(path, None)?;
             let size = [prediction.height, prediction.width];
@@ -748,20 +763,33 @@ fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Res
     })
 }
 
-/// The pixel arrays of the archive read from `file`, checked against `images`.
+/// The pixel arrays of the archive read from `file`, checked against `images`: of the images
+/// `wanted` picks alone where the pixels are in the compact layout.
 fn decode_pixels(
     path: &Path,
     archive: &mut ZipArchive<impl Read + Seek>,
     file: InPlace<'_>,
     images: Images,
+    wanted: Wanted<'_>,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
     if !has(archive, "points") && has(archive, "pixels") {
         let (shape, bytes) =
             read_u8(archive, Some(file), "pixels").map_err(|why| bad("pixels", why))?;
         expect_shape("pixels", &shape, &[bytes.len()]).map_err(|why| bad("pixels", why))?;
+        let picks: Option<Vec<bool>> = wanted.map(|wanted| {
+            let image = images.frame.iter().zip(&images.camera);
+            image
+                .map(|(&frame, &camera)| wanted(frame, camera))
+                .collect()
+        });
+        let p = pixels::decode(&bytes, images.frame.len(), picks.as_deref())
+            .map_err(|why| bad("pixels", why))?;
+        let images = match &picks {
+            Some(picks) => picked_images(images, picks),
+            None => images,
+        };
         let s = images.frame.len();
-        let p = pixels::decode(&bytes, s).map_err(|why| bad("pixels", why))?;
         let (h, w) = (p.height, p.width);
         let rgb = p.rgb.map(|rgb| (vec![s, h, w, 3], rgb));
         return checked_pixels(
@@ -1418,18 +1446,20 @@ mod tests {
         let prediction = example(2, 3, 5);
         let mut bytes = encoded(&prediction);
         let path = Path::new("w00000.npz");
-        assert_eq!(decode_prediction(path, &bytes).unwrap(), prediction);
+        assert_eq!(decode_prediction(path, &bytes, None).unwrap(), prediction);
         // Points are 0.25 apart from -7: the value 0.5 (the 31st) exists in the file once.
         let value = 0.5f32.to_le_bytes();
         let at = bytes.windows(4).position(|w| w == value).unwrap();
         bytes[at + 3] ^= 0x01;
-        let error = decode_prediction(path, &bytes).unwrap_err().to_string();
+        let error = decode_prediction(path, &bytes, None)
+            .unwrap_err()
+            .to_string();
         assert!(
             error.contains("array `points`") && error.contains("CRC-32"),
             "{error}"
         );
         // Bytes known by their hash are not checked again: the changed value is read as it is.
-        let known = decode_known_prediction(path, &bytes).unwrap();
+        let known = decode_known_prediction(path, &bytes, None).unwrap();
         assert_ne!(known.points, prediction.points);
         assert_eq!(known.conf, prediction.conf);
         // Read from the file in one pass: the same, the hash as of the whole file.
@@ -1459,7 +1489,7 @@ mod tests {
             write_prediction(&path, &prediction).unwrap();
             let bytes = std::fs::read(&path).unwrap();
             let whole = (
-                decode_prediction(&path, &bytes).unwrap(),
+                decode_prediction(&path, &bytes, None).unwrap(),
                 WindowFile::of(&bytes),
             );
             assert_eq!(read_window_file(&path, None).unwrap(), whole);
@@ -1546,6 +1576,30 @@ mod tests {
         let itself = WindowFile::of(&damaged);
         let read = read_window_images(path, Cursor::new(&damaged), Some(&itself), wanted);
         assert_eq!(read.unwrap(), (expected, itself));
+
+        // A compact file keeping every positive confidence: the same images picked, decoded alone.
+        let dir = scratch("picked-compact");
+        let compact = dir.join("w00000.npz");
+        write_confident(&compact, &prediction, f32::MIN_POSITIVE).unwrap();
+        let bytes = std::fs::read(&compact).unwrap();
+        let whole = read_prediction(&compact).unwrap();
+        let zero_where_not_positive = |p: &WindowPrediction| {
+            let mut points = p.points.clone();
+            for (i, &c) in p.conf.iter().enumerate() {
+                if c == 0.0 {
+                    points[3 * i..3 * i + 3].fill(0.0);
+                }
+            }
+            points
+        };
+        assert_eq!(whole.points, zero_where_not_positive(&prediction));
+        let file = WindowFile::of(&bytes);
+        for known in [Some(&file), None] {
+            let read = read_window_images(path, Cursor::new(&bytes), known, wanted).unwrap();
+            assert_eq!(read, (picked(whole.clone(), wanted), file.clone()));
+            assert_eq!(read.0.frame, [0, 0, 2]);
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// The name and `.npy` bytes of array `name` in the window file `bytes`.
@@ -1565,7 +1619,7 @@ mod tests {
     fn bad_values_are_refused_at_their_pixel_and_unused_non_finite_points_zeroed() {
         let path = Path::new("w00000.npz");
         let decode = |prediction: &WindowPrediction| {
-            decode_prediction(path, &encoded(prediction)).map_err(|e| e.to_string())
+            decode_prediction(path, &encoded(prediction), None).map_err(|e| e.to_string())
         };
         // Image 1, row 2, column 4 of 2 images of 3×5 pixels.
         let at = 15 + 2 * 5 + 4;

@@ -8,23 +8,27 @@
 //! positive confidence not kept reads back as [`DROPPED_CONFIDENCE`], below every kept one, so
 //! the threshold at the cache's percentile or any higher one is the same value as before, and the
 //! same pixels are trusted. A lower percentile would rank among the pixels not kept, which
-//! [`crate::align::confidence_threshold`]'s callers refuse.
+//! [`crate::align::kept_threshold`] refuses.
 //!
-//! The array's bytes are one zstd frame (with its content checksum) of, in order: a header
+//! The array's bytes are zstd frames, each with its content checksum. The first holds a header
 //! ([`MAGIC`], `H` and `W` as u32, flags as u32: bit 0 = colours present), a bit per pixel of
-//! "confidence > 0", a bit per pixel of "kept" (`[S, H, W]` order, least significant bit first),
-//! then of the kept pixels in that order: the confidences' f32 bit patterns split into four byte
-//! planes (every value's lowest byte, then every second byte, …), the points' f32 bit patterns,
-//! each XORed with the same coordinate of the previous kept point, split likewise into four planes
-//! of `3·n` bytes, and the colours. Neighbouring points differ little, so the XOR leaves the high
-//! bytes mostly zero, and the planes put them together for zstd: 4.2 bytes a pixel of the window
-//! at the default percentile, against 19 as `.npz` arrays (BENCHMARKS.md).
+//! "confidence > 0" and a bit per pixel of "kept" (`[S, H, W]` order, least significant bit
+//! first). Then comes a frame per image, of the `m` pixels of the image kept, in order: their
+//! confidences' f32 bit patterns split into four byte planes (every value's lowest byte, then every
+//! second byte, …), their points' f32 bit patterns, each XORed with the same coordinate of the
+//! image's previous kept point, split likewise into four planes of `3·m` bytes, and their colours.
+//! Neighbouring points differ little, so the XOR leaves the high bytes mostly zero, and the planes
+//! put them together for zstd: 4.2 bytes a pixel of the window at the default percentile, against
+//! 19 as `.npz` arrays (BENCHMARKS.md). A frame per image lets the images be coded in parallel and
+//! the images a reader does not want be skipped.
 
-use std::io::{Read, Write};
+use std::io::Read;
+
+use rayon::prelude::*;
 
 use super::WindowPrediction;
 
-/// The first bytes of the decompressed array.
+/// The first bytes of the decompressed header.
 const MAGIC: &[u8; 8] = b"TALOPIX1";
 
 /// zstd's level: its default, 3.
@@ -41,49 +45,63 @@ pub const DROPPED_CONFIDENCE: f32 = f32::from_bits(1);
 /// The `pixels` array of `p`, keeping the pixels whose confidence is positive and at least
 /// `threshold`.
 pub fn encode(p: &WindowPrediction, threshold: f32) -> std::io::Result<Vec<u8>> {
-    let n = p.conf.len();
     let keep = |c: f32| c > 0.0 && c >= threshold;
-    let mut positive = vec![0u8; n.div_ceil(8)];
-    let mut kept = vec![0u8; n.div_ceil(8)];
-    for (i, &c) in p.conf.iter().enumerate() {
-        positive[i / 8] |= u8::from(c > 0.0) << (i % 8);
-        kept[i / 8] |= u8::from(keep(c)) << (i % 8);
-    }
-    let count = kept.iter().map(|b| b.count_ones() as usize).sum::<usize>();
-    let mut conf = vec![0u8; 4 * count];
-    let mut points = vec![0u8; 12 * count];
-    let mut rgb = Vec::with_capacity(if p.rgb.is_some() { 3 * count } else { 0 });
-    let mut previous = [0u32; 3];
-    let confident = (0..n).filter(|&i| keep(p.conf[i]));
-    for (j, i) in confident.enumerate() {
-        for (plane, byte) in p.conf[i].to_bits().to_le_bytes().into_iter().enumerate() {
-            conf[plane * count + j] = byte;
-        }
-        for axis in 0..3 {
-            let bits = p.points[3 * i + axis].to_bits();
-            let delta = (bits ^ previous[axis]).to_le_bytes();
-            previous[axis] = bits;
-            for (plane, byte) in delta.into_iter().enumerate() {
-                points[plane * 3 * count + 3 * j + axis] = byte;
-            }
-        }
-        if let Some(colours) = &p.rgb {
-            rgb.extend_from_slice(&colours[3 * i..3 * i + 3]);
-        }
-    }
-    let mut encoder = zstd::stream::write::Encoder::new(Vec::new(), LEVEL)?;
-    encoder.include_checksum(true)?;
-    encoder.write_all(MAGIC)?;
+    let mut header = MAGIC.to_vec();
     for word in [p.height as u32, p.width as u32, u32::from(p.rgb.is_some())] {
-        encoder.write_all(&word.to_le_bytes())?;
+        header.extend_from_slice(&word.to_le_bytes());
     }
-    for part in [&positive, &kept, &conf, &points, &rgb] {
-        encoder.write_all(part)?;
+    header.extend(mask(&p.conf, |c| c > 0.0));
+    header.extend(mask(&p.conf, keep));
+    let mut bytes = compress(&header)?;
+    let pixels = p.height * p.width;
+    let images: Vec<Vec<u8>> = (0..p.len())
+        .into_par_iter()
+        .map(|s| {
+            let kept: Vec<usize> = (s * pixels..(s + 1) * pixels)
+                .filter(|&i| keep(p.conf[i]))
+                .collect();
+            let mut content = Vec::with_capacity(19 * kept.len());
+            push_planes(kept.iter().map(|&i| p.conf[i].to_bits()), &mut content);
+            let mut previous = [0u32; 3];
+            let deltas = kept.iter().flat_map(|&i| {
+                let point = &p.points[3 * i..3 * i + 3];
+                std::array::from_fn::<u32, 3, _>(|axis| {
+                    let bits = point[axis].to_bits();
+                    let delta = bits ^ previous[axis];
+                    previous[axis] = bits;
+                    delta
+                })
+            });
+            push_planes(deltas, &mut content);
+            if let Some(rgb) = &p.rgb {
+                content.extend(kept.iter().flat_map(|&i| &rgb[3 * i..3 * i + 3]));
+            }
+            compress(&content)
+        })
+        .collect::<std::io::Result<_>>()?;
+    for image in images {
+        bytes.extend(image);
     }
-    encoder.finish()
+    Ok(bytes)
 }
 
-/// The pixel arrays of a window of `images` images as [`encode`] wrote them in `bytes`.
+/// `content` as one zstd frame with its content checksum.
+fn compress(content: &[u8]) -> std::io::Result<Vec<u8>> {
+    let mut compressor = zstd::bulk::Compressor::new(LEVEL)?;
+    compressor.set_parameter(zstd::zstd_safe::CParameter::ChecksumFlag(true))?;
+    compressor.compress(content)
+}
+
+/// A bit per value of `conf`, set where `test` holds, least significant bit first.
+fn mask(conf: &[f32], test: impl Fn(f32) -> bool) -> Vec<u8> {
+    let bytes = conf.chunks(8).map(|eight| {
+        let bits = eight.iter().enumerate();
+        bits.fold(0u8, |byte, (b, &c)| byte | u8::from(test(c)) << b)
+    });
+    bytes.collect()
+}
+
+/// The pixel arrays of the images of a window that [`decode`] picked, as [`encode`] wrote them.
 pub struct Pixels {
     pub height: usize,
     pub width: usize,
@@ -96,14 +114,170 @@ pub struct Pixels {
     pub rgb: Option<Vec<u8>>,
 }
 
-/// Decodes the `pixels` array `bytes` of a window of `images` images; what is wrong is said for
-/// the caller to name the file and array with. The values are validated by the caller, as those
-/// of `points` and `conf` are.
-pub fn decode(bytes: &[u8], images: usize) -> std::result::Result<Pixels, String> {
-    let mut decoder = zstd::stream::read::Decoder::with_buffer(bytes)
+/// Decodes the `pixels` array `bytes` of a window of `images` images, into arrays of the images
+/// `picks` keeps alone (one flag per image; all where `None`), whose frames alone are
+/// decompressed; what is wrong is said for the caller to name the file and array with. The
+/// values are validated by the caller, as those of `points` and `conf` are.
+pub fn decode(
+    bytes: &[u8],
+    images: usize,
+    picks: Option<&[bool]>,
+) -> std::result::Result<Pixels, String> {
+    assert!(
+        picks.is_none_or(|picks| picks.len() == images),
+        "a pick per image"
+    );
+    let frame_at = |at: usize, what: &str| {
+        zstd::zstd_safe::find_frame_compressed_size(&bytes[at..]).map_err(|code| {
+            format!(
+                "{what} are not a zstd frame ({})",
+                zstd::zstd_safe::get_error_name(code)
+            )
+        })
+    };
+    let header_len = frame_at(0, "its first bytes")?;
+    let header = read_header(&bytes[..header_len], images)?;
+    let (height, width) = (header.height, header.width);
+    let mut frames = Vec::with_capacity(images);
+    let mut at = header_len;
+    for s in 0..images {
+        if at == bytes.len() {
+            return Err(format!("it ends before the pixels of image {s}"));
+        }
+        let len = frame_at(at, &format!("the pixels of image {s}"))?;
+        frames.push(&bytes[at..at + len]);
+        at += len;
+    }
+    if at != bytes.len() {
+        return Err("it holds bytes after its pixels".into());
+    }
+
+    let pixels = height * width;
+    let picked: Vec<usize> = (0..images)
+        .filter(|&s| picks.is_none_or(|picks| picks[s]))
+        .collect();
+    let mut conf = vec![0.0f32; picked.len() * pixels];
+    let mut points = vec![0.0f32; 3 * conf.len()];
+    let mut rgb = header.colours.then(|| vec![0u8; 3 * conf.len()]);
+    let mut jobs: Vec<Image<'_>> = picked
+        .iter()
+        .zip(conf.chunks_mut(pixels))
+        .zip(points.chunks_mut(3 * pixels))
+        .map(|((&s, conf), points)| Image {
+            s,
+            conf,
+            points,
+            rgb: None,
+        })
+        .collect();
+    if let Some(rgb) = &mut rgb {
+        for (job, rgb) in jobs.iter_mut().zip(rgb.chunks_mut(3 * pixels)) {
+            job.rgb = Some(rgb);
+        }
+    }
+    // Each thread decompresses into a buffer of its own, kept from one image to the next.
+    jobs.into_par_iter().try_for_each_init(
+        || (zstd::bulk::Decompressor::new(), Vec::new()),
+        |(decompressor, content), image| {
+            let decompressor = decompressor
+                .as_mut()
+                .map_err(|e| format!("cannot decompress its pixels: {e}"))?;
+            let frame = frames[image.s];
+            decode_image(image, frame, &header, decompressor, content)
+        },
+    )?;
+    Ok(Pixels {
+        height,
+        width,
+        points,
+        conf,
+        rgb,
+    })
+}
+
+/// Decodes the pixels of `image` from its zstd frame `frame`, into its arrays, through `content`.
+fn decode_image(
+    Image {
+        s,
+        conf,
+        points,
+        mut rgb,
+    }: Image<'_>,
+    frame: &[u8],
+    header: &Header,
+    decompressor: &mut zstd::bulk::Decompressor<'_>,
+    content: &mut Vec<u8>,
+) -> std::result::Result<(), String> {
+    let pixels = header.height * header.width;
+    let range = s * pixels..(s + 1) * pixels;
+    let words = |mask| words(mask, range.clone());
+    for ((at, positive), (_, kept)) in words(&header.positive).zip(words(&header.kept)) {
+        for_each_bit(at, positive & !kept, |i| {
+            conf[i - range.start] = DROPPED_CONFIDENCE;
+        });
+    }
+    let m: usize = words(&header.kept)
+        .map(|(_, bits)| bits.count_ones() as usize)
+        .sum();
+    let len = if header.colours { 19 * m } else { 16 * m };
+    content.clear();
+    content.reserve(len);
+    decompressor
+        .decompress_to_buffer(frame, content)
+        .map_err(|e| format!("cannot decompress the pixels of image {s}: {e}"))?;
+    if content.len() != len {
+        return Err(format!(
+            "the pixels of image {s} decompress to {} bytes (expected {len}: {} a kept pixel)",
+            content.len(),
+            len / m.max(1)
+        ));
+    }
+    let (conf_planes, rest) = content.split_at(4 * m);
+    let (point_planes, colours) = rest.split_at(12 * m);
+    let conf_planes = planes(conf_planes);
+    let point_planes = planes(point_planes);
+    let value = |[a, b, c, d]: [&[u8]; 4], k: usize| u32::from_le_bytes([a[k], b[k], c[k], d[k]]);
+    let (mut j, mut previous) = (0, [0u32; 3]);
+    for (at, kept) in words(&header.kept) {
+        for_each_bit(at, kept, |i| {
+            let i = i - range.start;
+            conf[i] = f32::from_bits(value(conf_planes, j));
+            for (axis, last) in previous.iter_mut().enumerate() {
+                *last ^= value(point_planes, 3 * j + axis);
+                points[3 * i + axis] = f32::from_bits(*last);
+            }
+            if let Some(rgb) = rgb.as_deref_mut() {
+                rgb[3 * i..3 * i + 3].copy_from_slice(&colours[3 * j..3 * j + 3]);
+            }
+            j += 1;
+        });
+    }
+    Ok(())
+}
+
+/// The arrays of image `s` of a window, which one thread decodes its pixels into.
+struct Image<'a> {
+    s: usize,
+    conf: &'a mut [f32],
+    points: &'a mut [f32],
+    rgb: Option<&'a mut [u8]>,
+}
+
+/// What the first frame of a `pixels` array holds.
+struct Header {
+    height: usize,
+    width: usize,
+    colours: bool,
+    positive: Vec<u8>,
+    kept: Vec<u8>,
+}
+
+/// The header frame `frame` of the `pixels` array of a window of `images` images, decompressed
+/// as it comes (not into a buffer of a size it declares) and checked.
+fn read_header(frame: &[u8], images: usize) -> std::result::Result<Header, String> {
+    let mut decoder = zstd::stream::read::Decoder::with_buffer(frame)
         .map_err(|e| format!("not a zstd stream: {e}"))?;
-    let mut read = |len: usize, what: &str| -> std::result::Result<Vec<u8>, String> {
-        // Read as it comes, not allocated from the declared size up front.
+    let mut read = |len: usize, what: &str| {
         let mut part = Vec::new();
         (&mut decoder)
             .take(len as u64)
@@ -137,55 +311,83 @@ pub fn decode(bytes: &[u8], images: usize) -> std::result::Result<Pixels, String
         })?;
     let positive = read(n.div_ceil(8), "the mask of positive confidences")?;
     let kept = read(n.div_ceil(8), "the mask of pixels kept")?;
-    let bit = |mask: &[u8], i: usize| mask[i / 8] >> (i % 8) & 1 == 1;
-    if let Some(i) = (0..n).find(|&i| bit(&kept, i) && !bit(&positive, i)) {
+    let mut rest = [0u8; 1];
+    match decoder.read(&mut rest) {
+        Ok(0) => {}
+        Ok(_) => return Err("its header frame holds bytes after its masks".into()),
+        Err(e) => return Err(format!("cannot decompress the end of its header: {e}")),
+    }
+    let not_positive = kept.iter().zip(&positive).map(|(k, p)| k & !p);
+    if let Some((at, bits)) = not_positive.enumerate().find(|(_, bits)| *bits != 0) {
+        let i = 8 * at + bits.trailing_zeros() as usize;
         return Err(format!(
             "pixel {i} is kept but its confidence is not positive"
         ));
     }
-    let count = kept.iter().map(|b| b.count_ones() as usize).sum::<usize>();
-    let conf_planes = read(4 * count, "the confidences")?;
-    let point_planes = read(12 * count, "the points")?;
-    let colours = read(if flags == 1 { 3 * count } else { 0 }, "the colours")?;
-    let mut rest = [0u8; 1];
-    match decoder.read(&mut rest) {
-        Ok(0) => {}
-        Ok(_) => return Err("it holds bytes after its pixels".into()),
-        Err(e) => return Err(format!("cannot decompress its end: {e}")),
+    let beyond = |mask: &[u8]| n % 8 != 0 && mask[n / 8] >> (n % 8) != 0;
+    if beyond(&positive) || beyond(&kept) {
+        return Err(format!("its masks have bits set beyond its {n} pixels"));
     }
-
-    let mut conf = vec![0.0f32; n];
-    let mut points = vec![0.0f32; 3 * n];
-    let mut rgb = (flags == 1).then(|| vec![0u8; 3 * n]);
-    let mut previous = [0u32; 3];
-    let mut j = 0;
-    for i in 0..n {
-        if !bit(&kept, i) {
-            if bit(&positive, i) {
-                conf[i] = DROPPED_CONFIDENCE;
-            }
-            continue;
-        }
-        let plane = |planes: &[u8], stride: usize, at: usize| {
-            u32::from_le_bytes(std::array::from_fn(|b| planes[b * stride + at]))
-        };
-        conf[i] = f32::from_bits(plane(&conf_planes, count, j));
-        for axis in 0..3 {
-            previous[axis] ^= plane(&point_planes, 3 * count, 3 * j + axis);
-            points[3 * i + axis] = f32::from_bits(previous[axis]);
-        }
-        if let Some(rgb) = &mut rgb {
-            rgb[3 * i..3 * i + 3].copy_from_slice(&colours[3 * j..3 * j + 3]);
-        }
-        j += 1;
-    }
-    Ok(Pixels {
+    Ok(Header {
         height,
         width,
-        points,
-        conf,
-        rgb,
+        colours: flags == 1,
+        positive,
+        kept,
     })
+}
+
+/// The network resolution `(H, W)` that the `pixels` array whose bytes `reader` gives declares,
+/// decompressing its header alone; `None` where it has none.
+pub fn resolution(reader: impl Read) -> Option<(usize, usize)> {
+    let mut decoder = zstd::stream::read::Decoder::new(reader).ok()?;
+    let mut header = [0u8; MAGIC.len() + 8];
+    decoder.read_exact(&mut header).ok()?;
+    let word = |at: usize| u32::from_le_bytes(header[at..at + 4].try_into().expect("4 bytes"));
+    (header[..MAGIC.len()] == MAGIC[..])
+        .then(|| (word(MAGIC.len()) as usize, word(MAGIC.len() + 4) as usize))
+}
+
+/// The words of `mask` (least significant bit first) that hold the bits of `range`, as (the index
+/// of their first bit, the word with the bits outside `range` cleared).
+fn words(mask: &[u8], range: std::ops::Range<usize>) -> impl Iterator<Item = (usize, u64)> + '_ {
+    let (start, end) = (range.start, range.end);
+    (start / 64..end.div_ceil(64)).map(move |w| {
+        let mut bytes = [0u8; 8];
+        let (from, to) = ((8 * w).min(mask.len()), (8 * w + 8).min(mask.len()));
+        bytes[..to - from].copy_from_slice(&mask[from..to]);
+        let mut bits = u64::from_le_bytes(bytes);
+        if w == start / 64 {
+            bits &= !0u64 << (start % 64);
+        }
+        if end < 64 * (w + 1) {
+            bits &= (1u64 << (end - 64 * w)) - 1;
+        }
+        (64 * w, bits)
+    })
+}
+
+/// Calls `f(at + b)` for each bit `b` set in `bits`, lowest first.
+fn for_each_bit(at: usize, mut bits: u64, mut f: impl FnMut(usize)) {
+    while bits != 0 {
+        f(at + bits.trailing_zeros() as usize);
+        bits &= bits - 1;
+    }
+}
+
+/// The four byte planes of `bytes`, which [`push_planes`] wrote.
+fn planes(bytes: &[u8]) -> [&[u8]; 4] {
+    let m = bytes.len() / 4;
+    std::array::from_fn(|plane| &bytes[plane * m..(plane + 1) * m])
+}
+
+/// Appends `values` to `out` as four byte planes: every value's lowest byte, then every second
+/// byte, and so on.
+fn push_planes(values: impl Iterator<Item = u32>, out: &mut Vec<u8>) {
+    let values: Vec<u32> = values.collect();
+    for plane in 0..4 {
+        out.extend(values.iter().map(|v| (v >> (8 * plane)) as u8));
+    }
 }
 
 #[cfg(test)]
@@ -237,7 +439,7 @@ mod tests {
                 p.rgb = None;
             }
             let threshold = confidence_threshold(&p.conf, 60.0);
-            let back = decode(&encode(&p, threshold).unwrap(), p.len()).unwrap();
+            let back = decode(&encode(&p, threshold).unwrap(), p.len(), None).unwrap();
             assert_eq!((back.height, back.width), (p.height, p.width));
             assert_eq!(back.rgb.is_some(), colours);
             let mut kept = 0;
@@ -270,12 +472,62 @@ mod tests {
     }
 
     #[test]
+    fn the_images_picked_are_decoded_alone() {
+        let p = window(4);
+        let bytes = encode(&p, confidence_threshold(&p.conf, 60.0)).unwrap();
+        let all = decode(&bytes, 4, None).unwrap();
+        let some = decode(&bytes, 4, Some(&[false, true, false, true])).unwrap();
+        let n = p.height * p.width;
+        let of = |values: &[f32], per_pixel: usize| {
+            let image = |s: usize| &values[s * per_pixel * n..(s + 1) * per_pixel * n];
+            [image(1), image(3)].concat()
+        };
+        assert_eq!(some.conf, of(&all.conf, 1));
+        assert_eq!(some.points, of(&all.points, 3));
+        let rgb = all.rgb.unwrap();
+        assert_eq!(
+            some.rgb.unwrap(),
+            [&rgb[3 * n..6 * n], &rgb[9 * n..]].concat()
+        );
+        // A damaged image frame is found only where it is decoded.
+        let mut damaged = bytes.clone();
+        let last = damaged.len() - 20;
+        damaged[last] ^= 0x08;
+        assert!(decode(&damaged, 4, Some(&[true, true, true, false])).is_ok());
+        assert!(decode(&damaged, 4, None).is_err());
+    }
+
+    #[test]
+    fn the_bits_of_a_range_are_found_across_words() {
+        let mask: Vec<u8> = (0..40u32)
+            .map(|b| (b.wrapping_mul(37) % 256) as u8)
+            .collect();
+        let bit = |i: usize| mask[i / 8] >> (i % 8) & 1 == 1;
+        for (start, end) in [
+            (0, 320),
+            (3, 64),
+            (63, 65),
+            (64, 128),
+            (100, 101),
+            (130, 319),
+            (7, 7),
+        ] {
+            let expected: Vec<usize> = (start..end).filter(|&i| bit(i)).collect();
+            let mut found = Vec::new();
+            for (at, bits) in words(&mask, start..end) {
+                for_each_bit(at, bits, |i| found.push(i));
+            }
+            assert_eq!(found, expected, "{start}..{end}");
+        }
+    }
+
+    #[test]
     fn damaged_or_hostile_bytes_are_refused_with_what_is_wrong() {
         let p = window(2);
         let bytes = encode(&p, confidence_threshold(&p.conf, 60.0)).unwrap();
-        let refused = |bytes: &[u8], images: usize| decode(bytes, images).err().unwrap();
+        let refused = |bytes: &[u8], images: usize| decode(bytes, images, None).err().unwrap();
         // Cut short, or a byte changed: zstd's frame or its content checksum says so.
-        assert!(refused(&bytes[..bytes.len() - 9], 2).contains("decompress"));
+        assert!(refused(&bytes[..bytes.len() - 9], 2).contains("zstd frame"));
         let mut changed = bytes.clone();
         let middle = changed.len() / 2;
         changed[middle] ^= 0x10;
@@ -293,8 +545,10 @@ mod tests {
         assert!(refused(&frame(&header(0, 5, 0)), 1).contains("expected H, W"));
         assert!(refused(&frame(&header(2, 2, 4)), 1).contains("flags 4"));
         assert!(refused(&frame(&header(65535, 65535, 0)), 100).contains("at most"));
-        // Pixel 3 kept with a confidence that is not positive.
+        // Pixel 3 kept with a confidence that is not positive; a bit for a fifth pixel of four.
         let masks = [header(2, 2, 0), vec![0b0001], vec![0b1001]].concat();
         assert!(refused(&frame(&masks), 1).contains("pixel 3 is kept"));
+        let masks = [header(2, 2, 0), vec![0b1_0001], vec![0b0001]].concat();
+        assert!(refused(&frame(&masks), 1).contains("beyond its 4 pixels"));
     }
 }
