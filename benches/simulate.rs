@@ -1,18 +1,20 @@
 //! Benchmark of the simulated foundation model: one window of 5 cameras × 4 frames at VGGT's
 //! 518×350 network resolution (case 3, every corruption on), on a synthetic waymo5 scene rendered
 //! at the same size. Run with `cargo bench --bench simulate`; it prints the median and the fastest
-//! of several passes for decoding the window's images, the simulation itself and writing the
-//! window's `.npz`.
+//! of several passes for decoding the window's images, the simulation itself, and writing and
+//! reading the window's file, as full `.npz` arrays and in the cache's compact layout (the pixels
+//! at or above the 60th percentile of its confidences), with the two files' sizes.
 
 use std::time::{Duration, Instant};
 
 use indicatif::ProgressBar;
 
+use talo::align::confidence_threshold;
 use talo::model::simulated::{Case, SimulatedModel, SimulatedSettings};
 use talo::model::{NetworkSize, WindowInput, WindowModel};
 use talo::scene::Scene;
 use talo::synth::{Rig, SynthOptions, synthesize};
-use talo::window::{Schedule, ScheduleOptions, write_prediction};
+use talo::window::{Schedule, ScheduleOptions, read_prediction, write_confident, write_prediction};
 
 const PASSES: usize = 10;
 
@@ -44,6 +46,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = SimulatedModel::new(settings, &scene, &dir)?;
 
     let (mut load, mut predict, mut write) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut read, mut write_compact, mut read_compact) = (Vec::new(), Vec::new(), Vec::new());
+    let (full, compact) = (dir.join("w00001.npz"), dir.join("w00002.npz"));
     for _ in 0..PASSES + 1 {
         let t = Instant::now();
         let input = WindowInput::load(&dir, &scene, window)?;
@@ -52,9 +56,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let output = model.predict(&input)?;
         predict.push(t.elapsed());
         let t = Instant::now();
-        write_prediction(&dir.join("w00001.npz"), &output.prediction)?;
+        write_prediction(&full, &output.prediction)?;
         write.push(t.elapsed());
+        let t = Instant::now();
+        read_prediction(&full)?;
+        read.push(t.elapsed());
+        let t = Instant::now();
+        let threshold = confidence_threshold(&output.prediction.conf, 60.0);
+        write_confident(&compact, &output.prediction, threshold)?;
+        write_compact.push(t.elapsed());
+        let t = Instant::now();
+        read_prediction(&compact)?;
+        read_compact.push(t.elapsed());
     }
+    let size = |path: &std::path::Path| std::fs::metadata(path).map(|m| m.len() as f64 / 1e6);
+    let sizes = (size(&full)?, size(&compact)?);
     let _ = std::fs::remove_dir_all(&dir);
     println!(
         "simulate one window: 20 images (5 cameras × 4 frames) at 518×350, case3, {} threads, {PASSES} passes after a warm-up",
@@ -64,6 +80,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("decode images", load),
         ("simulate", predict),
         ("write .npz", write),
+        ("read .npz", read),
+        ("write compact", write_compact),
+        ("read compact", read_compact),
     ] {
         let (median, fastest) = summary(&times[1..]);
         println!(
@@ -72,6 +91,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ms(fastest)
         );
     }
+    println!("  files: .npz {:.1} MB, compact {:.1} MB", sizes.0, sizes.1);
     Ok(())
 }
 
