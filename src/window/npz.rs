@@ -54,11 +54,7 @@ pub fn window_file_name(k: usize) -> String {
 /// Writes `prediction` to `path` atomically, streamed into the file. A prediction whose arrays
 /// disagree in size, or with an index beyond int32, is a bug of the model that made it (exit 1).
 pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()> {
-    let not_written =
-        |why: String| Error::Failed(format!("{}: not written: {why}", path.display()));
-    prediction.check_sizes().map_err(not_written)?;
-    let indices = Indices::of(prediction).map_err(not_written)?;
-    atomic::stage_owned(path, |file| encode(prediction, &indices, None, file))?.commit()
+    write(path, prediction, None)
 }
 
 /// [`write_prediction`] in the cache's compact layout: the pixels whose confidence is positive and
@@ -67,16 +63,22 @@ pub fn write_prediction(path: &Path, prediction: &WindowPrediction) -> Result<()
 /// percentile at or above the one `threshold` is at, with the same pixels, points, confidences
 /// and colours above it.
 pub fn write_confident(path: &Path, prediction: &WindowPrediction, threshold: f32) -> Result<()> {
+    write(path, prediction, Some(threshold))
+}
+
+/// Writes `prediction` to `path` atomically, streamed into the file: every pixel, or in the
+/// compact layout those at and above `threshold`.
+fn write(path: &Path, prediction: &WindowPrediction, threshold: Option<f32>) -> Result<()> {
     let not_written =
         |why: String| Error::Failed(format!("{}: not written: {why}", path.display()));
     prediction.check_sizes().map_err(not_written)?;
     let indices = Indices::of(prediction).map_err(not_written)?;
-    let pixels = pixels::encode(prediction, threshold)
+    let pixels = threshold
+        .map(|threshold| pixels::encode(prediction, threshold))
+        .transpose()
         .map_err(|e| not_written(format!("cannot compress its pixels: {e}")))?;
-    atomic::stage_owned(path, |file| {
-        encode(prediction, &indices, Some(&pixels), file)
-    })?
-    .commit()
+    let pixels = pixels.as_deref();
+    atomic::stage_owned(path, |file| encode(prediction, &indices, pixels, file))?.commit()
 }
 
 /// Reads and validates a window prediction. Every problem is an input error (exit 2) naming the
@@ -147,7 +149,7 @@ pub fn read_window_images(
     path: &Path,
     mut reader: impl Read + Seek,
     known: Option<&WindowFile>,
-    wanted: Option<&dyn Fn(u32, u32) -> bool>,
+    wanted: Wanted<'_>,
 ) -> Result<(WindowPrediction, WindowFile)> {
     let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
     let size = reader.seek(SeekFrom::End(0)).map_err(cannot)?;
@@ -259,10 +261,7 @@ fn picked_images(images: Images, picks: &[bool]) -> Images {
 
 /// `prediction` of the images `wanted(frame, camera)` picks (the same prediction when it picks
 /// every image, or is `None`).
-fn picked(
-    prediction: WindowPrediction,
-    wanted: Option<&dyn Fn(u32, u32) -> bool>,
-) -> WindowPrediction {
+fn picked(prediction: WindowPrediction, wanted: Wanted<'_>) -> WindowPrediction {
     let Some(wanted) = wanted else {
         return prediction;
     };
@@ -1549,7 +1548,7 @@ mod tests {
             ),
             ..prediction.clone()
         };
-        let wanted: Option<&dyn Fn(u32, u32) -> bool> = Some(&wanted);
+        let wanted: Wanted<'_> = Some(&wanted);
         assert_eq!(picked(prediction.clone(), wanted), expected);
         for known in [Some(&file), None] {
             let read = read_window_images(path, Cursor::new(&bytes), known, wanted).unwrap();
