@@ -31,6 +31,9 @@ use super::WindowPrediction;
 /// The first bytes of the decompressed header.
 const MAGIC: &[u8; 8] = b"TALOPIX1";
 
+/// The header's bytes: [`MAGIC`], then `H`, `W` and the flags as little-endian u32.
+const HEADER: usize = MAGIC.len() + 12;
+
 /// zstd's level: its default, 3.
 const LEVEL: i32 = 3;
 
@@ -288,15 +291,10 @@ fn read_header(frame: &[u8], images: usize) -> std::result::Result<Header, Strin
         }
         Ok(part)
     };
-    let header = read(MAGIC.len() + 12, "the header")?;
-    if header[..MAGIC.len()] != MAGIC[..] {
+    let header = read(HEADER, "the header")?;
+    let Some([height, width, flags]) = header_words(&header) else {
         return Err("not talo's compact pixels (its header does not start with TALOPIX1)".into());
-    }
-    let word = |i: usize| {
-        let at = MAGIC.len() + 4 * i;
-        u32::from_le_bytes(header[at..at + 4].try_into().expect("4 bytes")) as usize
     };
-    let (height, width, flags) = (word(0), word(1), word(2));
     if height == 0 || width == 0 || flags > 1 {
         return Err(format!(
             "its header declares {height}×{width} pixels (H×W) and flags {flags} (expected H, W ≥ 1 and flags 0 or 1)"
@@ -341,11 +339,17 @@ fn read_header(frame: &[u8], images: usize) -> std::result::Result<Header, Strin
 /// decompressing its header alone; `None` where it has none.
 pub fn resolution(reader: impl Read) -> Option<(usize, usize)> {
     let mut decoder = zstd::stream::read::Decoder::new(reader).ok()?;
-    let mut header = [0u8; MAGIC.len() + 8];
+    let mut header = [0u8; HEADER];
     decoder.read_exact(&mut header).ok()?;
-    let word = |at: usize| u32::from_le_bytes(header[at..at + 4].try_into().expect("4 bytes"));
-    (header[..MAGIC.len()] == MAGIC[..])
-        .then(|| (word(MAGIC.len()) as usize, word(MAGIC.len() + 4) as usize))
+    let [height, width, _] = header_words(&header)?;
+    Some((height, width))
+}
+
+/// `H`, `W` and the flags of the `HEADER` bytes `header`, where they start with [`MAGIC`].
+fn header_words(header: &[u8]) -> Option<[usize; 3]> {
+    let words = header.strip_prefix(&MAGIC[..])?;
+    let word = |i: usize| u32::from_le_bytes(words[4 * i..4 * i + 4].try_into().expect("4 bytes"));
+    Some(std::array::from_fn(|i| word(i) as usize))
 }
 
 /// The words of `mask` (least significant bit first) that hold the bits of `range`, as (the index
