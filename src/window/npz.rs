@@ -774,7 +774,7 @@ fn decode_pixels(
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
     if !has(archive, "points") && has(archive, "pixels") {
         let (shape, bytes) =
-            read_u8(archive, Some(file), "pixels").map_err(|why| bad("pixels", why))?;
+            read_bytes(archive, file, "pixels").map_err(|why| bad("pixels", why))?;
         expect_shape("pixels", &shape, &[bytes.len()]).map_err(|why| bad("pixels", why))?;
         let picks: Option<Vec<bool>> = wanted.map(|wanted| {
             let image = images.frame.iter().zip(&images.camera);
@@ -1209,6 +1209,34 @@ fn read_u8(
     }
 }
 
+/// The uint8 array `name` as [`read_u8`] reads it, but its values where they lie in the file's
+/// bytes when it is stored in them uncompressed (as talo writes it), not copied.
+fn read_bytes<'a>(
+    archive: &mut ZipArchive<impl Read + Seek>,
+    file: InPlace<'a>,
+    name: &str,
+) -> std::result::Result<(Vec<usize>, Cow<'a, [u8]>), String> {
+    let npy = open_array(archive, Some(file), name)?;
+    let shape = dims(&npy);
+    if type_of(&npy) != Some((TypeChar::Uint, 1)) {
+        return Err(wrong_type(&npy, "uint8"));
+    }
+    let count = npy.len() as usize;
+    let cursor = npy.into_inner();
+    let start = cursor.position() as usize;
+    let values = match cursor.into_inner() {
+        Cow::Borrowed(bytes) => Cow::Borrowed(&bytes[start..]),
+        Cow::Owned(mut bytes) => Cow::Owned(bytes.split_off(start)),
+    };
+    if values.len() != count {
+        return Err(format!(
+            "holds {} bytes of values (expected {count} for its shape)",
+            values.len()
+        ));
+    }
+    Ok((shape, values))
+}
+
 fn expect_shape(
     name: &str,
     shape: &[usize],
@@ -1406,6 +1434,19 @@ mod tests {
         };
         assert_eq!(images(&back), images(&prediction));
         assert_eq!(read_layout(&path).unwrap().1, [20, 25]);
+        // The same file with its arrays deflated (as `np.savez_compressed` would write them):
+        // its `pixels` read from the inflated bytes instead of in place, to the same prediction.
+        let bytes = std::fs::read(&path).unwrap();
+        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
+        let options = FileOptions::default().compression_method(CompressionMethod::Deflated);
+        for name in ["frame", "camera", "K", "T_window_from_camera", "pixels"] {
+            let (member, data) = member_of(&bytes, name);
+            zip.start_file(member, options).unwrap();
+            zip.write_all(&data).unwrap();
+        }
+        let deflated = dir.join(window_file_name(2));
+        std::fs::write(&deflated, zip.finish().unwrap().into_inner()).unwrap();
+        assert_eq!(read_prediction(&deflated).unwrap(), back);
         let full = dir.join(window_file_name(1));
         write_prediction(&full, &prediction).unwrap();
         let size = |path: &Path| std::fs::metadata(path).unwrap().len();

@@ -180,13 +180,13 @@ pub fn decode(
     }
     // Each thread decompresses into a buffer of its own, kept from one image to the next.
     jobs.into_par_iter().try_for_each_init(
-        || (zstd::bulk::Decompressor::new(), Vec::new()),
-        |(decompressor, content), image| {
+        || (zstd::bulk::Decompressor::new(), Vec::new(), Vec::new()),
+        |(decompressor, content, values), image| {
             let decompressor = decompressor
                 .as_mut()
                 .map_err(|e| format!("cannot decompress its pixels: {e}"))?;
             let frame = frames[image.s];
-            decode_image(image, frame, &header, decompressor, content)
+            decode_image(image, frame, &header, decompressor, (content, values))
         },
     )?;
     Ok(Pixels {
@@ -198,7 +198,8 @@ pub fn decode(
     })
 }
 
-/// Decodes the pixels of `image` from its zstd frame `frame`, into its arrays, through `content`.
+/// Decodes the pixels of `image` from its zstd frame `frame`, into its arrays, through `content`
+/// (the frame's bytes) and `values` (its values in order).
 fn decode_image(
     Image {
         s,
@@ -209,7 +210,7 @@ fn decode_image(
     frame: &[u8],
     header: &Header,
     decompressor: &mut zstd::bulk::Decompressor<'_>,
-    content: &mut Vec<u8>,
+    (content, values): (&mut Vec<u8>, &mut Vec<u32>),
 ) -> std::result::Result<(), String> {
     let pixels = header.height * header.width;
     let range = s * pixels..(s + 1) * pixels;
@@ -237,22 +238,35 @@ fn decode_image(
     }
     let (conf_planes, rest) = content.split_at(4 * m);
     let (point_planes, colours) = rest.split_at(12 * m);
-    let conf_planes = planes(conf_planes);
-    let point_planes = planes(point_planes);
-    let value = |[a, b, c, d]: [&[u8]; 4], k: usize| u32::from_le_bytes([a[k], b[k], c[k], d[k]]);
-    let (mut j, mut previous) = (0, [0u32; 3]);
+    // The values in order first, in passes that vectorise, then each to its pixel.
+    values.clear();
+    push_values(conf_planes, values);
+    push_values(point_planes, values);
+    let (conf_bits, point_bits) = values.split_at_mut(m);
+    let mut previous = [0u32; 3];
+    for point in point_bits.chunks_exact_mut(3) {
+        for (last, bits) in previous.iter_mut().zip(point) {
+            *last ^= *bits;
+            *bits = *last;
+        }
+    }
+    let mut kept_pixels = conf_bits.iter().zip(point_bits.chunks_exact(3)).zip(
+        colours
+            .chunks_exact(3)
+            .map(Some)
+            .chain(std::iter::repeat(None)),
+    );
     for (at, kept) in words(&header.kept) {
         for_each_bit(at, kept, |i| {
             let i = i - range.start;
-            conf[i] = f32::from_bits(value(conf_planes, j));
-            for (axis, last) in previous.iter_mut().enumerate() {
-                *last ^= value(point_planes, 3 * j + axis);
-                points[3 * i + axis] = f32::from_bits(*last);
+            let ((conf_bits, point_bits), colour) = kept_pixels.next().expect("a value a bit");
+            conf[i] = f32::from_bits(*conf_bits);
+            for (axis, bits) in point_bits.iter().enumerate() {
+                points[3 * i + axis] = f32::from_bits(*bits);
             }
-            if let Some(rgb) = rgb.as_deref_mut() {
-                rgb[3 * i..3 * i + 3].copy_from_slice(&colours[3 * j..3 * j + 3]);
+            if let (Some(rgb), Some(colour)) = (rgb.as_deref_mut(), colour) {
+                rgb[3 * i..3 * i + 3].copy_from_slice(colour);
             }
-            j += 1;
         });
     }
     Ok(())
@@ -379,10 +393,12 @@ fn for_each_bit(at: usize, mut bits: u64, mut f: impl FnMut(usize)) {
     }
 }
 
-/// The four byte planes of `bytes`, which [`push_planes`] wrote.
-fn planes(bytes: &[u8]) -> [&[u8]; 4] {
+/// Appends the values that [`push_planes`] wrote as the four byte planes `bytes` to `out`.
+fn push_values(bytes: &[u8], out: &mut Vec<u32>) {
     let m = bytes.len() / 4;
-    std::array::from_fn(|plane| &bytes[plane * m..(plane + 1) * m])
+    let [a, b, c, d]: [&[u8]; 4] = std::array::from_fn(|plane| &bytes[plane * m..(plane + 1) * m]);
+    let bytes = a.iter().zip(b).zip(c).zip(d);
+    out.extend(bytes.map(|(((&a, &b), &c), &d)| u32::from_le_bytes([a, b, c, d])));
 }
 
 /// Appends `values` to `out` as four byte planes: every value's lowest byte, then every second
