@@ -4,7 +4,8 @@
 #   1. one scene (waymo5, FRAMES frames at 480×320, simulated case 3 at 518×350), median of RUNS
 #      runs with peak memory: synth, reconstruct (predictions, alignment, outputs), re-alignment
 #      from the cache by TALO / Sim(3) / SL(4) (per-window median and the TPS refits), export to
-#      PLY and LAS (points per second), eval (Chamfer and F-score against the LiDAR);
+#      PLY and LAS (points per second), export to MCAP and its ingest back (MB per second), eval
+#      (Chamfer and F-score against the LiDAR);
 #   2. the scaling study: reconstruct at each of SCALING frames, once each, with per-window times,
 #      peak memory and the window cache's bytes per frame; then again with --drop-windows, with
 #      the run folder's peak on disk.
@@ -71,6 +72,15 @@ for format in ply las; do
   for i in $(seq "$RUNS"); do
     measure "export-$format" "$OUT/run" -- "$TALO" -q export "$OUT/run" "--$format" "$OUT/map.$format"
   done
+done
+# The run as a Foxglove recording (each frame's images, calibrations, poses and points), then
+# ingested back into a scene folder: ingest's throughput on a recording of this size.
+for i in $(seq "$RUNS"); do
+  measure export-mcap "$OUT/run" -- "$TALO" -q export "$OUT/run" --mcap "$OUT/run.mcap"
+done
+for i in $(seq "$RUNS"); do
+  rm -rf "$OUT/ingested"
+  measure ingest-mcap "$OUT/ingested" -- "$TALO" -q ingest mcap "$OUT/run.mcap" -o "$OUT/ingested" --hz all
 done
 for i in $(seq "$RUNS"); do
   measure eval "$OUT/run" -- "$TALO" -q eval "$OUT/run" --json
@@ -157,6 +167,18 @@ for format in ["ply", "las"]:
     if g:
         rate = points / median([x["wall_s"] for x in g]) / 1e6
         line(f"export-{format}", f"export --{format}", f"{rate:.2f} M points/s")
+g = group("export-mcap")
+if g:
+    rate = points / median([x["wall_s"] for x in g]) / 1e6
+    line("export-mcap", "export --mcap", f"{rate:.2f} M points/s")
+g = group("ingest-mcap")
+if g:
+    recording = os.path.join(os.path.dirname(sys.argv[1]), "run.mcap")
+    images = sum(len(files) for _, _, files in os.walk(os.path.join(g[-1]["run"], "images")))
+    wall = median([x["wall_s"] for x in g])
+    line("ingest-mcap", "ingest mcap (that recording)",
+         f"{os.path.getsize(recording) / 1e6:.0f} MB at {os.path.getsize(recording) / 1e6 / wall:.0f} MB/s; "
+         f"{images} images, {images / wall:.0f} a second")
 line("eval", "eval (trajectory, Chamfer, F-score, truth error)")
 print()
 print("## Scaling study: reconstruct (simulated case 3) by length")
