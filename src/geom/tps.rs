@@ -216,23 +216,24 @@ impl ThinPlateSpline {
         // The displacement at each node evaluated so far, by lattice level.
         let mut evaluated: Vec<CellMap<[f32; 3]>> = Vec::new();
         for points in clouds.iter_mut() {
-            // Node indices are kept as u32.
-            let lattice = Lattice::covering(points, spacing, max_nodes.min(u32::MAX as usize));
-            // Each point's cell, as the index of its first node (its position in the cell is
-            // found again below: cheaper than storing it).
-            let located: Vec<u32> = points
+            let lattice = Lattice::covering(points, spacing, max_nodes);
+            // Each point's cell (the index of its first node) and position in it.
+            let located: Vec<(usize, [f32; 3])> = points
                 .par_chunks_exact(3)
                 .with_min_len(1024)
-                .map(|p| lattice.index(lattice.locate(p).0, 0) as u32)
+                .map(|p| {
+                    let (cell, fraction) = lattice.locate(p);
+                    (lattice.index(cell, 0), fraction.map(|f| f as f32))
+                })
                 .collect();
             let corners = lattice.corner_offsets();
             let mut needed = vec![false; lattice.nodes()];
             // Neighbouring points mostly share a cell: its corners are marked once per run.
             let mut previous = None;
-            for &first in &located {
+            for &(first, _) in &located {
                 if previous != Some(first) {
                     for offset in corners {
-                        needed[first as usize + offset] = true;
+                        needed[first + offset] = true;
                     }
                     previous = Some(first);
                 }
@@ -269,9 +270,7 @@ impl ThinPlateSpline {
                 .par_chunks_exact_mut(3)
                 .with_min_len(1024)
                 .zip(&located)
-                .for_each(|(p, &first)| {
-                    let [fx, fy, fz] = lattice.locate(p).1.map(|f| f as f32);
-                    let first = first as usize;
+                .for_each(|(p, &(first, [fx, fy, fz]))| {
                     let d: [[f32; 3]; 8] =
                         std::array::from_fn(|corner| displacement[first + corners[corner]]);
                     let lerp = |a: [f32; 3], b: [f32; 3], t: f32| -> [f32; 3] {
