@@ -1209,8 +1209,10 @@ fn read_u8(
     }
 }
 
-/// The uint8 array `name` as [`read_u8`] reads it, but its values where they lie in the file's
-/// bytes when it is stored in them uncompressed (as talo writes it), not copied.
+/// The one-dimensional uint8 array `name` (the compact layout's `pixels`): its values where they
+/// lie in the file's bytes when it is stored in them uncompressed, as talo writes it, instead of
+/// copied out as [`read_u8`] copies them; inflated where it is compressed. Its shape is returned
+/// for the caller to check: another shape's values are not reordered from Fortran order.
 fn read_bytes<'a>(
     archive: &mut ZipArchive<impl Read + Seek>,
     file: InPlace<'a>,
