@@ -1091,23 +1091,29 @@ fn values<T: Element>(npy: Npy<'_>) -> std::result::Result<Vec<T>, String> {
     };
     let data = if little {
         // One pass over the little-endian block after the header.
-        let count = npy.len() as usize;
-        let cursor = npy.into_inner();
-        let start = cursor.position() as usize;
-        let bytes = &cursor.get_ref()[start..];
         let size = std::mem::size_of::<T>();
-        if bytes.len() != count * size {
-            return Err(format!(
-                "holds {} bytes of values (expected {count} values of {size} bytes for its shape)",
-                bytes.len()
-            ));
-        }
-        bytes.chunks_exact(size).map(T::from_le).collect()
+        let (bytes, start) = value_block(npy, size)?;
+        bytes[start..].chunks_exact(size).map(T::from_le).collect()
     } else {
         npy.into_vec::<T>()
             .map_err(|e| format!("cannot read the values: {e}"))?
     };
     Ok(if fortran { c_order(data, &shape) } else { data })
+}
+
+/// The bytes of `npy` and where its values start in them, after the header, checked to be as
+/// many as its shape asks for, of `size` bytes each.
+fn value_block(npy: Npy<'_>, size: usize) -> std::result::Result<(Cow<'_, [u8]>, usize), String> {
+    let count = npy.len() as usize;
+    let cursor = npy.into_inner();
+    let start = cursor.position() as usize;
+    let held = cursor.get_ref().len() - start;
+    if held != count * size {
+        return Err(format!(
+            "holds {held} bytes of values (expected {count} values of {size} bytes for its shape)"
+        ));
+    }
+    Ok((cursor.into_inner(), start))
 }
 
 /// Fortran-order data (first index fastest) rearranged to C order (last index fastest).
@@ -1223,19 +1229,11 @@ fn read_bytes<'a>(
     if type_of(&npy) != Some((TypeChar::Uint, 1)) {
         return Err(wrong_type(&npy, "uint8"));
     }
-    let count = npy.len() as usize;
-    let cursor = npy.into_inner();
-    let start = cursor.position() as usize;
-    let values = match cursor.into_inner() {
+    let (bytes, start) = value_block(npy, 1)?;
+    let values = match bytes {
         Cow::Borrowed(bytes) => Cow::Borrowed(&bytes[start..]),
         Cow::Owned(mut bytes) => Cow::Owned(bytes.split_off(start)),
     };
-    if values.len() != count {
-        return Err(format!(
-            "holds {} bytes of values (expected {count} for its shape)",
-            values.len()
-        ));
-    }
     Ok((shape, values))
 }
 
