@@ -15,6 +15,8 @@
 //! sample of its points, scaled by their median), so one image with a bad pose does not pull the
 //! others.
 
+use rayon::prelude::*;
+
 use super::Registration;
 use super::placed::{Overlap, Placed};
 use crate::error::{Error, Result};
@@ -53,7 +55,7 @@ impl Levers {
         Levers(
             overlap
                 .pairs
-                .iter()
+                .par_iter()
                 .map(|&(_, b)| lever_points(window, b))
                 .collect(),
         )
