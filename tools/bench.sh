@@ -162,15 +162,11 @@ for method in ["talo", "sim3", "sl4"]:
     t = run_json(g[-1]["run"])["timings"]
     detail += f"; align {t['align_s']:.2f} s, outputs {t['outputs_s']:.2f} s"
     line(f"align-{method}", f"re-align from the cache: {method}", detail)
-for format in ["ply", "las"]:
+for format in ["ply", "las", "mcap"]:
     g = group(f"export-{format}")
     if g:
         rate = points / median([x["wall_s"] for x in g]) / 1e6
         line(f"export-{format}", f"export --{format}", f"{rate:.2f} M points/s")
-g = group("export-mcap")
-if g:
-    rate = points / median([x["wall_s"] for x in g]) / 1e6
-    line("export-mcap", "export --mcap", f"{rate:.2f} M points/s")
 g = group("ingest-mcap")
 if g:
     recording = os.path.join(os.path.dirname(sys.argv[1]), "run.mcap")
