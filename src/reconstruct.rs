@@ -334,7 +334,12 @@ fn take(
 ) -> Result<()> {
     match event {
         Event::Placed(placed) => {
-            outputs.place(placed.stats.window, placed.alignment, placed.prediction)?;
+            outputs.place(
+                placed.stats.window,
+                placed.alignment,
+                placed.prediction,
+                placed.trusted,
+            )?;
             emit(&placed)
         }
         Event::Final {

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::run::WindowAlignment;
-use crate::window::WindowPrediction;
+use crate::window::{TrustedPixels, WindowPrediction};
 
 /// A window as soon as the alignment has placed it (before the TPS refits, which move points,
 /// not poses, and before rig averaging, which needs every window): what `reconstruct --stream`
@@ -40,17 +40,20 @@ pub struct Placement<'a> {
     pub stats: &'a WindowStats,
     /// `(frame, camera, T_world_from_camera)` of every image of the frames the window owns.
     pub images: Vec<(u32, u32, Rigid3)>,
-    /// The window's prediction, as the model made it.
+    /// The window's images and poses, as the model made them, without their pixels.
     pub prediction: &'a WindowPrediction,
+    /// The window's pixels at or above its confidence threshold, as the model made them.
+    pub trusted: &'a TrustedPixels,
 }
 
 impl Placement<'_> {
-    /// The placement of `alignment`'s window, predicted as `prediction`.
+    /// The placement of `alignment`'s `window`.
     fn new<'a>(
         alignment: &'a WindowAlignment,
         stats: &'a WindowStats,
-        prediction: &'a WindowPrediction,
+        window: &'a placed::Placed,
     ) -> Placement<'a> {
+        let prediction = &window.prediction;
         let images = (0..prediction.len())
             .filter(|&s| alignment.owned_frames.contains(&prediction.frame[s]))
             .map(|s| {
@@ -66,6 +69,7 @@ impl Placement<'_> {
             stats,
             images,
             prediction,
+            trusted: &window.trusted,
         }
     }
 }

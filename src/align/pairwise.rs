@@ -32,15 +32,11 @@ pub fn correspondences(
     overlap: &Overlap,
 ) -> (Vec<Vec3>, Vec<Vec3>, Vec<f64>) {
     let (mut in_previous, mut in_window, mut weights) = (Vec::new(), Vec::new(), Vec::new());
-    let pixels = previous.pixels();
     for ((a, b), confident) in overlap.images() {
         for pixel in confident.iter() {
             in_previous.push(previous.point_in_window(a, pixel));
             in_window.push(window.point_in_window(b, pixel));
-            let (c_prev, c_window) = (
-                previous.prediction.conf[a * pixels + pixel],
-                window.prediction.conf[b * pixels + pixel],
-            );
+            let (c_prev, c_window) = (previous.confidence(a, pixel), window.confidence(b, pixel));
             weights.push(((c_prev * c_window) as f64).sqrt());
         }
     }
@@ -114,7 +110,7 @@ pub fn align_pairwise(
         on_event(Event::Placed(Placement::new(
             &windows[k],
             &stats.windows[k],
-            &window.prediction,
+            &window,
         )))?;
         // Nothing moves a window once the baseline has placed it.
         on_event(Event::Final {

@@ -1,6 +1,7 @@
-//! A window prediction placed in the world: its (scaled) prediction, its confidence threshold and
-//! `T_world_from_window`, with the per-pixel queries the stages share, and the overlap between two
-//! consecutive windows (the images they both contain).
+//! A window prediction placed in the world: its images and poses, its confidence threshold, the
+//! pixels trusted at it (the only ones any stage reads, so the window holds them alone from the
+//! moment it is placed), its scale and `T_world_from_window`, with the per-pixel queries the
+//! stages share, and the overlap between two consecutive windows (the images they both contain).
 
 use rayon::prelude::*;
 
@@ -9,14 +10,20 @@ use super::rig::WindowPoses;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Vec3};
 use crate::run::WINDOWS_DIR;
-use crate::window::{DROPPED_CONFIDENCE, WindowPrediction, window_file_name};
+use crate::window::{
+    DROPPED_CONFIDENCE, TrustedImage, TrustedPixels, WindowPrediction, set_bits, window_file_name,
+};
 
 pub struct Placed {
     /// Position of the window in the sequence.
     pub index: usize,
-    /// The prediction as the model made it: its points and pose translations are read multiplied
-    /// by `scale` ([`Self::point_in_window`], [`Self::camera_pose`]).
+    /// The prediction's images and poses as the model made them, its pose translations read
+    /// multiplied by `scale` ([`Self::camera_pose`]); its pixel arrays are dropped
+    /// ([`WindowPrediction::drop_pixels`]), what is read of them is in `trusted`.
     pub prediction: WindowPrediction,
+    /// The pixels at or above `threshold`, their points read multiplied by `scale`
+    /// ([`Self::point_in_window`]).
+    pub trusted: TrustedPixels,
     pub scale: f64,
     pub threshold: f32,
     pub T_world_from_window: Rigid3,
@@ -24,16 +31,19 @@ pub struct Placed {
 
 impl Placed {
     /// Window `index`'s `prediction`, trusted at and above its `confidence_percentile`
-    /// ([`kept_threshold`]), unscaled and not yet placed.
+    /// ([`kept_threshold`]), unscaled and not yet placed. Its other pixels are dropped.
     pub fn new(
         index: usize,
-        prediction: WindowPrediction,
+        mut prediction: WindowPrediction,
         confidence_percentile: f64,
     ) -> Result<Self> {
         let threshold = kept_threshold(&prediction.conf, confidence_percentile, index)?;
+        let trusted = TrustedPixels::of(&prediction, threshold);
+        prediction.drop_pixels();
         Ok(Placed {
             index,
             prediction,
+            trusted,
             scale: 1.0,
             threshold,
             T_world_from_window: Rigid3::identity(),
@@ -45,16 +55,10 @@ impl Placed {
         self.scale *= factor;
     }
 
-    pub fn pixels(&self) -> usize {
-        self.prediction.height * self.prediction.width
-    }
-
-    /// Whether pixel `pixel` (`v·W + u`) of image `s` is confident.
-    pub fn confident(&self, s: usize, pixel: usize) -> bool {
-        trusted(
-            self.prediction.conf[s * self.pixels() + pixel],
-            self.threshold,
-        )
+    /// The confidence of image `s`'s confident `pixel`.
+    pub fn confidence(&self, s: usize, pixel: usize) -> f32 {
+        let image = &self.trusted.images[s];
+        image.conf[trusted_rank(image, pixel)]
     }
 
     /// The mean distance of the window's confident points from its origin (the first reference
@@ -63,8 +67,8 @@ impl Placed {
     pub fn normalisation(&self) -> f64 {
         let (mut sum, mut count) = (0.0, 0usize);
         for s in 0..self.prediction.len() {
-            for pixel in (0..self.pixels()).filter(|&pixel| self.confident(s, pixel)) {
-                sum += self.point_in_window(s, pixel).norm();
+            for point in self.confident_points_in_window(s) {
+                sum += point.norm();
                 count += 1;
             }
         }
@@ -75,14 +79,18 @@ impl Placed {
         }
     }
 
-    /// The point of image `s` at `pixel`, in the window frame: the predicted point scaled in
-    /// single precision, `p · (scale as f32)`, as the map's writer scales it
+    /// The point of image `s` at its confident `pixel`, in the window frame: the predicted point
+    /// scaled in single precision, `p · (scale as f32)`, as the map's writer scales it
     /// ([`crate::run::WindowAlignment::placed_points`]), so both see the same bits.
     pub fn point_in_window(&self, s: usize, pixel: usize) -> Vec3 {
-        let i = 3 * (s * self.pixels() + pixel);
-        let p = &self.prediction.points[i..i + 3];
-        let f = self.scale as f32;
-        Vec3::new((p[0] * f) as f64, (p[1] * f) as f64, (p[2] * f) as f64)
+        let image = &self.trusted.images[s];
+        scaled(&image.points[trusted_rank(image, pixel)], self.scale)
+    }
+
+    /// [`Self::point_in_window`] of each confident pixel of image `s`, in pixel order.
+    pub fn confident_points_in_window(&self, s: usize) -> impl Iterator<Item = Vec3> + '_ {
+        let image = &self.trusted.images[s];
+        image.points.iter().map(|p| scaled(p, self.scale))
     }
 
     /// `T_window_from_camera` of image `s`, its translation scaled.
@@ -137,6 +145,20 @@ impl Placed {
             T_camera_from_world: (self.T_world_from_window * self.camera_pose(s)).inverse(),
         }
     }
+}
+
+/// `p · (scale as f32)`, in double precision.
+fn scaled(p: &[f32; 3], scale: f64) -> Vec3 {
+    let f = scale as f32;
+    Vec3::new((p[0] * f) as f64, (p[1] * f) as f64, (p[2] * f) as f64)
+}
+
+/// The place of `pixel` among `image`'s confident pixels; the stages ask for confident pixels
+/// only.
+fn trusted_rank(image: &TrustedImage, pixel: usize) -> usize {
+    image
+        .rank(pixel)
+        .expect("the stages read the points of confident pixels only")
 }
 
 /// One image of a placed window with its camera placed in the world, once for every point
@@ -290,11 +312,6 @@ impl Overlap {
     }
 }
 
-/// Whether a pixel of confidence `c` is trusted by a window of confidence threshold `threshold`.
-fn trusted(c: f32, threshold: f32) -> bool {
-    c > 0.0 && c >= threshold
-}
-
 /// The pixels of one image two windows share that are confident in both, one bit per pixel
 /// (`v·W + u`).
 pub struct BothConfident {
@@ -304,24 +321,11 @@ pub struct BothConfident {
 impl BothConfident {
     /// Image `a` of `earlier` and image `b` of `later`, the same image.
     fn of(earlier: &Placed, a: usize, later: &Placed, b: usize) -> BothConfident {
-        let pixels = earlier.pixels();
         let (ours, theirs) = (
-            &earlier.prediction.conf[a * pixels..(a + 1) * pixels],
-            &later.prediction.conf[b * pixels..(b + 1) * pixels],
+            earlier.trusted.images[a].bits(),
+            later.trusted.images[b].bits(),
         );
-        let bits = ours
-            .chunks(64)
-            .zip(theirs.chunks(64))
-            .map(|(x, y)| {
-                x.iter()
-                    .zip(y)
-                    .enumerate()
-                    .fold(0u64, |word, (i, (&x, &y))| {
-                        let both = trusted(x, earlier.threshold) & trusted(y, later.threshold);
-                        word | u64::from(both) << i
-                    })
-            })
-            .collect();
+        let bits = ours.iter().zip(theirs).map(|(x, y)| x & y).collect();
         BothConfident { bits }
     }
 
@@ -331,16 +335,7 @@ impl BothConfident {
 
     /// The pixels, in increasing order.
     pub fn iter(&self) -> impl Iterator<Item = usize> + '_ {
-        self.bits.iter().enumerate().flat_map(|(w, &word)| {
-            let mut rest = word;
-            std::iter::from_fn(move || {
-                (rest != 0).then(|| {
-                    let bit = rest.trailing_zeros() as usize;
-                    rest &= rest - 1;
-                    64 * w + bit
-                })
-            })
-        })
+        set_bits(&self.bits)
     }
 }
 
@@ -364,18 +359,29 @@ mod tests {
                     }
                 })
                 .collect();
-            Placed::new(index, prediction, 60.0).unwrap()
+            let (conf, pixels) = (prediction.conf.clone(), prediction.pixels());
+            let window = Placed::new(index, prediction, 60.0).unwrap();
+            let trusted = |s: usize, pixel: usize| {
+                let c = conf[s * pixels + pixel];
+                c > 0.0 && c >= window.threshold
+            };
+            let trusted: Vec<Vec<bool>> = (0..window.prediction.len())
+                .map(|s| (0..pixels).map(|pixel| trusted(s, pixel)).collect())
+                .collect();
+            (window, trusted)
         };
-        let (earlier, later) = (placed(0, 0..4), placed(1, 2..6));
+        let ((earlier, trusted_earlier), (later, trusted_later)) =
+            (placed(0, 0..4), placed(1, 2..6));
         let overlap = Overlap::between(&earlier, &later);
         assert!(!overlap.pairs.is_empty());
         for ((a, b), confident) in overlap.images() {
-            let expected: Vec<usize> = (0..earlier.pixels())
-                .filter(|&pixel| earlier.confident(a, pixel) && later.confident(b, pixel))
+            let pixels = trusted_earlier[a].len();
+            let expected: Vec<usize> = (0..pixels)
+                .filter(|&pixel| trusted_earlier[a][pixel] && trusted_later[b][pixel])
                 .collect();
-            assert!(!expected.is_empty() && expected.len() < earlier.pixels());
+            assert!(!expected.is_empty() && expected.len() < pixels);
             assert_eq!(confident.iter().collect::<Vec<_>>(), expected);
-            for pixel in 0..earlier.pixels() {
+            for pixel in 0..pixels {
                 assert_eq!(confident.contains(pixel), expected.contains(&pixel));
             }
         }

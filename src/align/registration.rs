@@ -137,26 +137,19 @@ pub fn register(
 /// The centroid of image `s`'s confident points and up to [`LEVER_POINTS`] of them, evenly strided
 /// through the image, in the window frame; the camera centre alone when none is confident.
 fn lever_points(window: &Placed, s: usize) -> Lever {
-    let confident: Vec<usize> = (0..window.pixels())
-        .filter(|&pixel| window.confident(s, pixel))
-        .collect();
-    if confident.is_empty() {
+    let count = window.trusted.images[s].len();
+    if count == 0 {
         let centre = window.camera_centre(s);
         return Lever {
             centroid: centre,
             points: vec![centre],
         };
     }
-    let centroid = confident
-        .iter()
-        .map(|&pixel| window.point_in_window(s, pixel))
-        .sum::<Vec3>()
-        / confident.len() as f64;
-    let stride = confident.len().div_ceil(LEVER_POINTS);
-    let points = confident
-        .iter()
+    let centroid = window.confident_points_in_window(s).sum::<Vec3>() / count as f64;
+    let stride = count.div_ceil(LEVER_POINTS);
+    let points = window
+        .confident_points_in_window(s)
         .step_by(stride)
-        .map(|&pixel| window.point_in_window(s, pixel))
         .collect();
     Lever { centroid, points }
 }

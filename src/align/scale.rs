@@ -123,7 +123,8 @@ mod tests {
     #[test]
     fn a_wild_pointmap_scale_is_clipped_to_the_band_around_the_poses() {
         let (previous, mut window, overlap, _) = two_windows(1.0, 0.0);
-        window.prediction.points.iter_mut().for_each(|p| *p *= 0.25);
+        let points = window.trusted.images.iter_mut().flat_map(|i| &mut i.points);
+        points.flatten().for_each(|x| *x *= 0.25);
         let H = register_all_images(&previous, &window, &overlap);
         let estimate = estimate_scale(&previous, &window, &overlap, &H, [0.7, 1.3], 0);
         let from_poses = estimate.from_poses.unwrap();

@@ -179,7 +179,7 @@ pub fn align_talo(
         on_event(Event::Placed(Placement::new(
             &windows[k],
             &stats.windows[k],
-            &window.prediction,
+            &window,
         )))?;
 
         let due = match config.tps_at {

@@ -371,35 +371,43 @@ impl WindowAlignment {
     /// so both see the same bits. A placement whose last row is `0 0 0 1` (all but SL(4)'s) divides
     /// by nothing.
     pub fn placed_points(&self, prediction: &WindowPrediction, s: usize) -> (Vec<f32>, Vec<u32>) {
+        let pixels = prediction.height * prediction.width;
+        let conf = &prediction.conf[s * pixels..(s + 1) * pixels];
+        let placed = |c: f32| c >= self.confidence_threshold && c > 0.0;
+        let kept: Vec<u32> = (0..pixels as u32)
+            .filter(|&i| placed(conf[i as usize]))
+            .collect();
+        let image = prediction.image_points(s);
+        let points = kept.iter().map(|&i| {
+            let p = &image[3 * i as usize..3 * i as usize + 3];
+            [p[0], p[1], p[2]]
+        });
+        (self.place_points(points), kept)
+    }
+
+    /// `points` of the window (in model units) placed in the world, xyz triples: each first
+    /// scaled in single precision as in [`Self::placed_points`].
+    pub fn place_points(&self, points: impl ExactSizeIterator<Item = [f32; 3]>) -> Vec<f32> {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
         let projective = self.T_world_from_window[3] != [0.0, 0.0, 0.0, 1.0];
         let affine = M.fixed_view::<3, 4>(0, 0).into_owned();
         let scale = self.scale as f32;
-        let pixels = prediction.height * prediction.width;
-        let conf = &prediction.conf[s * pixels..(s + 1) * pixels];
-        let placed = |c: f32| c >= self.confidence_threshold && c > 0.0;
-        let count = conf.iter().filter(|&&c| placed(c)).count();
-        let mut points = Vec::with_capacity(3 * count);
-        let mut kept = Vec::with_capacity(count);
-        for (i, &c) in conf.iter().enumerate() {
-            if placed(c) {
-                let p = &prediction.points[3 * (s * pixels + i)..3 * (s * pixels + i) + 3];
-                let p = Vec3::new(
-                    (p[0] * scale) as f64,
-                    (p[1] * scale) as f64,
-                    (p[2] * scale) as f64,
-                );
-                let x = if projective {
-                    let x = M * p.push(1.0);
-                    x.xyz() / x.w
-                } else {
-                    affine * p.push(1.0)
-                };
-                points.extend([x.x as f32, x.y as f32, x.z as f32]);
-                kept.push(i as u32);
-            }
+        let mut placed = Vec::with_capacity(3 * points.len());
+        for p in points {
+            let p = Vec3::new(
+                (p[0] * scale) as f64,
+                (p[1] * scale) as f64,
+                (p[2] * scale) as f64,
+            );
+            let x = if projective {
+                let x = M * p.push(1.0);
+                x.xyz() / x.w
+            } else {
+                affine * p.push(1.0)
+            };
+            placed.extend([x.x as f32, x.y as f32, x.z as f32]);
         }
-        (points, kept)
+        placed
     }
 
     /// [`Self::world_points`] of each of `images`, in their order: the images placed in

@@ -22,7 +22,7 @@ use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::scene::Scene;
-use crate::window::WindowPrediction;
+use crate::window::{TrustedPixels, WindowPrediction};
 
 /// One image's share of the fused map, as [`for_each_fused_image`] hands it out.
 pub struct FusedImage<'a> {
@@ -150,13 +150,15 @@ impl RunOutputs {
         })
     }
 
-    /// Takes in window `k`, just placed: its prediction `prediction` under `window`, its
-    /// alignment as it applies to that prediction. Windows are placed in order.
+    /// Takes in window `k`, just placed: its images and poses `prediction` and its `trusted`
+    /// pixels (those at or above its confidence threshold) under `window`, its alignment as it
+    /// applies to that prediction. Windows are placed in order.
     pub fn place(
         &mut self,
         k: usize,
         window: &WindowAlignment,
         prediction: &WindowPrediction,
+        trusted: &TrustedPixels,
     ) -> Result<()> {
         let owned: Vec<usize> = (0..prediction.len())
             .filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
@@ -164,17 +166,12 @@ impl RunOutputs {
         let images: Vec<PlacedImage> = owned
             .par_iter()
             .map(|&s| {
-                let (points, pixels) = window.placed_points(prediction, s);
-                let offset = s * prediction.height * prediction.width;
-                let rgb = pixels
-                    .iter()
-                    .map(|&i| prediction.colour(offset + i as usize))
-                    .collect();
-                let conf = pixels
-                    .iter()
-                    .map(|&i| prediction.conf[offset + i as usize])
-                    .collect();
-                PlacedImage { points, rgb, conf }
+                let image = &trusted.images[s];
+                PlacedImage {
+                    points: window.place_points(image.points.iter().copied()),
+                    rgb: (0..image.len()).map(|i| image.colour(i)).collect(),
+                    conf: image.conf.clone(),
+                }
             })
             .collect();
         let path = atomic::temporary_sibling(&self.run_dir.join(format!("map.w{k:05}")));
@@ -328,6 +325,11 @@ mod tests {
         (alignment, prediction)
     }
 
+    /// The pixels of `prediction` that `alignment` places.
+    fn trusted(alignment: &WindowAlignment, prediction: &WindowPrediction) -> TrustedPixels {
+        TrustedPixels::of(prediction, alignment.confidence_threshold)
+    }
+
     /// A bending spline, fitted to points displaced by a smooth field.
     fn spline() -> ThinPlateSpline {
         let sources: Vec<Vec3> = (0..40)
@@ -360,7 +362,14 @@ mod tests {
         let mut outputs = RunOutputs::new(&dir).unwrap();
         for k in 0..3 {
             let (alignment, prediction) = window(k);
-            outputs.place(k, &alignment, &prediction).unwrap();
+            outputs
+                .place(
+                    k,
+                    &alignment,
+                    &prediction,
+                    &trusted(&alignment, &prediction),
+                )
+                .unwrap();
         }
         assert_eq!(
             std::fs::read_dir(&dir).unwrap().count(),
@@ -411,9 +420,23 @@ mod tests {
         let dir = scratch("failed");
         let mut outputs = RunOutputs::new(&dir).unwrap();
         let (alignment, prediction) = window(0);
-        outputs.place(0, &alignment, &prediction).unwrap();
+        outputs
+            .place(
+                0,
+                &alignment,
+                &prediction,
+                &trusted(&alignment, &prediction),
+            )
+            .unwrap();
         assert!(outputs.write_final(1, None, 0.0).is_err(), "out of order");
-        outputs.place(1, &alignment, &prediction).unwrap();
+        outputs
+            .place(
+                1,
+                &alignment,
+                &prediction,
+                &trusted(&alignment, &prediction),
+            )
+            .unwrap();
         assert_eq!(
             std::fs::read_dir(&dir).unwrap().count(),
             3,
@@ -429,7 +452,14 @@ mod tests {
         let dir = scratch("changed");
         let mut outputs = RunOutputs::new(&dir).unwrap();
         let (alignment, prediction) = window(0);
-        outputs.place(0, &alignment, &prediction).unwrap();
+        outputs
+            .place(
+                0,
+                &alignment,
+                &prediction,
+                &trusted(&alignment, &prediction),
+            )
+            .unwrap();
         let path = outputs.pending.0[0].1.clone();
         // A point count of 2⁶⁰ in place of the first image's: refused, not allocated.
         let mut bytes = std::fs::read(&path).unwrap();

@@ -6,6 +6,7 @@
 mod npz;
 mod pixels;
 mod schedule;
+mod trusted;
 mod truth;
 
 pub use npz::{
@@ -18,6 +19,7 @@ pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
     Window,
 };
+pub use trusted::{TrustedImage, TrustedPixels, set_bits};
 pub use truth::{
     CameraTruth, DepthBias, DistortionWave, ImageTruth, SimulationTruth, WindowDistortion,
 };
@@ -102,6 +104,14 @@ impl WindowPrediction {
         self.rgb.as_ref().map_or([160, 160, 160], |rgb| {
             [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]
         })
+    }
+
+    /// Frees the pixel arrays, keeping the images, their poses and the resolution: what is left
+    /// of a prediction once its [`TrustedPixels`] hold what is read of its pixels.
+    pub fn drop_pixels(&mut self) {
+        self.points = Vec::new();
+        self.conf = Vec::new();
+        self.rgb = None;
     }
 
     /// The pointmap of image `s`, `[H, W, 3]` flattened.
