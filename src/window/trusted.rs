@@ -61,30 +61,30 @@ impl TrustedImage {
             before.push(count);
             count += word.count_ones();
         }
-        let mut image = TrustedImage {
-            bits,
-            before,
-            points: Vec::with_capacity(count as usize),
-            conf: Vec::with_capacity(count as usize),
-            rgb: Vec::with_capacity(if prediction.rgb.is_some() {
-                count as usize
-            } else {
-                0
-            }),
-        };
-        let points = prediction.image_points(s);
-        for pixel in image.pixels().collect::<Vec<_>>() {
-            image.points.push([
-                points[3 * pixel],
-                points[3 * pixel + 1],
-                points[3 * pixel + 2],
+        let (values, colours) = (prediction.image_points(s), prediction.rgb.as_ref());
+        let count = count as usize;
+        let mut points = Vec::with_capacity(count);
+        let mut confidences = Vec::with_capacity(count);
+        let mut rgb = Vec::with_capacity(if colours.is_some() { count } else { 0 });
+        for pixel in set_bits(&bits) {
+            points.push([
+                values[3 * pixel],
+                values[3 * pixel + 1],
+                values[3 * pixel + 2],
             ]);
-            image.conf.push(conf[pixel]);
-            if prediction.rgb.is_some() {
-                image.rgb.push(prediction.colour(offset + pixel));
+            confidences.push(conf[pixel]);
+            if let Some(colours) = colours {
+                let i = 3 * (offset + pixel);
+                rgb.push([colours[i], colours[i + 1], colours[i + 2]]);
             }
         }
-        image
+        TrustedImage {
+            bits,
+            before,
+            points,
+            conf: confidences,
+            rgb,
+        }
     }
 
     /// The number of trusted pixels.
