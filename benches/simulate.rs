@@ -9,11 +9,11 @@ use std::time::{Duration, Instant};
 
 use indicatif::ProgressBar;
 
-use talo::align::confidence_threshold;
 use talo::model::simulated::{Case, SimulatedModel, SimulatedSettings};
 use talo::model::{NetworkSize, WindowInput, WindowModel};
 use talo::scene::Scene;
 use talo::synth::{Rig, SynthOptions, synthesize};
+use talo::window::confidence_threshold;
 use talo::window::{Schedule, ScheduleOptions, read_prediction, write_confident, write_prediction};
 
 const PASSES: usize = 10;

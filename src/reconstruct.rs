@@ -25,7 +25,7 @@ use crate::run::{
 };
 use crate::scene::{Scene, validate_scene};
 use crate::window::{
-    self, ScaleKind, Schedule, ScheduleOptions, Window, WindowFile, WindowPrediction,
+    self, ScaleKind, Schedule, ScheduleOptions, SparseWindow, Window, WindowFile, WindowPrediction,
 };
 
 /// Where the window predictions come from.
@@ -118,7 +118,7 @@ impl Predictions {
     /// read of this run found. An imported window is checked whole here, first (its import read
     /// only its per-image arrays): the errors name the file it was imported from, and a window
     /// refused is dropped from the cache, so that the next run imports the file afresh.
-    pub fn load(&self, window: &Window) -> Result<WindowPrediction> {
+    pub fn load(&self, window: &Window) -> Result<SparseWindow> {
         let lock = || self.files.lock().unwrap_or_else(|e| e.into_inner());
         let first = lock().get(window.index).cloned().flatten();
         let source = (self.model.predictions_dir.as_ref())
@@ -127,7 +127,7 @@ impl Predictions {
         if loaded.is_err() && source.is_some() {
             self.cache.forget(window.index);
         }
-        let (prediction, file) = loaded?;
+        let (read, file) = loaded?;
         let path = self.cache.prediction_path(window.index);
         let mut files = lock();
         if files.len() <= window.index {
@@ -147,6 +147,7 @@ impl Predictions {
             Some(_) => {}
         }
         drop(files);
+        let prediction = &read.prediction;
         if let Some(record) = self.windows.get(window.index)
             && (prediction.height, prediction.width) != (record.height, record.width)
         {
@@ -158,7 +159,7 @@ impl Predictions {
                 ),
             ));
         }
-        Ok(prediction)
+        Ok(read)
     }
 
     /// The prediction of `window`, made by `predictor` (or reused from the cache) and then read as
@@ -173,7 +174,7 @@ impl Predictions {
         scene_dir: &Path,
         window: &Window,
         drop: bool,
-    ) -> Result<(WindowPrediction, f64)> {
+    ) -> Result<(SparseWindow, f64)> {
         let making = Instant::now();
         let record =
             predictor.prepare(&self.cache, scene, scene_dir, window, self.windows.first())?;
@@ -425,7 +426,7 @@ fn follow_stages(
     let aligning = Instant::now();
     let mut streamer = Streamer::new(options.stream);
     let mut outputs = RunOutputs::new(&options.run_dir)?;
-    let load = |k: usize| -> Result<Option<WindowPrediction>> {
+    let load = |k: usize| -> Result<Option<SparseWindow>> {
         let needed = ((k + 1) * new).min(until_frames.unwrap_or(usize::MAX));
         let (scene, schedule) = loop {
             if stop_requested() {
@@ -709,7 +710,7 @@ pub fn stream_line(
 fn align(
     method: &AlignMethod,
     count: usize,
-    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
+    load: impl FnMut(usize) -> Result<Option<SparseWindow>>,
     reference_camera: u32,
     metric: bool,
     progress: &ProgressBar,

@@ -1320,7 +1320,7 @@ fn compact_window_files_give_what_full_ones_give_at_their_percentile_and_above()
         let prediction = simulate(&scene_dir, settings, k).2.prediction;
         let name = talo::window::window_file_name(k);
         talo::window::write_prediction(&full.join(&name), &prediction).unwrap();
-        let threshold = talo::align::confidence_threshold(&prediction.conf, 60.0);
+        let threshold = talo::window::confidence_threshold(&prediction.conf, 60.0);
         talo::window::write_confident(&compact.join(&name), &prediction, threshold).unwrap();
         let size = |dir: &Path| std::fs::metadata(dir.join(&name)).unwrap().len();
         assert!(

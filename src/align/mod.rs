@@ -21,7 +21,7 @@ mod talo;
 #[cfg(test)]
 mod testing;
 
-pub use placed::{confidence_threshold, kept_threshold};
+pub use placed::kept_threshold;
 pub use sim3::{Sim3Config, align_sim3};
 pub use sl4::{Sl4Config, align_sl4};
 pub use talo::{AlignStats, Outcome, TpsRefit, WindowStats, align_talo};
@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::run::WindowAlignment;
-use crate::window::{TrustedPixels, WindowPrediction};
+use crate::window::{SparsePixels, WindowPrediction};
 
 /// A window as soon as the alignment has placed it (before the TPS refits, which move points,
 /// not poses, and before rig averaging, which needs every window): what `reconstruct --stream`
@@ -43,7 +43,7 @@ pub struct Placement<'a> {
     /// The window's images and poses, as the model made them, without their pixels.
     pub prediction: &'a WindowPrediction,
     /// The window's pixels at or above its confidence threshold, as the model made them.
-    pub trusted: &'a TrustedPixels,
+    pub trusted: &'a SparsePixels,
 }
 
 impl Placement<'_> {

@@ -14,7 +14,7 @@ use super::{Event, OnEvent, Placement};
 use crate::error::Result;
 use crate::geom::{Mat4, Vec3};
 use crate::run::{Alignment, WindowAlignment};
-use crate::window::WindowPrediction;
+use crate::window::SparseWindow;
 
 /// What a baseline estimated between two windows: `T_prev_window_from_window` as a 4×4 (a
 /// similarity or a projective map), and its inlier count where it has one; `Err` says why the
@@ -49,7 +49,7 @@ pub fn correspondences(
 pub fn align_pairwise(
     method: &str,
     count: usize,
-    mut load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
+    mut load: impl FnMut(usize) -> Result<Option<SparseWindow>>,
     reference_camera: u32,
     confidence_percentile: f64,
     rig_averaging: bool,
@@ -170,10 +170,10 @@ mod tests {
     /// checks that every number handed on is finite; the warnings of each.
     fn align_degenerate(
         drive: Drive,
-        edit: impl Fn(usize, &mut WindowPrediction),
+        edit: impl Fn(usize, &mut crate::window::WindowPrediction),
     ) -> Vec<Vec<String>> {
         let windows = drive.degenerate_windows(edit);
-        let load = |k: usize| Ok(Some(windows[k].clone()));
+        let load = |k: usize| Ok(Some(SparseWindow::of(windows[k].clone())));
         let hidden = ProgressBar::hidden();
         let outcomes = [
             align_sim3(4, load, 0, &Sim3Config::default(), &hidden, &mut |_| Ok(())).unwrap(),

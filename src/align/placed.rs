@@ -11,7 +11,8 @@ use crate::error::{Error, Result};
 use crate::geom::{Rigid3, Vec3};
 use crate::run::WINDOWS_DIR;
 use crate::window::{
-    DROPPED_CONFIDENCE, TrustedImage, TrustedPixels, WindowPrediction, set_bits, window_file_name,
+    DROPPED_CONFIDENCE, SparseImage, SparsePixels, SparseWindow, WindowPrediction, set_bits,
+    window_file_name,
 };
 
 pub struct Placed {
@@ -23,23 +24,24 @@ pub struct Placed {
     pub prediction: WindowPrediction,
     /// The pixels at or above `threshold`, their points read multiplied by `scale`
     /// ([`Self::point_in_window`]).
-    pub trusted: TrustedPixels,
+    pub trusted: SparsePixels,
     pub scale: f64,
     pub threshold: f32,
     pub T_world_from_window: Rigid3,
 }
 
 impl Placed {
-    /// Window `index`'s `prediction`, trusted at and above its `confidence_percentile`
+    /// Window `index`, read as `window`, trusted at and above its `confidence_percentile`
     /// ([`kept_threshold`]), unscaled and not yet placed. Its other pixels are dropped.
-    pub fn new(
-        index: usize,
-        mut prediction: WindowPrediction,
-        confidence_percentile: f64,
-    ) -> Result<Self> {
-        let threshold = kept_threshold(&prediction.conf, confidence_percentile, index)?;
-        let trusted = TrustedPixels::of(&prediction, threshold);
-        prediction.drop_pixels();
+    pub fn new(index: usize, window: SparseWindow, confidence_percentile: f64) -> Result<Self> {
+        let percentile = confidence_percentile;
+        let threshold = kept_threshold(window.threshold(percentile), percentile, index)?;
+        let SparseWindow {
+            prediction,
+            pixels: mut trusted,
+            ..
+        } = window;
+        trusted.retain_at(threshold);
         Ok(Placed {
             index,
             prediction,
@@ -155,7 +157,7 @@ fn scaled(p: &[f32; 3], scale: f64) -> Vec3 {
 
 /// The place of `pixel` among `image`'s confident pixels; the stages ask for confident pixels
 /// only.
-fn trusted_rank(image: &TrustedImage, pixel: usize) -> usize {
+fn trusted_rank(image: &SparseImage, pixel: usize) -> usize {
     image
         .rank(pixel)
         .expect("the stages read the points of confident pixels only")
@@ -218,47 +220,10 @@ impl View<'_> {
     }
 }
 
-/// The value at `percentile` (0–100, nearest rank) of the positive confidences (0 when there are
-/// none): the threshold a window's pixels are trusted above, and `export --min-conf`'s.
-///
-/// Found without sorting or copying them all: positive f32 values order as their bit patterns do,
-/// so a count of the values by their 16 high bits gives the group holding the rank, and only that
-/// group (a 1/128 range of values) is searched.
-pub fn confidence_threshold(conf: &[f32], percentile: f64) -> f32 {
-    let group = |c: f32| (c.to_bits() >> 16) as usize;
-    let mut counts = vec![0usize; 1 << 16];
-    for &c in conf.iter().filter(|c| **c > 0.0) {
-        counts[group(c)] += 1;
-    }
-    let total: usize = counts.iter().sum();
-    if total == 0 {
-        return 0.0;
-    }
-    let last = total - 1;
-    let rank = (((percentile.clamp(0.0, 100.0) / 100.0) * last as f64).round() as usize).min(last);
-    let (mut below, mut wanted) = (0, 0);
-    for (g, &n) in counts.iter().enumerate() {
-        if below + n > rank {
-            wanted = g;
-            break;
-        }
-        below += n;
-    }
-    let mut inside: Vec<f32> = conf
-        .iter()
-        .copied()
-        .filter(|&c| c > 0.0 && group(c) == wanted)
-        .collect();
-    *inside
-        .select_nth_unstable_by(rank - below, f32::total_cmp)
-        .1
-}
-
-/// [`confidence_threshold`] of window `k`'s confidences `conf`, refused (exit 2) where the
+/// The confidence `threshold` of window `k` at `percentile`, refused (exit 2) where the
 /// `percentile` ranks among the pixels that the window's file, in the cache's compact layout, did
 /// not keep ([`DROPPED_CONFIDENCE`]): their points are not in it.
-pub fn kept_threshold(conf: &[f32], percentile: f64, k: usize) -> Result<f32> {
-    let threshold = confidence_threshold(conf, percentile);
+pub fn kept_threshold(threshold: f32, percentile: f64, k: usize) -> Result<f32> {
     if threshold != DROPPED_CONFIDENCE {
         return Ok(threshold);
     }
@@ -360,7 +325,7 @@ mod tests {
                 })
                 .collect();
             let (conf, pixels) = (prediction.conf.clone(), prediction.pixels());
-            let window = Placed::new(index, prediction, 60.0).unwrap();
+            let window = Placed::new(index, SparseWindow::of(prediction), 60.0).unwrap();
             let trusted = |s: usize, pixel: usize| {
                 let c = conf[s * pixels + pixel];
                 c > 0.0 && c >= window.threshold
@@ -385,58 +350,5 @@ mod tests {
                 assert_eq!(confident.contains(pixel), expected.contains(&pixel));
             }
         }
-    }
-
-    /// The threshold by sorting every positive value.
-    fn sorted_percentile(values: &[f32], p: f64) -> f32 {
-        let mut positive: Vec<f32> = values.iter().copied().filter(|&v| v > 0.0).collect();
-        if positive.is_empty() {
-            return 0.0;
-        }
-        positive.sort_unstable_by(f32::total_cmp);
-        let rank = ((p.clamp(0.0, 100.0) / 100.0) * (positive.len() - 1) as f64).round() as usize;
-        positive[rank.min(positive.len() - 1)]
-    }
-
-    #[test]
-    fn threshold_equals_the_sorted_nearest_rank() {
-        // VGGT-like confidences (≥ 1, long-tailed), sigmoid-like ones in (0, 1), repeated values,
-        // subnormal and huge ones, zeros for the sky.
-        let mut state = 12345u64;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let vggt: Vec<f32> = (0..20000)
-            .map(|i| {
-                if i % 9 == 0 {
-                    0.0
-                } else {
-                    (1.0 + 40.0 * next().powi(4)) as f32
-                }
-            })
-            .collect();
-        let sigmoid: Vec<f32> = (0..5000).map(|_| next() as f32).collect();
-        let repeated: Vec<f32> = (0..999).map(|i| [0.0, 2.0, 2.0, 3.5][i % 4]).collect();
-        let extremes = vec![f32::from_bits(1), 1e-30, 0.5, 1.0, 3e38, f32::MAX, 0.0];
-        for values in [vggt, sigmoid, repeated, extremes] {
-            for p in [0.0, 0.1, 25.0, 50.0, 60.0, 99.9, 100.0, 150.0] {
-                assert_eq!(
-                    confidence_threshold(&values, p).to_bits(),
-                    sorted_percentile(&values, p).to_bits(),
-                    "p = {p}"
-                );
-            }
-        }
-    }
-
-    #[test]
-    fn threshold_is_the_percentile_of_positive_confidences() {
-        let conf: Vec<f32> = (0..=100).map(|i| i as f32).chain([0.0; 50]).collect();
-        assert_eq!(confidence_threshold(&conf, 60.0), 60.0);
-        assert_eq!(confidence_threshold(&conf, 0.0), 1.0);
-        assert_eq!(confidence_threshold(&[0.0, 0.0], 60.0), 0.0);
     }
 }

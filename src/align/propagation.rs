@@ -265,7 +265,13 @@ mod tests {
     fn placed_chain() -> Vec<Placed> {
         let mut windows: Vec<Placed> = (0..3)
             .map(|k| {
-                Placed::new(k, window(2 * k as u32..2 * k as u32 + 4, 1.0, 0.0), 60.0).unwrap()
+                let frames = 2 * k as u32..2 * k as u32 + 4;
+                Placed::new(
+                    k,
+                    crate::window::SparseWindow::of(window(frames, 1.0, 0.0)),
+                    60.0,
+                )
+                .unwrap()
             })
             .collect();
         for k in 1..3 {

@@ -217,8 +217,8 @@ mod tests {
         let (p, w) = window_pair_truth();
         for registration in [Registration::AllImages, Registration::Reference] {
             let (p, lonely) = (
-                Placed::new(0, p.clone(), 60.0).unwrap(),
-                Placed::new(1, w.clone(), 60.0).unwrap(),
+                Placed::new(0, crate::window::SparseWindow::of(p.clone()), 60.0).unwrap(),
+                Placed::new(1, crate::window::SparseWindow::of(w.clone()), 60.0).unwrap(),
             );
             let none = Overlap {
                 pairs: vec![],

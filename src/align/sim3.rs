@@ -11,7 +11,7 @@ use super::pairwise::{PairEstimate, align_pairwise, correspondences};
 use super::talo::Outcome;
 use crate::error::Result;
 use crate::geom::{Sim3, Vec3, umeyama_weighted};
-use crate::window::WindowPrediction;
+use crate::window::SparseWindow;
 
 /// The Sim(3) baseline's settings; `Default` as in VGGT-Long.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -42,7 +42,7 @@ impl Default for Sim3Config {
 
 pub fn align_sim3(
     count: usize,
-    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
+    load: impl FnMut(usize) -> Result<Option<SparseWindow>>,
     reference_camera: u32,
     config: &Sim3Config,
     progress: &ProgressBar,

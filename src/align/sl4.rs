@@ -18,7 +18,7 @@ use super::pairwise::{PairEstimate, align_pairwise, correspondences};
 use super::talo::Outcome;
 use crate::error::Result;
 use crate::geom::{Mat4, Vec3, apply_projective, normalise_determinant};
-use crate::window::WindowPrediction;
+use crate::window::SparseWindow;
 
 /// The SL(4) baseline's settings; `Default` as in VGGT-SLAM.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -54,7 +54,7 @@ const MIN_INLIERS: usize = 15;
 
 pub fn align_sl4(
     count: usize,
-    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
+    load: impl FnMut(usize) -> Result<Option<SparseWindow>>,
     reference_camera: u32,
     config: &Sl4Config,
     progress: &ProgressBar,

@@ -20,7 +20,7 @@ use super::scale::{ScaleEstimate, estimate_scale};
 use super::{Event, OnEvent, Placement, TaloConfig, TpsSchedule};
 use crate::error::Result;
 use crate::run::{Alignment, WindowAlignment, for_each_prefetched};
-use crate::window::WindowPrediction;
+use crate::window::{SparseWindow, WindowPrediction};
 
 /// An alignment and how it went (TALO's and the baselines').
 pub struct Outcome {
@@ -72,7 +72,7 @@ pub struct TpsRefit {
 /// into the frame of the first window's reference image (scene camera index `reference_camera`).
 pub fn align_talo(
     count: usize,
-    load: impl FnMut(usize) -> Result<Option<WindowPrediction>>,
+    load: impl FnMut(usize) -> Result<Option<SparseWindow>>,
     reference_camera: u32,
     config: &TaloConfig,
     progress: &ProgressBar,
@@ -378,7 +378,7 @@ mod tests {
         let windows = chain(&[1.0, 1.1, 0.9, 1.2, 1.0]);
         let outcome = align_talo(
             windows.len(),
-            |k| Ok(Some(windows[k].clone())),
+            |k| Ok(Some(SparseWindow::of(windows[k].clone()))),
             0,
             &TaloConfig::default(),
             &ProgressBar::hidden(),
@@ -420,7 +420,7 @@ mod tests {
     fn align_with(windows: &[WindowPrediction], tps_at: TpsSchedule) -> Outcome {
         align_talo(
             windows.len(),
-            |k| Ok(Some(windows[k].clone())),
+            |k| Ok(Some(SparseWindow::of(windows[k].clone()))),
             0,
             &TaloConfig {
                 tps_at,
@@ -476,7 +476,7 @@ mod tests {
         let windows = drive.degenerate_windows(edit);
         let outcome = align_talo(
             windows.len(),
-            |k| Ok(Some(windows[k].clone())),
+            |k| Ok(Some(SparseWindow::of(windows[k].clone()))),
             0,
             &TaloConfig::default(),
             &ProgressBar::hidden(),

@@ -7,7 +7,7 @@ use super::placed::{Overlap, Placed};
 use super::registration::{Levers, register};
 use crate::geom::{Mat3, Rigid3, Vec3};
 use crate::run::Alignment;
-use crate::window::WindowPrediction;
+use crate::window::{SparseWindow, WindowPrediction};
 
 const WIDTH: usize = 40;
 const HEIGHT: usize = 30;
@@ -169,8 +169,8 @@ pub fn register_all_images(previous: &Placed, window: &Placed, overlap: &Overlap
 }
 
 pub fn two_windows(scale: f64, pose_noise: f64) -> (Placed, Placed, Overlap, Rigid3) {
-    let previous = Placed::new(0, window(0..4, 1.0, 0.0), 60.0).unwrap();
-    let later = Placed::new(1, window(2..6, scale, pose_noise), 60.0).unwrap();
+    let previous = Placed::new(0, SparseWindow::of(window(0..4, 1.0, 0.0)), 60.0).unwrap();
+    let later = Placed::new(1, SparseWindow::of(window(2..6, scale, pose_noise)), 60.0).unwrap();
     let overlap = Overlap::between(&previous, &later);
     let truth = T_world_from_camera(0, 0).inverse() * T_world_from_camera(2, 0);
     (previous, later, overlap, truth)

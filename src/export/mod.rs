@@ -327,7 +327,11 @@ fn window_points(
     let alignment = &data.alignment;
     let mut window = alignment.windows[k].clone();
     if let Some(p) = filter.min_conf_percentile {
-        window.confidence_threshold = crate::align::kept_threshold(&prediction.conf, p, k)?;
+        window.confidence_threshold = crate::align::kept_threshold(
+            crate::window::confidence_threshold(&prediction.conf, p),
+            p,
+            k,
+        )?;
     }
     let pixels = prediction.height * prediction.width;
     let owned =

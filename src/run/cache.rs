@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::{ModelRecord, WindowRecord};
 use crate::atomic;
 use crate::error::{Error, Result};
-use crate::window::{self, Window, WindowFile, WindowPrediction};
+use crate::window::{self, SparseWindow, Window, WindowFile, WindowPrediction};
 
 /// The cache folder inside a run folder.
 pub const WINDOWS_DIR: &str = "windows";
@@ -135,7 +135,8 @@ impl WindowCache {
         Ok(Some(record))
     }
 
-    /// Reads and validates the prediction of `window`, checking that it is of the window's images;
+    /// Reads and validates the prediction of `window` for the alignment (its pixels of positive
+    /// confidence held sparsely), checking that it is of the window's images;
     /// with the identity of the file it was read from. A file that is `known` (read and checked
     /// before) is not checked against its arrays' CRC-32s again. The errors name `named` where
     /// given (the file the window was imported from), else the cache's file.
@@ -144,16 +145,16 @@ impl WindowCache {
         window: &Window,
         known: Option<&WindowFile>,
         named: Option<&Path>,
-    ) -> Result<(WindowPrediction, WindowFile)> {
+    ) -> Result<(SparseWindow, WindowFile)> {
         let path = self.prediction_path(window.index);
         let named = named.unwrap_or(&path);
         let file = std::fs::File::open(&path)
             .map_err(|e| Error::input(named, format!("cannot read: {e}")))?;
-        let (prediction, file) = window::read_window(named, file, known)?;
-        prediction
+        let (read, file) = window::read_sparse_window(named, file, known)?;
+        read.prediction
             .check_images(window)
             .map_err(|why| Error::input(named, why))?;
-        Ok((prediction, file))
+        Ok((read, file))
     }
 
     /// Removes window `k` from the cache (its record first: the record marks it as cached).
@@ -171,7 +172,7 @@ impl WindowCache {
         prediction: &WindowPrediction,
         percentile: f64,
     ) -> Result<()> {
-        let threshold = crate::align::confidence_threshold(&prediction.conf, percentile);
+        let threshold = window::confidence_threshold(&prediction.conf, percentile);
         window::write_confident(&self.prediction_path(k), prediction, threshold)
     }
 

@@ -22,7 +22,7 @@ use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::scene::Scene;
-use crate::window::{TrustedPixels, WindowPrediction};
+use crate::window::{SparsePixels, WindowPrediction};
 
 /// One image's share of the fused map, as [`for_each_fused_image`] hands it out.
 pub struct FusedImage<'a> {
@@ -158,7 +158,7 @@ impl RunOutputs {
         k: usize,
         window: &WindowAlignment,
         prediction: &WindowPrediction,
-        trusted: &TrustedPixels,
+        trusted: &SparsePixels,
     ) -> Result<()> {
         let owned: Vec<usize> = (0..prediction.len())
             .filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
@@ -326,8 +326,8 @@ mod tests {
     }
 
     /// The pixels of `prediction` that `alignment` places.
-    fn trusted(alignment: &WindowAlignment, prediction: &WindowPrediction) -> TrustedPixels {
-        TrustedPixels::of(prediction, alignment.confidence_threshold)
+    fn trusted(alignment: &WindowAlignment, prediction: &WindowPrediction) -> SparsePixels {
+        SparsePixels::of(prediction, alignment.confidence_threshold)
     }
 
     /// A bending spline, fitted to points displaced by a smooth field.

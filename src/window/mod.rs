@@ -6,20 +6,22 @@
 mod npz;
 mod pixels;
 mod schedule;
-mod trusted;
+mod sparse;
 mod truth;
 
 pub use npz::{
     ARRAYS, ROTATION_TOLERANCE, WindowFile, read_layout, read_poses, read_poses_hashed,
-    read_prediction, read_window, read_window_file, read_window_images, window_file_name,
-    write_confident, write_prediction,
+    read_prediction, read_sparse_window, read_window, read_window_file, read_window_images,
+    window_file_name, write_confident, write_prediction,
 };
 pub use pixels::DROPPED_CONFIDENCE;
 pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
     Window,
 };
-pub use trusted::{TrustedImage, TrustedPixels, set_bits};
+pub use sparse::{
+    SparseImage, SparsePixel, SparsePixels, SparseWindow, confidence_threshold, set_bits,
+};
 pub use truth::{
     CameraTruth, DepthBias, DistortionWave, ImageTruth, SimulationTruth, WindowDistortion,
 };
@@ -107,7 +109,7 @@ impl WindowPrediction {
     }
 
     /// Frees the pixel arrays, keeping the images, their poses and the resolution: what is left
-    /// of a prediction once its [`TrustedPixels`] hold what is read of its pixels.
+    /// of a prediction once its [`SparsePixels`] hold what is read of its pixels.
     pub fn drop_pixels(&mut self) {
         self.points = Vec::new();
         self.conf = Vec::new();

@@ -18,7 +18,7 @@ use npyz::{DType, Endianness, NpyFile, Order, TypeChar};
 use serde::{Deserialize, Serialize};
 use twox_hash::XxHash3_64;
 
-use super::{WindowPrediction, pixels};
+use super::{SparsePixels, SparseWindow, WindowPrediction, pixels};
 use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Mat3, Mat4, Rigid3, is_rotation};
@@ -138,6 +138,55 @@ pub fn read_window(
     known: Option<&WindowFile>,
 ) -> Result<(WindowPrediction, WindowFile)> {
     read_window_images(path, reader, known, None)
+}
+
+/// [`read_window`] for the alignment: the window with its pixels of positive confidence held
+/// sparsely ([`SparseWindow`]). A file in the cache's compact layout is decoded straight into that
+/// form, its pixels never spread into full arrays; any other is read by [`read_window`] and then
+/// packed. The checks and their errors are [`read_window`]'s.
+pub fn read_sparse_window(
+    path: &Path,
+    mut reader: impl Read + Seek,
+    known: Option<&WindowFile>,
+) -> Result<(SparseWindow, WindowFile)> {
+    let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
+    let size = reader.seek(SeekFrom::End(0)).map_err(cannot)?;
+    reader.rewind().map_err(cannot)?;
+    let whole = |(prediction, found)| Ok((SparseWindow::of(prediction), found));
+    if locate_values(BufReader::new(&mut reader), size).is_some() {
+        reader.rewind().map_err(cannot)?;
+        return whole(read_window(path, reader, known)?);
+    }
+    reader.rewind().map_err(cannot)?;
+    let mut bytes = Vec::new();
+    reader.read_to_end(&mut bytes).map_err(cannot)?;
+    let found = WindowFile::of(&bytes);
+    let file = InPlace {
+        bytes: &bytes,
+        check_crc: known != Some(&found),
+    };
+    let mut archive = open_archive(path, Cursor::new(file.bytes))?;
+    if has(&archive, "points") || !has(&archive, "pixels") {
+        return whole((decode(path, file, None)?, found));
+    }
+    let images = decode_images(path, &mut archive)?;
+    let bad = |why: String| Error::input(path, format!("array `pixels`: {why}"));
+    let (shape, pixels) = read_bytes(&mut archive, file, "pixels").map_err(bad)?;
+    expect_shape("pixels", &shape, &[pixels.len()]).map_err(bad)?;
+    let decoded = pixels::decode_sparse(&pixels, images.frame.len()).map_err(bad)?;
+    let prediction = WindowPrediction {
+        height: decoded.height,
+        width: decoded.width,
+        ..without_pixels(images)
+    };
+    let window = SparseWindow {
+        prediction,
+        pixels: SparsePixels {
+            images: decoded.images,
+        },
+        dropped: decoded.dropped,
+    };
+    Ok((window, found))
 }
 
 /// [`read_window`] of the images `wanted(frame, camera)` picks alone (all where `None`): the file
@@ -1478,6 +1527,76 @@ mod tests {
             error.contains("w00000.npz") && error.contains("array `pixels`"),
             "{error}"
         );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_alignment_reads_a_compact_file_as_the_kept_pixels_of_the_whole_one() {
+        let dir = scratch("sparse");
+        let prediction = example(3, 20, 25);
+        let sparse = |path: &Path, known| {
+            let file = File::open(path).unwrap();
+            read_sparse_window(path, file, known).map_err(|e| e.to_string())
+        };
+        // Confidences 0, 0.5, 1, 1.5, 2 in turn: 1.5 keeps the pixels at 1.5 and 2, and counts
+        // those at 0.5 and 1.
+        let compact = dir.join(window_file_name(0));
+        write_confident(&compact, &prediction, 1.5).unwrap();
+        let (read, identity) = sparse(&compact, None).unwrap();
+        assert_eq!(identity, WindowFile::of(&std::fs::read(&compact).unwrap()));
+        assert_eq!(read.dropped, prediction.conf.len() / 5 * 2);
+        let whole = read_prediction(&compact).unwrap();
+        let above_dropped = f32::from_bits(crate::window::DROPPED_CONFIDENCE.to_bits() + 1);
+        assert_eq!(read.pixels, SparsePixels::of(&whole, above_dropped));
+        assert_eq!(read.pixels, SparsePixels::of(&prediction, 1.5));
+        let mut images = whole.clone();
+        images.drop_pixels();
+        assert_eq!(read.prediction, images);
+        for percentile in [0.0, 30.0, 60.0, 75.0, 100.0] {
+            assert_eq!(
+                read.threshold(percentile).to_bits(),
+                crate::window::confidence_threshold(&whole.conf, percentile).to_bits()
+            );
+        }
+        assert_eq!(sparse(&compact, Some(&identity)).unwrap().0, read);
+        // A file of full arrays, stored or deflated, is read whole and then packed.
+        let full = dir.join(window_file_name(1));
+        write_prediction(&full, &prediction).unwrap();
+        let (read, _) = sparse(&full, None).unwrap();
+        assert_eq!(read, SparseWindow::of(prediction.clone()));
+        let bytes = std::fs::read(&full).unwrap();
+        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
+        let options = FileOptions::default().compression_method(CompressionMethod::Deflated);
+        for name in ARRAYS {
+            let (member, data) = member_of(&bytes, name);
+            zip.start_file(member, options).unwrap();
+            zip.write_all(&data).unwrap();
+        }
+        std::fs::write(&full, zip.finish().unwrap().into_inner()).unwrap();
+        assert_eq!(sparse(&full, None).unwrap().0, read);
+        // A kept value no prediction may hold is refused at its pixel (image 1, row 2, column 4),
+        // as the whole read refuses it.
+        let at = 500 + 2 * 25 + 4;
+        let mut bad = prediction.clone();
+        bad.conf[at] = f32::INFINITY;
+        write_confident(&compact, &bad, 1.5).unwrap();
+        let error = sparse(&compact, None).unwrap_err();
+        assert!(
+            error.contains("w00000.npz")
+                && error.contains("array `pixels`")
+                && error.contains("confidence inf at image 1, row 2, column 4"),
+            "{error}"
+        );
+        let mut bad = prediction.clone();
+        bad.conf[at] = 2.0;
+        bad.points[3 * at + 2] = f32::NAN;
+        write_confident(&compact, &bad, 1.5).unwrap();
+        let error = sparse(&compact, None).unwrap_err();
+        assert!(
+            error.contains("non-finite point") && error.contains("image 1, row 2, column 4"),
+            "{error}"
+        );
+        assert!(read_prediction(&compact).is_err());
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -26,7 +26,7 @@ use std::io::Read;
 
 use rayon::prelude::*;
 
-use super::WindowPrediction;
+use super::{SparseImage, WindowPrediction};
 
 /// The first bytes of the decompressed header.
 const MAGIC: &[u8; 8] = b"TALOPIX1";
@@ -130,31 +130,8 @@ pub fn decode(
         picks.is_none_or(|picks| picks.len() == images),
         "a pick per image"
     );
-    let frame_at = |at: usize, what: &str| {
-        zstd::zstd_safe::find_frame_compressed_size(&bytes[at..]).map_err(|code| {
-            format!(
-                "{what} are not a zstd frame ({})",
-                zstd::zstd_safe::get_error_name(code)
-            )
-        })
-    };
-    let header_len = frame_at(0, "its first bytes")?;
-    let header = read_header(&bytes[..header_len], images)?;
+    let (header, frames) = split(bytes, images)?;
     let (height, width) = (header.height, header.width);
-    let mut frames = Vec::with_capacity(images);
-    let mut at = header_len;
-    for s in 0..images {
-        if at == bytes.len() {
-            return Err(format!("it ends before the pixels of image {s}"));
-        }
-        let len = frame_at(at, &format!("the pixels of image {s}"))?;
-        frames.push(&bytes[at..at + len]);
-        at += len;
-    }
-    if at != bytes.len() {
-        return Err("it holds bytes after its pixels".into());
-    }
-
     let pixels = height * width;
     let picked: Vec<usize> = (0..images)
         .filter(|&s| picks.is_none_or(|picks| picks[s]))
@@ -198,6 +175,78 @@ pub fn decode(
     })
 }
 
+/// The pixels of a window that [`decode_sparse`] decoded: of each image the pixels kept whose
+/// confidence is positive.
+pub struct SparseDecoded {
+    pub height: usize,
+    pub width: usize,
+    pub images: Vec<SparseImage>,
+    /// The pixels of positive confidence not kept.
+    pub dropped: usize,
+}
+
+/// Decodes the `pixels` array `bytes` of a window of `images` images into its kept pixels alone,
+/// never into arrays of every pixel; what is wrong is said as by [`decode`]. The values are
+/// validated here, as the caller validates those that [`decode`] returns: finite confidences
+/// at least 0, finite points where the confidence is positive.
+pub fn decode_sparse(bytes: &[u8], images: usize) -> std::result::Result<SparseDecoded, String> {
+    let (header, frames) = split(bytes, images)?;
+    let (height, width) = (header.height, header.width);
+    let not_kept = header
+        .positive
+        .iter()
+        .zip(&header.kept)
+        .map(|(p, k)| p & !k);
+    let dropped = not_kept.map(|bits| bits.count_ones() as usize).sum();
+    let images = (0..images)
+        .into_par_iter()
+        .map_init(
+            || (zstd::bulk::Decompressor::new(), Vec::new(), Vec::new()),
+            |(decompressor, content, values), s| {
+                let decompressor = decompressor
+                    .as_mut()
+                    .map_err(|e| format!("cannot decompress its pixels: {e}"))?;
+                sparse_image(s, frames[s], &header, decompressor, (content, values))
+            },
+        )
+        .collect::<std::result::Result<_, String>>()?;
+    Ok(SparseDecoded {
+        height,
+        width,
+        images,
+        dropped,
+    })
+}
+
+/// The header and the frame of each image of the `pixels` array `bytes` of a window of `images`
+/// images.
+fn split(bytes: &[u8], images: usize) -> std::result::Result<(Header, Vec<&[u8]>), String> {
+    let frame_at = |at: usize, what: &str| {
+        zstd::zstd_safe::find_frame_compressed_size(&bytes[at..]).map_err(|code| {
+            format!(
+                "{what} are not a zstd frame ({})",
+                zstd::zstd_safe::get_error_name(code)
+            )
+        })
+    };
+    let header_len = frame_at(0, "its first bytes")?;
+    let header = read_header(&bytes[..header_len], images)?;
+    let mut frames = Vec::with_capacity(images);
+    let mut at = header_len;
+    for s in 0..images {
+        if at == bytes.len() {
+            return Err(format!("it ends before the pixels of image {s}"));
+        }
+        let len = frame_at(at, &format!("the pixels of image {s}"))?;
+        frames.push(&bytes[at..at + len]);
+        at += len;
+    }
+    if at != bytes.len() {
+        return Err("it holds bytes after its pixels".into());
+    }
+    Ok((header, frames))
+}
+
 /// Decodes the pixels of `image` from its zstd frame `frame`, into its arrays, through `content`
 /// (the frame's bytes) and `values` (its values in order).
 fn decode_image(
@@ -220,36 +269,8 @@ fn decode_image(
             conf[i - range.start] = DROPPED_CONFIDENCE;
         });
     }
-    let m: usize = words(&header.kept)
-        .map(|(_, bits)| bits.count_ones() as usize)
-        .sum();
-    let len = if header.colours { 19 * m } else { 16 * m };
-    content.clear();
-    content.reserve(len);
-    decompressor
-        .decompress_to_buffer(frame, content)
-        .map_err(|e| format!("cannot decompress the pixels of image {s}: {e}"))?;
-    if content.len() != len {
-        return Err(format!(
-            "the pixels of image {s} decompress to {} bytes (expected {len}: {} a kept pixel)",
-            content.len(),
-            len / m.max(1)
-        ));
-    }
-    let (conf_planes, rest) = content.split_at(4 * m);
-    let (point_planes, colours) = rest.split_at(12 * m);
-    // The values in order first, in passes that vectorise, then each to its pixel.
-    values.clear();
-    push_values(conf_planes, values);
-    push_values(point_planes, values);
-    let (conf_bits, point_bits) = values.split_at_mut(m);
-    let mut previous = [0u32; 3];
-    for point in point_bits.chunks_exact_mut(3) {
-        for (last, bits) in previous.iter_mut().zip(point) {
-            *last ^= *bits;
-            *bits = *last;
-        }
-    }
+    let (m, colours) = kept_values(s, frame, header, decompressor, (content, values))?;
+    let (conf_bits, point_bits) = values.split_at(m);
     let mut kept_pixels = conf_bits.iter().zip(point_bits.chunks_exact(3)).zip(
         colours
             .chunks_exact(3)
@@ -270,6 +291,103 @@ fn decode_image(
         });
     }
     Ok(())
+}
+
+/// Decompresses the kept pixels of image `s` from its zstd frame `frame`: the number `m` of them
+/// and their colours (in `content`, empty without colours), with their confidences' then their
+/// points' f32 bit patterns in `values` (`m` then `3·m`), in pixel order.
+fn kept_values<'b>(
+    s: usize,
+    frame: &[u8],
+    header: &Header,
+    decompressor: &mut zstd::bulk::Decompressor<'_>,
+    (content, values): (&'b mut Vec<u8>, &mut Vec<u32>),
+) -> std::result::Result<(usize, &'b [u8]), String> {
+    let pixels = header.height * header.width;
+    let m: usize = words(&header.kept, s * pixels..(s + 1) * pixels)
+        .map(|(_, bits)| bits.count_ones() as usize)
+        .sum();
+    let len = if header.colours { 19 * m } else { 16 * m };
+    content.clear();
+    content.reserve(len);
+    decompressor
+        .decompress_to_buffer(frame, content)
+        .map_err(|e| format!("cannot decompress the pixels of image {s}: {e}"))?;
+    if content.len() != len {
+        return Err(format!(
+            "the pixels of image {s} decompress to {} bytes (expected {len}: {} a kept pixel)",
+            content.len(),
+            len / m.max(1)
+        ));
+    }
+    let (conf_planes, rest) = content.split_at(4 * m);
+    let (point_planes, colours) = rest.split_at(12 * m);
+    // The values in order first, in passes that vectorise.
+    values.clear();
+    push_values(conf_planes, values);
+    push_values(point_planes, values);
+    let mut previous = [0u32; 3];
+    for point in values[m..].chunks_exact_mut(3) {
+        for (last, bits) in previous.iter_mut().zip(point) {
+            *last ^= *bits;
+            *bits = *last;
+        }
+    }
+    Ok((m, colours))
+}
+
+/// The kept pixels of image `s` of positive confidence, from its zstd frame `frame`, through
+/// `content` and `values` as [`kept_values`] fills them; an error at the first value that a
+/// prediction's arrays may not hold.
+fn sparse_image(
+    s: usize,
+    frame: &[u8],
+    header: &Header,
+    decompressor: &mut zstd::bulk::Decompressor<'_>,
+    (content, values): (&mut Vec<u8>, &mut Vec<u32>),
+) -> std::result::Result<SparseImage, String> {
+    let (height, width) = (header.height, header.width);
+    let range = s * height * width..(s + 1) * height * width;
+    let (m, colours) = kept_values(s, frame, header, decompressor, (content, values))?;
+    let (conf_bits, point_bits) = values.split_at(m);
+    let kept = words(&header.kept, range.clone()).flat_map(|(at, bits)| {
+        let mut rest = bits;
+        std::iter::from_fn(move || {
+            (rest != 0).then(|| {
+                let bit = rest.trailing_zeros() as usize;
+                rest &= rest - 1;
+                at + bit - range.start
+            })
+        })
+    });
+    let at = |pixel: usize| format!("image {s}, row {}, column {}", pixel / width, pixel % width);
+    let mut wrong = None;
+    let held = kept.enumerate().filter_map(|(i, pixel)| {
+        let c = f32::from_bits(conf_bits[i]);
+        let point: [f32; 3] = std::array::from_fn(|axis| f32::from_bits(point_bits[3 * i + axis]));
+        if !(0.0..f32::INFINITY).contains(&c) {
+            wrong.get_or_insert_with(|| {
+                format!("confidence {c} at {} (expected finite values ≥ 0)", at(pixel))
+            });
+            return None;
+        }
+        if c > 0.0 && !point.iter().all(|x| x.is_finite()) {
+            wrong.get_or_insert_with(|| {
+                format!(
+                    "non-finite point {point:?} at {} with confidence {c} (expected finite points wherever conf > 0)",
+                    at(pixel)
+                )
+            });
+            return None;
+        }
+        let colour = colours.get(3 * i..3 * i + 3).map_or([0; 3], |c| [c[0], c[1], c[2]]);
+        (c > 0.0).then_some((pixel, point, c, colour))
+    });
+    let image = SparseImage::collect(height * width, m, header.colours, held);
+    match wrong {
+        Some(why) => Err(why),
+        None => Ok(image),
+    }
 }
 
 /// The arrays of image `s` of a window, which one thread decodes its pixels into.
@@ -413,8 +531,8 @@ fn push_planes(values: impl Iterator<Item = u32>, out: &mut Vec<u8>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::align::confidence_threshold;
     use crate::geom::{Mat3, Rigid3};
+    use crate::window::confidence_threshold;
 
     /// A window of `s` images of 6×7 pixels whose confidences are 0 for every fifth pixel and
     /// otherwise drawn from eight values (ties), with points on a slope and colours.
@@ -545,7 +663,12 @@ mod tests {
     fn damaged_or_hostile_bytes_are_refused_with_what_is_wrong() {
         let p = window(2);
         let bytes = encode(&p, confidence_threshold(&p.conf, 60.0)).unwrap();
-        let refused = |bytes: &[u8], images: usize| decode(bytes, images, None).err().unwrap();
+        let refused = |bytes: &[u8], images: usize| {
+            let sparse = decode_sparse(bytes, images).err();
+            let why = decode(bytes, images, None).err().unwrap();
+            assert!(sparse.is_some(), "the sparse decode too refuses: {why}");
+            why
+        };
         // Cut short, or a byte changed: zstd's frame or its content checksum says so.
         assert!(refused(&bytes[..bytes.len() - 9], 2).contains("zstd frame"));
         let mut changed = bytes.clone();
