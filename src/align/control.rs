@@ -36,15 +36,16 @@ pub fn generate(
     cell: f64,
     occupied: &[Vec3],
 ) -> Vec<[Observation; 2]> {
-    let Some(origin) = overlap
+    // Each pair's candidates in the world, found once for both passes.
+    let candidates: Vec<Vec<(usize, Vec3)>> = overlap
         .pairs
         .par_iter()
         .zip(&overlap.confident)
-        .filter_map(|(&(a, _), confident)| {
-            pair_points(previous, a, confident)
-                .map(|(_, p)| p)
-                .reduce(|a, b| a.inf(&b))
-        })
+        .map(|(&(a, _), confident)| pair_points(previous, a, confident).collect())
+        .collect();
+    let Some(origin) = candidates
+        .par_iter()
+        .filter_map(|points| points.iter().map(|&(_, p)| p).reduce(|a, b| a.inf(&b)))
         .reduce_with(|a, b| a.inf(&b))
     else {
         return Vec::new();
@@ -52,14 +53,12 @@ pub fn generate(
     let grid = VoxelGrid { origin, cell };
     // The candidate nearest each voxel's centre; ties go to the earlier pair, then pixel. The
     // voxels of propagated points are dropped at the end (they are few, the candidates many).
-    let best = overlap
-        .pairs
+    let best = candidates
         .par_iter()
-        .zip(&overlap.confident)
         .enumerate()
-        .map(|(q, (&(a, _), confident))| {
+        .map(|(q, points)| {
             let mut best = BestPerVoxel::default();
-            for (pixel, p) in pair_points(previous, a, confident) {
+            for &(pixel, p) in points {
                 let voxel = grid.index(&p);
                 keep_better(
                     &mut best,
