@@ -31,10 +31,9 @@ pub struct Placed {
 }
 
 impl Placed {
-    /// Window `index`, read as `window`, trusted at and above its `confidence_percentile`
+    /// Window `index`, read as `window`, trusted at and above its confidence `percentile`
     /// ([`kept_threshold`]), unscaled and not yet placed. Its other pixels are dropped.
-    pub fn new(index: usize, window: SparseWindow, confidence_percentile: f64) -> Result<Self> {
-        let percentile = confidence_percentile;
+    pub fn new(index: usize, window: SparseWindow, percentile: f64) -> Result<Self> {
         let threshold = kept_threshold(window.threshold(percentile), percentile, index)?;
         let SparseWindow {
             prediction,

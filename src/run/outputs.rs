@@ -325,9 +325,16 @@ mod tests {
         (alignment, prediction)
     }
 
-    /// The pixels of `prediction` that `alignment` places.
-    fn trusted(alignment: &WindowAlignment, prediction: &WindowPrediction) -> SparsePixels {
-        SparsePixels::of(prediction, alignment.confidence_threshold)
+    /// Places window `k`'s `prediction` under `alignment`: its pixels at the alignment's
+    /// threshold, as the alignment hands them on.
+    fn place(
+        outputs: &mut RunOutputs,
+        k: usize,
+        alignment: &WindowAlignment,
+        prediction: &WindowPrediction,
+    ) {
+        let trusted = SparsePixels::of(prediction, alignment.confidence_threshold);
+        outputs.place(k, alignment, prediction, &trusted).unwrap();
     }
 
     /// A bending spline, fitted to points displaced by a smooth field.
@@ -362,14 +369,7 @@ mod tests {
         let mut outputs = RunOutputs::new(&dir).unwrap();
         for k in 0..3 {
             let (alignment, prediction) = window(k);
-            outputs
-                .place(
-                    k,
-                    &alignment,
-                    &prediction,
-                    &trusted(&alignment, &prediction),
-                )
-                .unwrap();
+            place(&mut outputs, k, &alignment, &prediction);
         }
         assert_eq!(
             std::fs::read_dir(&dir).unwrap().count(),
@@ -420,23 +420,9 @@ mod tests {
         let dir = scratch("failed");
         let mut outputs = RunOutputs::new(&dir).unwrap();
         let (alignment, prediction) = window(0);
-        outputs
-            .place(
-                0,
-                &alignment,
-                &prediction,
-                &trusted(&alignment, &prediction),
-            )
-            .unwrap();
+        place(&mut outputs, 0, &alignment, &prediction);
         assert!(outputs.write_final(1, None, 0.0).is_err(), "out of order");
-        outputs
-            .place(
-                1,
-                &alignment,
-                &prediction,
-                &trusted(&alignment, &prediction),
-            )
-            .unwrap();
+        place(&mut outputs, 1, &alignment, &prediction);
         assert_eq!(
             std::fs::read_dir(&dir).unwrap().count(),
             3,
@@ -452,14 +438,7 @@ mod tests {
         let dir = scratch("changed");
         let mut outputs = RunOutputs::new(&dir).unwrap();
         let (alignment, prediction) = window(0);
-        outputs
-            .place(
-                0,
-                &alignment,
-                &prediction,
-                &trusted(&alignment, &prediction),
-            )
-            .unwrap();
+        place(&mut outputs, 0, &alignment, &prediction);
         let path = outputs.pending.0[0].1.clone();
         // A point count of 2⁶⁰ in place of the first image's: refused, not allocated.
         let mut bytes = std::fs::read(&path).unwrap();
