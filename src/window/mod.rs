@@ -19,9 +19,7 @@ pub use schedule::{
     DEFAULT_WINDOW_NEW, DEFAULT_WINDOW_OVERLAP, FrameRange, ImageId, Schedule, ScheduleOptions,
     Window,
 };
-pub use sparse::{
-    SparseImage, SparsePixel, SparsePixels, SparseWindow, confidence_threshold, set_bits,
-};
+pub use sparse::{SparseImage, SparsePixels, SparseWindow, confidence_threshold, set_bits};
 pub use truth::{
     CameraTruth, DepthBias, DistortionWave, ImageTruth, SimulationTruth, WindowDistortion,
 };

@@ -26,6 +26,7 @@ use std::io::Read;
 
 use rayon::prelude::*;
 
+use super::sparse::bits_at;
 use super::{SparseImage, WindowPrediction};
 
 /// The first bytes of the decompressed header.
@@ -265,30 +266,28 @@ fn decode_image(
     let range = s * pixels..(s + 1) * pixels;
     let words = |mask| words(mask, range.clone());
     for ((at, positive), (_, kept)) in words(&header.positive).zip(words(&header.kept)) {
-        for_each_bit(at, positive & !kept, |i| {
+        for i in bits_at(at, positive & !kept) {
             conf[i - range.start] = DROPPED_CONFIDENCE;
-        });
+        }
     }
     let (m, colours) = kept_values(s, frame, header, decompressor, (content, values))?;
     let (conf_bits, point_bits) = values.split_at(m);
-    let mut kept_pixels = conf_bits.iter().zip(point_bits.chunks_exact(3)).zip(
+    let kept_pixels = conf_bits.iter().zip(point_bits.chunks_exact(3)).zip(
         colours
             .chunks_exact(3)
             .map(Some)
             .chain(std::iter::repeat(None)),
     );
-    for (at, kept) in words(&header.kept) {
-        for_each_bit(at, kept, |i| {
-            let i = i - range.start;
-            let ((conf_bits, point_bits), colour) = kept_pixels.next().expect("a value a bit");
-            conf[i] = f32::from_bits(*conf_bits);
-            for (axis, bits) in point_bits.iter().enumerate() {
-                points[3 * i + axis] = f32::from_bits(*bits);
-            }
-            if let (Some(rgb), Some(colour)) = (rgb.as_deref_mut(), colour) {
-                rgb[3 * i..3 * i + 3].copy_from_slice(colour);
-            }
-        });
+    let kept = words(&header.kept).flat_map(|(at, bits)| bits_at(at, bits));
+    for (i, ((conf_bits, point_bits), colour)) in kept.zip(kept_pixels) {
+        let i = i - range.start;
+        conf[i] = f32::from_bits(*conf_bits);
+        for (axis, bits) in point_bits.iter().enumerate() {
+            points[3 * i + axis] = f32::from_bits(*bits);
+        }
+        if let (Some(rgb), Some(colour)) = (rgb.as_deref_mut(), colour) {
+            rgb[3 * i..3 * i + 3].copy_from_slice(colour);
+        }
     }
     Ok(())
 }
@@ -350,16 +349,9 @@ fn sparse_image(
     let range = s * height * width..(s + 1) * height * width;
     let (m, colours) = kept_values(s, frame, header, decompressor, (content, values))?;
     let (conf_bits, point_bits) = values.split_at(m);
-    let kept = words(&header.kept, range.clone()).flat_map(|(at, bits)| {
-        let mut rest = bits;
-        std::iter::from_fn(move || {
-            (rest != 0).then(|| {
-                let bit = rest.trailing_zeros() as usize;
-                rest &= rest - 1;
-                at + bit - range.start
-            })
-        })
-    });
+    let kept = words(&header.kept, range.clone())
+        .flat_map(|(at, bits)| bits_at(at, bits))
+        .map(|i| i - range.start);
     let at = |pixel: usize| format!("image {s}, row {}, column {}", pixel / width, pixel % width);
     let mut wrong = None;
     let held = kept.enumerate().filter_map(|(i, pixel)| {
@@ -501,14 +493,6 @@ fn words(mask: &[u8], range: std::ops::Range<usize>) -> impl Iterator<Item = (us
         }
         (64 * w, bits)
     })
-}
-
-/// Calls `f(at + b)` for each bit `b` set in `bits`, lowest first.
-fn for_each_bit(at: usize, mut bits: u64, mut f: impl FnMut(usize)) {
-    while bits != 0 {
-        f(at + bits.trailing_zeros() as usize);
-        bits &= bits - 1;
-    }
 }
 
 /// Appends the values that [`push_planes`] wrote as the four byte planes `bytes` to `out`.
@@ -653,7 +637,7 @@ mod tests {
             let expected: Vec<usize> = (start..end).filter(|&i| bit(i)).collect();
             let mut found = Vec::new();
             for (at, bits) in words(&mask, start..end) {
-                for_each_bit(at, bits, |i| found.push(i));
+                found.extend(bits_at(at, bits));
             }
             assert_eq!(found, expected, "{start}..{end}");
         }

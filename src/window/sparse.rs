@@ -85,13 +85,13 @@ pub struct SparseImage {
 }
 
 /// One held pixel: its index, point, confidence and colour.
-pub type SparsePixel = (usize, [f32; 3], f32, [u8; 3]);
+pub(super) type SparsePixel = (usize, [f32; 3], f32, [u8; 3]);
 
 impl SparseImage {
     /// The held pixels `held`, in increasing pixel order, of an image of `pixels` pixels, with
     /// room for `capacity` of them reserved; their colours are kept where the image has
     /// `colours`.
-    pub fn collect(
+    pub(super) fn collect(
         pixels: usize,
         capacity: usize,
         colours: bool,
@@ -209,14 +209,18 @@ impl SparseImage {
 /// The indices of the set bits of `bits` (64 a word, least significant first), in increasing
 /// order.
 pub fn set_bits(bits: &[u64]) -> impl Iterator<Item = usize> + '_ {
-    bits.iter().enumerate().flat_map(|(w, &word)| {
-        let mut rest = word;
-        std::iter::from_fn(move || {
-            (rest != 0).then(|| {
-                let bit = rest.trailing_zeros() as usize;
-                rest &= rest - 1;
-                64 * w + bit
-            })
+    bits.iter()
+        .enumerate()
+        .flat_map(|(w, &word)| bits_at(64 * w, word))
+}
+
+/// `at + b` for each bit `b` set in `word`, lowest first.
+pub(super) fn bits_at(at: usize, mut word: u64) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (word != 0).then(|| {
+            let bit = word.trailing_zeros() as usize;
+            word &= word - 1;
+            at + bit
         })
     })
 }
