@@ -7,7 +7,7 @@ use super::placed::{Overlap, Placed};
 use super::registration::{Levers, register};
 use crate::geom::{Mat3, Rigid3, Vec3};
 use crate::run::Alignment;
-use crate::window::{SparseWindow, WindowPrediction};
+use crate::window::{SparsePixels, SparseWindow, WindowPrediction};
 
 const WIDTH: usize = 40;
 const HEIGHT: usize = 30;
@@ -211,6 +211,8 @@ pub fn no_confident_overlap_in_window_2(k: usize, prediction: &mut WindowPredict
 pub fn assert_outputs_finite(alignment: &Alignment, windows: &[WindowPrediction]) {
     let method = &alignment.method;
     for (k, w) in alignment.windows.iter().enumerate() {
+        let mut pixels = SparsePixels::of(&windows[k], 0.0);
+        pixels.retain_at(w.confidence_threshold);
         for s in 0..windows[k].len() {
             let T = alignment
                 .T_world_from_reference(w, &windows[k], s)
@@ -219,9 +221,9 @@ pub fn assert_outputs_finite(alignment: &Alignment, windows: &[WindowPrediction]
                 T.iter().all(|v| v.is_finite()),
                 "{method} window {k} image {s}: {T}"
             );
-            let (points, _) = w.world_points(&windows[k], s, alignment.lattice_spacing);
+            let points = w.world_points_of(&[&pixels.images[s]], alignment.lattice_spacing);
             assert!(
-                points.iter().all(|v| v.is_finite()),
+                points[0].iter().all(|v| v.is_finite()),
                 "{method} window {k} image {s}"
             );
         }

@@ -234,7 +234,7 @@ pub fn run_truth_error(
     let mut fused_points = 0;
     for_each_fused_image(
         &alignment,
-        |k| alignment.read_window(run_dir, k),
+        |k| alignment.read_sparse_window(run_dir, k, None),
         &ProgressBar::hidden(),
         |image| {
             let (prediction, s) = (image.prediction, image.image);

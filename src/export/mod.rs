@@ -31,7 +31,7 @@ use crate::run::ply::{PlyLayout, PlyStream, PointCloud, ply_vertices};
 use crate::run::tum::timestamp_s_from_ns;
 use crate::run::{Alignment, RunManifest};
 use crate::scene::{Intrinsics, Scene, validate_scene};
-use crate::window::WindowPrediction;
+use crate::window::{SparseImage, SparseWindow};
 
 /// Where an output goes: a file, or stdout (`-`) for the formats that allow it.
 #[derive(Clone, Debug, PartialEq)]
@@ -299,10 +299,10 @@ pub fn for_each_window_points(
             let own = |frame, _| owned.contains(&frame);
             let wanted: Option<&dyn Fn(u32, u32) -> bool> =
                 filter.min_conf_percentile.is_none().then_some(&own);
-            alignment.read_window_images(run_dir, k, wanted).map(Some)
+            alignment.read_sparse_window(run_dir, k, wanted).map(Some)
         },
-        |k, prediction, (points, last_frame): &mut (ExportCloud, u32)| {
-            *last_frame = window_points(data, filter, &keep_camera, k, &prediction, points)?;
+        |k, read, (points, last_frame): &mut (ExportCloud, u32)| {
+            *last_frame = window_points(data, filter, &keep_camera, k, read, points)?;
             Ok(())
         },
         |_, (points, last_frame)| {
@@ -313,7 +313,7 @@ pub fn for_each_window_points(
     )
 }
 
-/// The points of window `k` (its `prediction`) that `filter` admits from the cameras
+/// The points of window `k` (`read` from its cache file) that `filter` admits from the cameras
 /// `keep_camera`, into `points`; the last frame the window owns. A `--min-conf` below the
 /// percentile the window was cached at is refused ([`crate::align::kept_threshold`]).
 fn window_points(
@@ -321,19 +321,17 @@ fn window_points(
     filter: &PointFilter,
     keep_camera: &[u32],
     k: usize,
-    prediction: &WindowPrediction,
+    mut read: SparseWindow,
     points: &mut ExportCloud,
 ) -> Result<u32> {
     let alignment = &data.alignment;
-    let mut window = alignment.windows[k].clone();
-    if let Some(p) = filter.min_conf_percentile {
-        window.confidence_threshold = crate::align::kept_threshold(
-            crate::window::confidence_threshold(&prediction.conf, p),
-            p,
-            k,
-        )?;
-    }
-    let pixels = prediction.height * prediction.width;
+    let window = &alignment.windows[k];
+    let threshold = match filter.min_conf_percentile {
+        Some(p) => crate::align::kept_threshold(read.threshold(p), p, k)?,
+        None => window.confidence_threshold,
+    };
+    read.pixels.retain_at(threshold);
+    let prediction = &read.prediction;
     let owned =
         (0..prediction.len()).filter(|&s| window.owned_frames.contains(&prediction.frame[s]));
     let images: Vec<usize> = owned
@@ -343,43 +341,44 @@ fn window_points(
                 && keep_camera.contains(&prediction.camera[s])
         })
         .collect();
-    let mut warped = window.world_points_of(prediction, &images, alignment.lattice_spacing);
-    if let Some(max_depth_m) = filter.max_depth_m {
-        for (&s, (world, kept)) in images.iter().zip(&mut warped) {
+    let pixels: Vec<&SparseImage> = images.iter().map(|&s| &read.pixels.images[s]).collect();
+    let warped = window.world_points_of(&pixels, alignment.lattice_spacing);
+    // Of each image, the held pixels admitted (by their place among those held).
+    let admitted: Vec<Vec<usize>> = images
+        .iter()
+        .zip(&pixels)
+        .map(|(&s, image)| {
+            let held = 0..image.len();
+            let Some(max_depth_m) = filter.max_depth_m else {
+                return held.collect();
+            };
             let T_camera_from_window = prediction.T_window_from_camera[s].inverse();
-            let near = |i: u32| {
-                let q = &prediction.points[3 * (s * pixels + i as usize)..][..3];
-                let q = Vec3::new(q[0] as f64, q[1] as f64, q[2] as f64);
-                let depth_m = window.scale * T_camera_from_window.transform_point(&q).z;
+            let near = |&i: &usize| {
+                let q = image.points[i].map(f64::from);
+                let depth_m = window.scale
+                    * T_camera_from_window
+                        .transform_point(&Vec3::new(q[0], q[1], q[2]))
+                        .z;
                 depth_m <= max_depth_m
             };
-            let mut admitted = 0;
-            for n in 0..kept.len() {
-                if near(kept[n]) {
-                    kept[admitted] = kept[n];
-                    world.copy_within(3 * n..3 * n + 3, 3 * admitted);
-                    admitted += 1;
-                }
-            }
-            kept.truncate(admitted);
-            world.truncate(3 * admitted);
-        }
-    }
-    points.clear_for(warped.iter().map(|(_, kept)| kept.len()).sum());
-    for (s, (world, kept)) in images.into_iter().zip(warped) {
-        let pixel = |i: &u32| s * pixels + *i as usize;
+            held.filter(near).collect()
+        })
+        .collect();
+    points.clear_for(admitted.iter().map(Vec::len).sum());
+    for (((&s, image), world), admitted) in images.iter().zip(pixels).zip(warped).zip(admitted) {
         let cloud = &mut points.cloud;
-        cloud.positions.extend(world.chunks_exact(3).map(|p| {
+        cloud.positions.extend(admitted.iter().map(|&i| {
+            let p = &world[3 * i..3 * i + 3];
             let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
             data.T_gt_from_world
                 .as_ref()
                 .map_or(position, |sim| sim.transform_point(&position))
         }));
         let rgb = cloud.rgb.get_or_insert_with(Vec::new);
-        rgb.extend(kept.iter().map(|i| prediction.colour(pixel(i))));
+        rgb.extend(admitted.iter().map(|&i| image.colour(i)));
         let confidence = cloud.confidence.get_or_insert_with(Vec::new);
-        confidence.extend(kept.iter().map(|i| prediction.conf[pixel(i)]));
-        let n = kept.len();
+        confidence.extend(admitted.iter().map(|&i| image.conf[i]));
+        let n = admitted.len();
         points
             .frame
             .extend(std::iter::repeat_n(prediction.frame[s], n));

@@ -13,8 +13,8 @@ use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Mat4, Rigid3, Rows4, ThinPlateSpline, Vec3, decompose_projection, is_rotation};
 use crate::window::{
-    WindowFile, WindowPrediction, read_poses, read_poses_hashed, read_window_images,
-    window_file_name,
+    SparseImage, SparseWindow, WindowFile, WindowPrediction, read_poses, read_poses_hashed,
+    read_sparse_window, window_file_name,
 };
 
 /// The alignment state's file name inside a run folder.
@@ -98,33 +98,30 @@ impl Alignment {
         Ok(alignment)
     }
 
-    /// Reads window `k`'s prediction from `RUN_DIR/windows/`, refusing a file other than the one
-    /// the alignment state was made from (a different size or hash), naming both files.
-    pub fn read_window(&self, run_dir: &Path, k: usize) -> Result<WindowPrediction> {
-        self.read_window_images(run_dir, k, None)
-    }
-
-    /// [`Alignment::read_window`] of the images `wanted(frame, camera)` picks alone (all where
-    /// `None`; [`read_window_images`]).
-    pub fn read_window_images(
+    /// Reads window `k`'s prediction from `RUN_DIR/windows/` as the map is made from it, its
+    /// pixels of positive confidence held sparsely, of the images `wanted(frame, camera)` picks
+    /// alone (all where `None`; [`read_sparse_window`]). A file other than the one the alignment
+    /// state was made from (a different size or hash) is refused, naming both files.
+    pub fn read_sparse_window(
         &self,
         run_dir: &Path,
         k: usize,
         wanted: Option<&dyn Fn(u32, u32) -> bool>,
-    ) -> Result<WindowPrediction> {
+    ) -> Result<SparseWindow> {
         let path = kept_window_path(run_dir, k)?;
         let recorded = self.windows.get(k).and_then(|w| w.file.as_ref());
         let file = std::fs::File::open(&path)
             .map_err(|e| Error::input(&path, format!("cannot read: {e}")))?;
-        let (prediction, found) = read_window_images(&path, file, recorded, wanted)?;
+        let (window, found) = read_sparse_window(&path, file, recorded, wanted)?;
         self.check_file(run_dir, k, &path, &found)?;
-        Ok(prediction)
+        Ok(window)
     }
 
-    /// [`Alignment::read_window`] of the images and poses alone ([`read_poses`]): what the
+    /// [`Alignment::read_sparse_window`] of the images and poses alone ([`read_poses`]): what the
     /// trajectories are made from. Unless `checked`, only the file's per-image arrays are read
     /// and the file is not checked against the alignment: for a caller that reads every window
-    /// with [`Alignment::read_window`] afterwards (which checks it) before it writes anything.
+    /// with [`Alignment::read_sparse_window`] afterwards (which checks it) before it writes
+    /// anything.
     pub fn read_window_poses(
         &self,
         run_dir: &Path,
@@ -353,47 +350,18 @@ impl WindowAlignment {
         }
     }
 
-    /// The confident points of image `s` in the world (homogeneous map for SL(4)), deformed, as
-    /// xyz triples, with the pixel index (`v·W + u`) of each.
-    pub fn world_points(
-        &self,
-        prediction: &WindowPrediction,
-        s: usize,
-        lattice_spacing: f64,
-    ) -> (Vec<f32>, Vec<u32>) {
-        let (mut points, kept) = self.placed_points(prediction, s);
-        deform(&mut [&mut points], self.tps.as_ref(), lattice_spacing);
-        (points, kept)
-    }
-
-    /// [`Self::world_points`] before the deformation. Each point is first scaled in single
+    /// The points of `image` placed in the world (homogeneous map for SL(4)), as xyz triples, of
+    /// every pixel it holds. Each point is first scaled in single
     /// precision, `p · (scale as f32)`, as TALO's stages read the points of the window they align:
     /// so both see the same bits. A placement whose last row is `0 0 0 1` (all but SL(4)'s) divides
     /// by nothing.
-    pub fn placed_points(&self, prediction: &WindowPrediction, s: usize) -> (Vec<f32>, Vec<u32>) {
-        let pixels = prediction.height * prediction.width;
-        let conf = &prediction.conf[s * pixels..(s + 1) * pixels];
-        let placed = |c: f32| c >= self.confidence_threshold && c > 0.0;
-        let kept: Vec<u32> = (0..pixels as u32)
-            .filter(|&i| placed(conf[i as usize]))
-            .collect();
-        let image = prediction.image_points(s);
-        let points = kept.iter().map(|&i| {
-            let p = &image[3 * i as usize..3 * i as usize + 3];
-            [p[0], p[1], p[2]]
-        });
-        (self.place_points(points), kept)
-    }
-
-    /// `points` of the window (in model units) placed in the world, xyz triples: each first
-    /// scaled in single precision as in [`Self::placed_points`].
-    pub fn place_points(&self, points: impl ExactSizeIterator<Item = [f32; 3]>) -> Vec<f32> {
+    pub fn placed_points(&self, image: &SparseImage) -> Vec<f32> {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
         let projective = self.T_world_from_window[3] != [0.0, 0.0, 0.0, 1.0];
         let affine = M.fixed_view::<3, 4>(0, 0).into_owned();
         let scale = self.scale as f32;
-        let mut placed = Vec::with_capacity(3 * points.len());
-        for p in points {
+        let mut placed = Vec::with_capacity(3 * image.len());
+        for p in &image.points {
             let p = Vec3::new(
                 (p[0] * scale) as f64,
                 (p[1] * scale) as f64,
@@ -410,20 +378,17 @@ impl WindowAlignment {
         placed
     }
 
-    /// [`Self::world_points`] of each of `images`, in their order: the images placed in
-    /// parallel, then deformed together (the lattice nodes they share evaluated once).
-    pub fn world_points_of(
-        &self,
-        prediction: &WindowPrediction,
-        images: &[usize],
-        lattice_spacing: f64,
-    ) -> Vec<(Vec<f32>, Vec<u32>)> {
-        let mut placed: Vec<(Vec<f32>, Vec<u32>)> = images
+    /// The points of each of `images` in the world, deformed, in their order: of every pixel each
+    /// holds, which are this window's confident ones where its pixels were kept at
+    /// [`Self::confidence_threshold`] ([`crate::window::SparsePixels::retain_at`]). The images are
+    /// placed in parallel ([`Self::placed_points`]), then deformed together (the lattice nodes
+    /// they share evaluated once).
+    pub fn world_points_of(&self, images: &[&SparseImage], lattice_spacing: f64) -> Vec<Vec<f32>> {
+        let mut placed: Vec<Vec<f32>> = images
             .par_iter()
-            .map(|&s| self.placed_points(prediction, s))
+            .map(|image| self.placed_points(image))
             .collect();
-        let mut clouds: Vec<&mut [f32]> =
-            placed.iter_mut().map(|(p, _)| p.as_mut_slice()).collect();
+        let mut clouds: Vec<&mut [f32]> = placed.iter_mut().map(Vec::as_mut_slice).collect();
         deform(&mut clouds, self.tps.as_ref(), lattice_spacing);
         placed
     }
@@ -709,7 +674,8 @@ mod tests {
                 .max()
                 < 1e-9
         );
-        let (points, _) = split.world_points(&prediction, 0, 0.0);
+        let pixels = crate::window::SparsePixels::of(&prediction, 0.0);
+        let points = split.placed_points(&pixels.images[0]);
         let point = similarity.transform_point(&Vec3::new(0.0, 0.0, 5.0));
         assert!(
             (Vec3::new(points[0] as f64, points[1] as f64, points[2] as f64) - point).norm() < 1e-4

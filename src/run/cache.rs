@@ -150,7 +150,7 @@ impl WindowCache {
         let named = named.unwrap_or(&path);
         let file = std::fs::File::open(&path)
             .map_err(|e| Error::input(named, format!("cannot read: {e}")))?;
-        let (read, file) = window::read_sparse_window(named, file, known)?;
+        let (read, file) = window::read_sparse_window(named, file, known, None)?;
         read.prediction
             .check_images(window)
             .map_err(|why| Error::input(named, why))?;

@@ -22,13 +22,13 @@ use crate::atomic;
 use crate::error::{Error, Result};
 use crate::geom::{Rigid3, ThinPlateSpline};
 use crate::scene::Scene;
-use crate::window::{SparsePixels, WindowPrediction};
+use crate::window::{SparsePixels, SparseWindow, WindowPrediction};
 
 /// One image's share of the fused map, as [`for_each_fused_image`] hands it out.
 pub struct FusedImage<'a> {
     /// Position `k` of the window in the schedule.
     pub window: usize,
-    /// The window's own prediction.
+    /// The window's images and poses (without pixel arrays).
     pub prediction: &'a WindowPrediction,
     /// The image's position `s` in the window (an image of a frame the window owns).
     pub image: usize,
@@ -43,23 +43,27 @@ pub struct FusedImage<'a> {
 /// that defines the fused map, for the outputs and for whoever needs each point's origin.
 pub fn for_each_fused_image(
     alignment: &Alignment,
-    mut load: impl FnMut(usize) -> Result<WindowPrediction>,
+    mut load: impl FnMut(usize) -> Result<SparseWindow>,
     progress: &ProgressBar,
     mut each: impl FnMut(FusedImage<'_>) -> Result<()> + Send,
 ) -> Result<()> {
     progress.set_length(alignment.windows.len() as u64);
     // Each window is read while the previous one is warped.
     let load = |k| load(k).map(Some);
-    for_each_prefetched(alignment.windows.len(), load, |k, prediction| {
+    for_each_prefetched(alignment.windows.len(), load, |k, mut read| {
         let window = &alignment.windows[k];
+        read.pixels.retain_at(window.confidence_threshold);
+        let prediction = &read.prediction;
         let owned: Vec<usize> = (0..prediction.len())
             .filter(|&s| window.owned_frames.contains(&prediction.frame[s]))
             .collect();
-        let warped = window.world_points_of(&prediction, &owned, alignment.lattice_spacing);
-        for (s, (points, pixels)) in owned.into_iter().zip(warped) {
+        let images: Vec<_> = owned.iter().map(|&s| &read.pixels.images[s]).collect();
+        let warped = window.world_points_of(&images, alignment.lattice_spacing);
+        for ((s, image), points) in owned.into_iter().zip(images).zip(warped) {
+            let pixels: Vec<u32> = image.pixels().map(|i| i as u32).collect();
             each(FusedImage {
                 window: k,
-                prediction: &prediction,
+                prediction,
                 image: s,
                 points_in_world: &points,
                 pixels: &pixels,
@@ -168,7 +172,7 @@ impl RunOutputs {
             .map(|&s| {
                 let image = &trusted.images[s];
                 PlacedImage {
-                    points: window.place_points(image.points.iter().copied()),
+                    points: window.placed_points(image),
                     rgb: (0..image.len()).map(|i| image.colour(i)).collect(),
                     conf: image.conf.clone(),
                 }
@@ -394,12 +398,15 @@ mod tests {
         for k in 0..3 {
             let (mut alignment, prediction) = window(k);
             alignment.tps = Some(tps.clone());
-            for (points, pixels) in alignment.world_points_of(&prediction, &[1], 0.5) {
+            let mut pixels = SparsePixels::of(&prediction, 0.0);
+            pixels.retain_at(alignment.confidence_threshold);
+            let image = &pixels.images[1];
+            for points in alignment.world_points_of(&[image], 0.5) {
                 let offset = prediction.height * prediction.width;
                 let rgb = prediction.rgb.as_ref().unwrap();
                 expected
-                    .extend(points.chunks_exact(3).zip(&pixels).map(|(p, &i)| {
-                        let i = offset + i as usize;
+                    .extend(points.chunks_exact(3).zip(image.pixels()).map(|(p, i)| {
+                        let i = offset + i;
                         PlyVertex {
                             position: [p[0] as f64, p[1] as f64, p[2] as f64],
                             rgb: [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]],

@@ -11,8 +11,8 @@ mod truth;
 
 pub use npz::{
     ARRAYS, ROTATION_TOLERANCE, WindowFile, read_layout, read_poses, read_poses_hashed,
-    read_prediction, read_sparse_window, read_window, read_window_file, read_window_images,
-    window_file_name, write_confident, write_prediction,
+    read_prediction, read_sparse_window, read_window, read_window_file, window_file_name,
+    write_confident, write_prediction,
 };
 pub use pixels::DROPPED_CONFIDENCE;
 pub use schedule::{

@@ -140,14 +140,16 @@ pub fn read_window(
     read_window_images(path, reader, known, None)
 }
 
-/// [`read_window`] for the alignment: the window with its pixels of positive confidence held
-/// sparsely ([`SparseWindow`]). A file in the cache's compact layout is decoded straight into that
-/// form, its pixels never spread into full arrays; any other is read by [`read_window`] and then
-/// packed. The checks and their errors are [`read_window`]'s.
+/// [`read_window_images`] for the alignment and the map: the window with its pixels of positive
+/// confidence held sparsely ([`SparseWindow`]), of the images `wanted(frame, camera)` picks alone
+/// (all where `None`). A file in the cache's compact layout is decoded straight into that form,
+/// the pixels of the images picked alone, never spread into full arrays; any other is read by
+/// [`read_window_images`] and then packed. The checks and their errors are [`read_window`]'s.
 pub fn read_sparse_window(
     path: &Path,
     mut reader: impl Read + Seek,
     known: Option<&WindowFile>,
+    wanted: Wanted<'_>,
 ) -> Result<(SparseWindow, WindowFile)> {
     let cannot = |e: std::io::Error| Error::input(path, format!("cannot read: {e}"));
     let size = reader.seek(SeekFrom::End(0)).map_err(cannot)?;
@@ -155,7 +157,7 @@ pub fn read_sparse_window(
     let whole = |(prediction, found)| Ok((SparseWindow::of(prediction), found));
     if locate_values(BufReader::new(&mut reader), size).is_some() {
         reader.rewind().map_err(cannot)?;
-        return whole(read_window(path, reader, known)?);
+        return whole(read_window_images(path, reader, known, wanted)?);
     }
     reader.rewind().map_err(cannot)?;
     let mut bytes = Vec::new();
@@ -167,13 +169,19 @@ pub fn read_sparse_window(
     };
     let mut archive = open_archive(path, Cursor::new(file.bytes))?;
     if has(&archive, "points") || !has(&archive, "pixels") {
-        return whole((decode(path, file, None)?, found));
+        return whole((picked(decode(path, file)?, wanted), found));
     }
     let images = decode_images(path, &mut archive)?;
     let bad = |why: String| Error::input(path, format!("array `pixels`: {why}"));
     let (shape, pixels) = read_bytes(&mut archive, file, "pixels").map_err(bad)?;
     expect_shape("pixels", &shape, &[pixels.len()]).map_err(bad)?;
-    let decoded = pixels::decode_sparse(&pixels, images.frame.len()).map_err(bad)?;
+    let picks = picks_of(&images, wanted);
+    let decoded =
+        pixels::decode_sparse(&pixels, images.frame.len(), picks.as_deref()).map_err(bad)?;
+    let images = match &picks {
+        Some(picks) => picked_images(images, picks),
+        None => images,
+    };
     let prediction = WindowPrediction {
         height: decoded.height,
         width: decoded.width,
@@ -194,7 +202,7 @@ pub fn read_sparse_window(
 /// `known`, its per-image arrays are read first and the other images' values go through a small
 /// buffer, never into memory whole; otherwise (and where the file turns out not to be the one
 /// known) every array is read and checked, and the images picked afterwards.
-pub fn read_window_images(
+fn read_window_images(
     path: &Path,
     mut reader: impl Read + Seek,
     known: Option<&WindowFile>,
@@ -209,25 +217,22 @@ pub fn read_window_images(
         reader.read_to_end(&mut bytes).map_err(cannot)?;
         let found = WindowFile::of(&bytes);
         let prediction = if known == Some(&found) {
-            decode_known_prediction(path, &bytes, wanted)?
+            decode_known_prediction(path, &bytes)?
         } else {
-            decode_prediction(path, &bytes, wanted)?
+            decode_prediction(path, &bytes)?
         };
         return Ok((picked(prediction, wanted), found));
     };
     // The images picked, from the per-image arrays (a few kilobytes), where the file is known and
     // every pixel array is split by image; `None` keeps them all.
     let picks = match (known, wanted) {
-        (Some(_), Some(wanted)) => {
+        (Some(_), Some(_)) => {
             reader.rewind().map_err(cannot)?;
             let mut archive = open_archive(path, BufReader::new(&mut reader))?;
             let images = decode_images(path, &mut archive)?;
             let s = images.frame.len();
-            let picks: Vec<bool> = (0..s)
-                .map(|i| wanted(images.frame[i], images.camera[i]))
-                .collect();
             let split = values.iter().all(|v| v.shape.first() == Some(&s));
-            (split && picks.contains(&false)).then_some(picks)
+            picks_of(&images, wanted).filter(|picks| split && picks.contains(&false))
         }
         _ => None,
     };
@@ -306,6 +311,17 @@ fn picked_images(images: Images, picks: &[bool]) -> Images {
         K: keep(images.K, picks),
         T_window_from_camera: keep(images.T_window_from_camera, picks),
     }
+}
+
+/// A flag per image of `images`, whether `wanted` picks it; `None` where it is `None`.
+fn picks_of(images: &Images, wanted: Wanted<'_>) -> Option<Vec<bool>> {
+    let wanted = wanted?;
+    let image = images.frame.iter().zip(&images.camera);
+    Some(
+        image
+            .map(|(&frame, &camera)| wanted(frame, camera))
+            .collect(),
+    )
 }
 
 /// `prediction` of the images `wanted(frame, camera)` picks (the same prediction when it picks
@@ -611,39 +627,33 @@ fn read_through(
     Ok((kept, hasher.finish()))
 }
 
-/// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read. Of a
-/// file in the compact layout, only the images `wanted` picks (where given) are decoded; of any
-/// other, every image (for the caller to pick from).
-fn decode_prediction(path: &Path, bytes: &[u8], wanted: Wanted<'_>) -> Result<WindowPrediction> {
+/// [`read_prediction`] of the bytes of the file `path` (named in the errors), already read.
+fn decode_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     let file = InPlace {
         bytes,
         check_crc: true,
     };
-    decode(path, file, wanted)
+    decode(path, file)
 }
 
 /// [`decode_prediction`] of bytes known to be those of a file decoded before, by a hash of the
 /// whole file that matched: the arrays' CRC-32s are not computed again (their values are still
 /// validated).
-fn decode_known_prediction(
-    path: &Path,
-    bytes: &[u8],
-    wanted: Wanted<'_>,
-) -> Result<WindowPrediction> {
+fn decode_known_prediction(path: &Path, bytes: &[u8]) -> Result<WindowPrediction> {
     let file = InPlace {
         bytes,
         check_crc: false,
     };
-    decode(path, file, wanted)
+    decode(path, file)
 }
 
 /// Which images of a window to keep, by `(frame, camera)`; `None` keeps them all.
 type Wanted<'a> = Option<&'a dyn Fn(u32, u32) -> bool>;
 
-fn decode(path: &Path, file: InPlace<'_>, wanted: Wanted<'_>) -> Result<WindowPrediction> {
+fn decode(path: &Path, file: InPlace<'_>) -> Result<WindowPrediction> {
     let mut archive = open_archive(path, Cursor::new(file.bytes))?;
     let images = decode_images(path, &mut archive)?;
-    decode_pixels(path, &mut archive, file, images, wanted)
+    decode_pixels(path, &mut archive, file, images)
 }
 
 /// A window file's bytes in memory, where its large arrays are parsed in place.
@@ -811,32 +821,19 @@ fn decode_images(path: &Path, archive: &mut ZipArchive<impl Read + Seek>) -> Res
     })
 }
 
-/// The pixel arrays of the archive read from `file`, checked against `images`: of the images
-/// `wanted` picks alone where the pixels are in the compact layout.
+/// The pixel arrays of the archive read from `file`, checked against `images`.
 fn decode_pixels(
     path: &Path,
     archive: &mut ZipArchive<impl Read + Seek>,
     file: InPlace<'_>,
     images: Images,
-    wanted: Wanted<'_>,
 ) -> Result<WindowPrediction> {
     let bad = |name: &str, why: String| Error::input(path, format!("array `{name}`: {why}"));
     if !has(archive, "points") && has(archive, "pixels") {
         let (shape, bytes) =
             read_bytes(archive, file, "pixels").map_err(|why| bad("pixels", why))?;
         expect_shape("pixels", &shape, &[bytes.len()]).map_err(|why| bad("pixels", why))?;
-        let picks: Option<Vec<bool>> = wanted.map(|wanted| {
-            let image = images.frame.iter().zip(&images.camera);
-            image
-                .map(|(&frame, &camera)| wanted(frame, camera))
-                .collect()
-        });
-        let p = pixels::decode(&bytes, images.frame.len(), picks.as_deref())
-            .map_err(|why| bad("pixels", why))?;
-        let images = match &picks {
-            Some(picks) => picked_images(images, picks),
-            None => images,
-        };
+        let p = pixels::decode(&bytes, images.frame.len()).map_err(|why| bad("pixels", why))?;
         let s = images.frame.len();
         let (h, w) = (p.height, p.width);
         let rgb = p.rgb.map(|rgb| (vec![s, h, w, 3], rgb));
@@ -1536,7 +1533,24 @@ mod tests {
         let prediction = example(3, 20, 25);
         let sparse = |path: &Path, known| {
             let file = File::open(path).unwrap();
-            read_sparse_window(path, file, known).map_err(|e| e.to_string())
+            read_sparse_window(path, file, known, None).map_err(|e| e.to_string())
+        };
+        // Images 0 and 2 alone, in a file of either layout: those images of the whole read.
+        let wanted = |_, camera: u32| camera == 0;
+        let picked_of = |path: &Path, all: &SparseWindow| {
+            let file = File::open(path).unwrap();
+            let (some, _) = read_sparse_window(path, file, None, Some(&wanted)).unwrap();
+            assert_eq!(
+                some.prediction.frame,
+                [all.prediction.frame[0], all.prediction.frame[2]]
+            );
+            assert_eq!(
+                some.prediction.K,
+                [all.prediction.K[0], all.prediction.K[2]]
+            );
+            let images = &all.pixels.images;
+            assert_eq!(some.pixels.images, [images[0].clone(), images[2].clone()]);
+            some.dropped
         };
         // Confidences 0, 0.5, 1, 1.5, 2 in turn: 1.5 keeps the pixels at 1.5 and 2, and counts
         // those at 0.5 and 1.
@@ -1559,11 +1573,13 @@ mod tests {
             );
         }
         assert_eq!(sparse(&compact, Some(&identity)).unwrap().0, read);
+        assert_eq!(picked_of(&compact, &read), read.dropped / 3 * 2);
         // A file of full arrays, stored or deflated, is read whole and then packed.
         let full = dir.join(window_file_name(1));
         write_prediction(&full, &prediction).unwrap();
         let (read, _) = sparse(&full, None).unwrap();
         assert_eq!(read, SparseWindow::of(prediction.clone()));
+        assert_eq!(picked_of(&full, &read), 0);
         let bytes = std::fs::read(&full).unwrap();
         let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
         let options = FileOptions::default().compression_method(CompressionMethod::Deflated);
@@ -1605,20 +1621,18 @@ mod tests {
         let prediction = example(2, 3, 5);
         let mut bytes = encoded(&prediction);
         let path = Path::new("w00000.npz");
-        assert_eq!(decode_prediction(path, &bytes, None).unwrap(), prediction);
+        assert_eq!(decode_prediction(path, &bytes).unwrap(), prediction);
         // Points are 0.25 apart from -7: the value 0.5 (the 31st) exists in the file once.
         let value = 0.5f32.to_le_bytes();
         let at = bytes.windows(4).position(|w| w == value).unwrap();
         bytes[at + 3] ^= 0x01;
-        let error = decode_prediction(path, &bytes, None)
-            .unwrap_err()
-            .to_string();
+        let error = decode_prediction(path, &bytes).unwrap_err().to_string();
         assert!(
             error.contains("array `points`") && error.contains("CRC-32"),
             "{error}"
         );
         // Bytes known by their hash are not checked again: the changed value is read as it is.
-        let known = decode_known_prediction(path, &bytes, None).unwrap();
+        let known = decode_known_prediction(path, &bytes).unwrap();
         assert_ne!(known.points, prediction.points);
         assert_eq!(known.conf, prediction.conf);
         // Read from the file in one pass: the same, the hash as of the whole file.
@@ -1648,7 +1662,7 @@ mod tests {
             write_prediction(&path, &prediction).unwrap();
             let bytes = std::fs::read(&path).unwrap();
             let whole = (
-                decode_prediction(&path, &bytes, None).unwrap(),
+                decode_prediction(&path, &bytes).unwrap(),
                 WindowFile::of(&bytes),
             );
             assert_eq!(read_window_file(&path, None).unwrap(), whole);
@@ -1778,7 +1792,7 @@ mod tests {
     fn bad_values_are_refused_at_their_pixel_and_unused_non_finite_points_zeroed() {
         let path = Path::new("w00000.npz");
         let decode = |prediction: &WindowPrediction| {
-            decode_prediction(path, &encoded(prediction), None).map_err(|e| e.to_string())
+            decode_prediction(path, &encoded(prediction)).map_err(|e| e.to_string())
         };
         // Image 1, row 2, column 4 of 2 images of 3×5 pixels.
         let at = 15 + 2 * 5 + 4;

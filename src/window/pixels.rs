@@ -105,7 +105,7 @@ fn mask(conf: &[f32], test: impl Fn(f32) -> bool) -> Vec<u8> {
     bytes.collect()
 }
 
-/// The pixel arrays of the images of a window that [`decode`] picked, as [`encode`] wrote them.
+/// The pixel arrays of a window that [`decode`] decoded, as [`encode`] wrote them.
 pub struct Pixels {
     pub height: usize,
     pub width: usize,
@@ -118,33 +118,20 @@ pub struct Pixels {
     pub rgb: Option<Vec<u8>>,
 }
 
-/// Decodes the `pixels` array `bytes` of a window of `images` images, into arrays of the images
-/// `picks` keeps alone (one flag per image; all where `None`), whose frames alone are
-/// decompressed; what is wrong is said for the caller to name the file and array with. The
-/// values are validated by the caller, as those of `points` and `conf` are.
-pub fn decode(
-    bytes: &[u8],
-    images: usize,
-    picks: Option<&[bool]>,
-) -> std::result::Result<Pixels, String> {
-    assert!(
-        picks.is_none_or(|picks| picks.len() == images),
-        "a pick per image"
-    );
+/// Decodes the `pixels` array `bytes` of a window of `images` images into arrays of every pixel;
+/// what is wrong is said for the caller to name the file and array with. The values are
+/// validated by the caller, as those of `points` and `conf` are.
+pub fn decode(bytes: &[u8], images: usize) -> std::result::Result<Pixels, String> {
     let (header, frames) = split(bytes, images)?;
     let (height, width) = (header.height, header.width);
     let pixels = height * width;
-    let picked: Vec<usize> = (0..images)
-        .filter(|&s| picks.is_none_or(|picks| picks[s]))
-        .collect();
-    let mut conf = vec![0.0f32; picked.len() * pixels];
+    let mut conf = vec![0.0f32; images * pixels];
     let mut points = vec![0.0f32; 3 * conf.len()];
     let mut rgb = header.colours.then(|| vec![0u8; 3 * conf.len()]);
-    let mut jobs: Vec<Image<'_>> = picked
-        .iter()
+    let mut jobs: Vec<Image<'_>> = (0..images)
         .zip(conf.chunks_mut(pixels))
         .zip(points.chunks_mut(3 * pixels))
-        .map(|((&s, conf), points)| Image {
+        .map(|((s, conf), points)| Image {
             s,
             conf,
             points,
@@ -176,30 +163,45 @@ pub fn decode(
     })
 }
 
-/// The pixels of a window that [`decode_sparse`] decoded: of each image the pixels kept whose
-/// confidence is positive.
+/// The pixels of a window that [`decode_sparse`] decoded: of each image picked, the pixels kept
+/// whose confidence is positive.
 pub struct SparseDecoded {
     pub height: usize,
     pub width: usize,
     pub images: Vec<SparseImage>,
-    /// The pixels of positive confidence not kept.
+    /// The pixels of positive confidence of those images not kept.
     pub dropped: usize,
 }
 
 /// Decodes the `pixels` array `bytes` of a window of `images` images into its kept pixels alone,
-/// never into arrays of every pixel; what is wrong is said as by [`decode`]. The values are
-/// validated here, as the caller validates those that [`decode`] returns: finite confidences
-/// at least 0, finite points where the confidence is positive.
-pub fn decode_sparse(bytes: &[u8], images: usize) -> std::result::Result<SparseDecoded, String> {
+/// never into arrays of every pixel, of the images `picks` keeps alone (one flag per image; all
+/// where `None`), whose frames alone are decompressed; what is wrong is said as by [`decode`].
+/// The values are validated here, as the caller validates those that [`decode`] returns: finite
+/// confidences at least 0, finite points where the confidence is positive.
+pub fn decode_sparse(
+    bytes: &[u8],
+    images: usize,
+    picks: Option<&[bool]>,
+) -> std::result::Result<SparseDecoded, String> {
+    assert!(
+        picks.is_none_or(|picks| picks.len() == images),
+        "a pick per image"
+    );
     let (header, frames) = split(bytes, images)?;
     let (height, width) = (header.height, header.width);
-    let not_kept = header
-        .positive
+    let pixels = height * width;
+    let picked: Vec<usize> = (0..images)
+        .filter(|&s| picks.is_none_or(|picks| picks[s]))
+        .collect();
+    let dropped = picked
         .iter()
-        .zip(&header.kept)
-        .map(|(p, k)| p & !k);
-    let dropped = not_kept.map(|bits| bits.count_ones() as usize).sum();
-    let images = (0..images)
+        .flat_map(|&s| {
+            let range = s * pixels..(s + 1) * pixels;
+            words(&header.positive, range.clone()).zip(words(&header.kept, range))
+        })
+        .map(|((_, positive), (_, kept))| (positive & !kept).count_ones() as usize)
+        .sum();
+    let images = picked
         .into_par_iter()
         .map_init(
             || (zstd::bulk::Decompressor::new(), Vec::new(), Vec::new()),
@@ -561,7 +563,7 @@ mod tests {
                 p.rgb = None;
             }
             let threshold = confidence_threshold(&p.conf, 60.0);
-            let back = decode(&encode(&p, threshold).unwrap(), p.len(), None).unwrap();
+            let back = decode(&encode(&p, threshold).unwrap(), p.len()).unwrap();
             assert_eq!((back.height, back.width), (p.height, p.width));
             assert_eq!(back.rgb.is_some(), colours);
             let mut kept = 0;
@@ -597,26 +599,24 @@ mod tests {
     fn the_images_picked_are_decoded_alone() {
         let p = window(4);
         let bytes = encode(&p, confidence_threshold(&p.conf, 60.0)).unwrap();
-        let all = decode(&bytes, 4, None).unwrap();
-        let some = decode(&bytes, 4, Some(&[false, true, false, true])).unwrap();
-        let n = p.height * p.width;
-        let of = |values: &[f32], per_pixel: usize| {
-            let image = |s: usize| &values[s * per_pixel * n..(s + 1) * per_pixel * n];
-            [image(1), image(3)].concat()
+        let all = decode_sparse(&bytes, 4, None).unwrap();
+        let some = decode_sparse(&bytes, 4, Some(&[false, true, false, true])).unwrap();
+        assert_eq!(some.images, [all.images[1].clone(), all.images[3].clone()]);
+        // The pixels dropped are counted of the images picked alone.
+        let pixels = p.height * p.width;
+        let dropped_in = |s: usize| {
+            let conf = &decode(&bytes, 4).unwrap().conf[s * pixels..(s + 1) * pixels];
+            conf.iter().filter(|&&c| c == DROPPED_CONFIDENCE).count()
         };
-        assert_eq!(some.conf, of(&all.conf, 1));
-        assert_eq!(some.points, of(&all.points, 3));
-        let rgb = all.rgb.unwrap();
-        assert_eq!(
-            some.rgb.unwrap(),
-            [&rgb[3 * n..6 * n], &rgb[9 * n..]].concat()
-        );
+        assert!(dropped_in(1) > 0);
+        assert_eq!(some.dropped, dropped_in(1) + dropped_in(3));
+        assert_eq!(all.dropped, (0..4).map(dropped_in).sum::<usize>());
         // A damaged image frame is found only where it is decoded.
         let mut damaged = bytes.clone();
         let last = damaged.len() - 20;
         damaged[last] ^= 0x08;
-        assert!(decode(&damaged, 4, Some(&[true, true, true, false])).is_ok());
-        assert!(decode(&damaged, 4, None).is_err());
+        assert!(decode_sparse(&damaged, 4, Some(&[true, true, true, false])).is_ok());
+        assert!(decode_sparse(&damaged, 4, None).is_err());
     }
 
     #[test]
@@ -648,8 +648,8 @@ mod tests {
         let p = window(2);
         let bytes = encode(&p, confidence_threshold(&p.conf, 60.0)).unwrap();
         let refused = |bytes: &[u8], images: usize| {
-            let sparse = decode_sparse(bytes, images).err();
-            let why = decode(bytes, images, None).err().unwrap();
+            let sparse = decode_sparse(bytes, images, None).err();
+            let why = decode(bytes, images).err().unwrap();
             assert!(sparse.is_some(), "the sparse decode too refuses: {why}");
             why
         };
