@@ -339,7 +339,8 @@ fn kept_values<'b>(
 
 /// The kept pixels of image `s` of positive confidence, from its zstd frame `frame`, through
 /// `content` and `values` as [`kept_values`] fills them; an error at the first value that a
-/// prediction's arrays may not hold.
+/// prediction's arrays may not hold. The values are moved in bulk, the image's bits taken from the
+/// header's mask, not pixel by pixel.
 fn sparse_image(
     s: usize,
     frame: &[u8],
@@ -351,37 +352,59 @@ fn sparse_image(
     let range = s * height * width..(s + 1) * height * width;
     let (m, colours) = kept_values(s, frame, header, decompressor, (content, values))?;
     let (conf_bits, point_bits) = values.split_at(m);
-    let kept = words(&header.kept, range.clone())
-        .flat_map(|(at, bits)| bits_at(at, bits))
-        .map(|i| i - range.start);
-    let at = |pixel: usize| format!("image {s}, row {}, column {}", pixel / width, pixel % width);
-    let mut wrong = None;
-    let held = kept.enumerate().filter_map(|(i, pixel)| {
-        let c = f32::from_bits(conf_bits[i]);
-        let point: [f32; 3] = std::array::from_fn(|axis| f32::from_bits(point_bits[3 * i + axis]));
-        if !(0.0..f32::INFINITY).contains(&c) {
-            wrong.get_or_insert_with(|| {
-                format!("confidence {c} at {} (expected finite values ≥ 0)", at(pixel))
-            });
-            return None;
-        }
-        if c > 0.0 && !point.iter().all(|x| x.is_finite()) {
-            wrong.get_or_insert_with(|| {
-                format!(
-                    "non-finite point {point:?} at {} with confidence {c} (expected finite points wherever conf > 0)",
-                    at(pixel)
-                )
-            });
-            return None;
-        }
-        let colour = colours.get(3 * i..3 * i + 3).map_or([0; 3], |c| [c[0], c[1], c[2]]);
-        (c > 0.0).then_some((pixel, point, c, colour))
-    });
-    let image = SparseImage::collect(height * width, m, header.colours, held);
-    match wrong {
-        Some(why) => Err(why),
-        None => Ok(image),
+    let conf: Vec<f32> = conf_bits.iter().map(|&bits| f32::from_bits(bits)).collect();
+    let points: Vec<[f32; 3]> = point_bits
+        .chunks_exact(3)
+        .map(|p| std::array::from_fn(|axis| f32::from_bits(p[axis])))
+        .collect();
+    let wrong = |(c, point): (&f32, &[f32; 3])| {
+        !(0.0..f32::INFINITY).contains(c) || (*c > 0.0 && !point.iter().all(|x| x.is_finite()))
+    };
+    if let Some(i) = conf.iter().zip(&points).position(wrong) {
+        let pixel = words(&header.kept, range.clone())
+            .flat_map(|(at, bits)| bits_at(at, bits))
+            .nth(i)
+            .expect("a kept pixel per value")
+            - range.start;
+        let at = format!("image {s}, row {}, column {}", pixel / width, pixel % width);
+        let (c, point) = (conf[i], points[i]);
+        return Err(match (0.0..f32::INFINITY).contains(&c) {
+            false => format!("confidence {c} at {at} (expected finite values ≥ 0)"),
+            true => format!(
+                "non-finite point {point:?} at {at} with confidence {c} (expected finite points wherever conf > 0)"
+            ),
+        });
     }
+    let rgb = colours
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    let image = SparseImage::from_parts(image_bits(&header.kept, range), points, conf, rgb);
+    // A kept pixel of confidence 0 (never in a file talo wrote) is not held.
+    Ok(match image.conf.contains(&0.0) {
+        false => image,
+        true => image.at_or_above(f32::from_bits(1)),
+    })
+}
+
+/// The bits of `range` of `mask` (least significant bit first), as words of their own from the
+/// range's first bit.
+fn image_bits(mask: &[u8], range: std::ops::Range<usize>) -> Vec<u64> {
+    let len = range.len();
+    (0..len.div_ceil(64))
+        .map(|w| {
+            let first = range.start + 64 * w;
+            let mut bytes = [0u8; 16];
+            let from = (first / 8).min(mask.len());
+            let to = (from + 9).min(mask.len());
+            bytes[..to - from].copy_from_slice(&mask[from..to]);
+            let word = (u128::from_le_bytes(bytes) >> (first % 8)) as u64;
+            match len - 64 * w {
+                rest if rest < 64 => word & ((1u64 << rest) - 1),
+                _ => word,
+            }
+        })
+        .collect()
 }
 
 /// The arrays of image `s` of a window, which one thread decodes its pixels into.
@@ -518,7 +541,8 @@ fn push_planes(values: impl Iterator<Item = u32>, out: &mut Vec<u8>) {
 mod tests {
     use super::*;
     use crate::geom::{Mat3, Rigid3};
-    use crate::window::confidence_threshold;
+    use crate::window::sparse::set_bits;
+    use crate::window::{SparsePixels, confidence_threshold};
 
     /// A window of `s` images of 6×7 pixels whose confidences are 0 for every fifth pixel and
     /// otherwise drawn from eight values (ties), with points on a slope and colours.
@@ -592,6 +616,9 @@ mod tests {
                 );
             }
             assert_eq!(confidence_threshold(&back.conf, 40.0), DROPPED_CONFIDENCE);
+            // Decoded sparsely: the same pixels, held as the full arrays' would be.
+            let sparse = decode_sparse(&encode(&p, threshold).unwrap(), p.len(), None).unwrap();
+            assert_eq!(sparse.images, SparsePixels::of(&p, threshold).images);
         }
     }
 
@@ -640,6 +667,10 @@ mod tests {
                 found.extend(bits_at(at, bits));
             }
             assert_eq!(found, expected, "{start}..{end}");
+            let own = image_bits(&mask, start..end);
+            assert_eq!(own.len(), (end - start).div_ceil(64));
+            let found: Vec<usize> = set_bits(&own).map(|i| start + i).collect();
+            assert_eq!(found, expected, "{start}..{end}, in words of its own");
         }
     }
 

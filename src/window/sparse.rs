@@ -109,12 +109,29 @@ impl SparseImage {
                 rgb.push(colour);
             }
         }
+        SparseImage::from_parts(bits, points, conf, rgb)
+    }
+
+    /// The image of the held pixels whose bits are `bits`, with their `points`, `conf` and `rgb`
+    /// (empty without colours) in pixel order.
+    pub(super) fn from_parts(
+        bits: Vec<u64>,
+        points: Vec<[f32; 3]>,
+        conf: Vec<f32>,
+        rgb: Vec<[u8; 3]>,
+    ) -> SparseImage {
         let mut before = Vec::with_capacity(bits.len());
         let mut count = 0u32;
         for word in &bits {
             before.push(count);
             count += word.count_ones();
         }
+        assert!(
+            count as usize == conf.len()
+                && points.len() == conf.len()
+                && (rgb.is_empty() || rgb.len() == conf.len()),
+            "a point and a confidence (and a colour, if any) per held pixel"
+        );
         SparseImage {
             bits,
             before,
@@ -147,7 +164,7 @@ impl SparseImage {
     }
 
     /// This image's pixels of confidence at least `threshold`.
-    fn at_or_above(&self, threshold: f32) -> SparseImage {
+    pub(super) fn at_or_above(&self, threshold: f32) -> SparseImage {
         let count = self.conf.iter().filter(|&&c| c >= threshold).count();
         let held = self
             .pixels()
