@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use super::{CameraSelection, ExportCloud};
 use crate::error::{Error, Result};
-use crate::geom::{CellMap, Vec3};
+use crate::geom::{CellMap, Vec3, floor_i64};
 use crate::scene::Scene;
 
 /// A half-open range of scene frame indices, `A..B` (`A..`, `..B` and `..` leave an end open).
@@ -140,11 +140,7 @@ impl VoxelGrid {
         let rgb = points.cloud.rgb.as_deref();
         let confidence = points.cloud.confidence.as_deref();
         for (i, p) in points.cloud.positions.iter().enumerate() {
-            let key = [
-                (p.x / self.voxel_m).floor() as i64,
-                (p.y / self.voxel_m).floor() as i64,
-                (p.z / self.voxel_m).floor() as i64,
-            ];
+            let key = [p.x, p.y, p.z].map(|x| floor_i64(x / self.voxel_m));
             let sums = &mut self.sums;
             let k = *self.index.entry(key).or_insert_with(|| {
                 sums.push(VoxelSum {

@@ -21,7 +21,7 @@ pub use rotation::{chordal_mean, is_rotation, project_to_so3, rotation_angle_deg
 pub use tps::{MIN_CONTROL_POINTS, ThinPlateSpline, TpsError};
 pub use transform::{Rigid3, Sim3};
 pub use umeyama::{COLLINEAR_RATIO, PoseAlignment, align_poses, umeyama, umeyama_weighted};
-pub use voxel::{CellHasher, CellMap, CellSet, VoxelGrid};
+pub use voxel::{CellHasher, CellMap, CellSet, VoxelGrid, floor_i64};
 
 pub type Vec3 = nalgebra::Vector3<f64>;
 pub type Mat3 = nalgebra::Matrix3<f64>;

@@ -8,7 +8,7 @@ use faer::prelude::*;
 use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 
-use super::{CellMap, Vec3};
+use super::{CellMap, Vec3, floor_i64};
 
 /// A fitted thin-plate spline in the frame of its control points.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -565,10 +565,7 @@ impl Lattice {
         let mut fraction = [0f64; 3];
         for a in 0..3 {
             let t = p[a] as f64 * self.per_spacing;
-            // The floor of t by a conversion, which truncates toward zero (saturating, and taking
-            // NaN to 0): far cheaper than `f64::floor` on baseline x86-64, which calls libm.
-            let truncated = t as i64;
-            let node = truncated - i64::from((truncated as f64) > t);
+            let node = floor_i64(t);
             // The clamp keeps the cell in the box.
             cell[a] = (node - self.first[a]).clamp(0, self.counts[a] as i64 - 2) as usize;
             fraction[a] = (t - node as f64).clamp(0.0, 1.0);

@@ -48,6 +48,13 @@ impl Hasher for CellHasher {
     }
 }
 
+/// `t.floor() as i64` (saturating, NaN to 0), by a conversion, which truncates toward zero: far
+/// cheaper than `f64::floor` on baseline x86-64, which calls libm for it.
+pub fn floor_i64(t: f64) -> i64 {
+    let truncated = t as i64;
+    truncated.saturating_sub(i64::from((truncated as f64) > t))
+}
+
 /// A regular grid of cubic cells; cell `[i, j, k]` spans `origin + [i, j, k]·cell` to
 /// `origin + [i+1, j+1, k+1]·cell`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -60,7 +67,7 @@ pub struct VoxelGrid {
 impl VoxelGrid {
     /// The integer index of the cell holding `point`.
     pub fn index(&self, point: &Vec3) -> [i64; 3] {
-        std::array::from_fn(|a| ((point[a] - self.origin[a]) / self.cell).floor() as i64)
+        std::array::from_fn(|a| floor_i64((point[a] - self.origin[a]) / self.cell))
     }
 
     /// The centre of cell `index`.
@@ -72,6 +79,32 @@ impl VoxelGrid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_is_the_standard_librarys() {
+        let mut values = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.0 - f64::EPSILON,
+            1e30,
+            -1e30,
+            9.2e18,
+            -9.2e18,
+            i64::MAX as f64,
+            i64::MIN as f64,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        values.extend((0..1000).map(|i| (i as f64 - 500.0) * 0.137));
+        for t in values {
+            assert_eq!(floor_i64(t), t.floor() as i64, "{t}");
+        }
+    }
 
     #[test]
     fn points_fall_in_the_cell_whose_centre_is_nearest() {
