@@ -91,8 +91,8 @@ pub fn align_talo(
     let mut retired = 0;
     progress.set_length(count as u64);
 
-    // Each window is read while the previous one is worked on.
-    for_each_prefetched(count, load, |k, prediction| {
+    // Each window is read while the previous one is worked on, once it is placed.
+    for_each_prefetched(count, load, |k, prediction, read_next| {
         let mut window = Placed::new(k, prediction, config.confidence_percentile)?;
         let started = Instant::now();
         let mut window_stats = WindowStats {
@@ -165,6 +165,9 @@ pub fn align_talo(
             recent.pop_front();
         }
         window_stats.align_ms = started.elapsed().as_secs_f64() * 1e3;
+        // The next window is decoded beside the writing and the refits, not the stages above:
+        // on two cores its decode would stretch them by as much as it takes.
+        read_next();
         stats.windows.push(window_stats);
         windows.push(WindowAlignment {
             scale: window.scale,

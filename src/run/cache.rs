@@ -198,22 +198,32 @@ impl WindowCache {
     }
 }
 
-/// Calls `each(k, load(k))` for `k` in `0..count`, in order, reading window `k + 1` (on this
-/// thread) while `each` works on window `k` (on another): the windows' reads overlap the work on
-/// them, and at most two are in memory. Stops at the first error, and where `load` has no more
-/// windows (`None`: a followed scene that was stopped) after the window before.
+/// Calls `each(k, load(k), read_next)` for `k` in `0..count`, in order, reading window `k + 1`
+/// (on this thread) while `each` works on window `k` (on another): the windows' reads overlap the
+/// work on them, and at most two are in memory. The read of window `k + 1` starts when `each`
+/// calls `read_next` (when it returns at the latest), so that `each` can keep the read from
+/// competing with the part of its work that must be quick. Stops at the first error, and where
+/// `load` has no more windows (`None`: a followed scene that was stopped) after the window before.
 pub fn for_each_prefetched<T: Send, E: Send>(
     count: usize,
     mut load: impl FnMut(usize) -> std::result::Result<Option<T>, E>,
-    mut each: impl FnMut(usize, T) -> std::result::Result<(), E> + Send,
+    mut each: impl FnMut(usize, T, &dyn Fn()) -> std::result::Result<(), E> + Send,
 ) -> std::result::Result<(), E> {
     let Some(mut next) = (count > 0).then(|| load(0)).transpose()?.flatten() else {
         return Ok(());
     };
     for k in 0..count {
         let each = &mut each;
+        // Called, or dropped as `each` returns: either lets the read go.
+        let (go, called) = std::sync::mpsc::sync_channel::<()>(1);
         let (worked, loaded) = std::thread::scope(|scope| {
-            let working = scope.spawn(move || each(k, next));
+            let working = scope.spawn(move || {
+                let read_next = || {
+                    let _ = go.try_send(());
+                };
+                each(k, next, &read_next)
+            });
+            let _ = called.recv();
             let loaded = (k + 1 < count).then(|| load(k + 1)).transpose();
             let worked = working
                 .join()
@@ -255,7 +265,8 @@ pub fn for_each_prefetched_in_steps<T: Send, I: Default + Send, E: Send>(
         let made = for_each_prefetched(
             count,
             |k| load(k).map_err(Some),
-            move |k, window| {
+            move |k, window, read_next: &dyn Fn()| {
+                read_next();
                 let mut item = given_back.try_recv().unwrap_or_default();
                 make(k, window, &mut item).map_err(Some)?;
                 hand_over.send((k, item)).map_err(|_| None)
@@ -322,7 +333,7 @@ mod prefetch_tests {
         let result: Result<(), String> = for_each_prefetched(
             5,
             |k| Ok(Some(k * 10)),
-            |k, v| {
+            |k, v, _| {
                 seen.push((k, v));
                 Ok(())
             },
@@ -339,7 +350,7 @@ mod prefetch_tests {
                     Ok(Some(k))
                 }
             },
-            |_, _| {
+            |_, _, _| {
                 worked += 1;
                 Ok(())
             },
@@ -349,7 +360,7 @@ mod prefetch_tests {
         let stopped: Result<(), String> = for_each_prefetched(
             5,
             |k| Ok(Some(k)),
-            |k, _| if k == 1 { Err("bad".into()) } else { Ok(()) },
+            |k, _, _| if k == 1 { Err("bad".into()) } else { Ok(()) },
         );
         assert_eq!(stopped, Err("bad".to_string()));
         // A load with no window ends the walk after the window before it, and is not called again.
@@ -360,7 +371,7 @@ mod prefetch_tests {
                 loads.push(k);
                 Ok((k < 3).then_some(k))
             },
-            |k, _| {
+            |k, _, _| {
                 ended.push(k);
                 Ok(())
             },
@@ -371,9 +382,44 @@ mod prefetch_tests {
         let none: Result<(), String> = for_each_prefetched(
             4,
             |_| Ok(None::<usize>),
-            |_, _| panic!("no window to work on"),
+            |_, _, _| panic!("no window to work on"),
         );
         assert_eq!(none, Ok(()));
+    }
+
+    #[test]
+    fn the_next_window_is_read_once_asked_for_or_after_the_work() {
+        use std::sync::Mutex;
+        use std::time::{Duration, Instant};
+        let read = Mutex::new(Vec::new());
+        let was_read = |k: usize| read.lock().unwrap().contains(&k);
+        let result: Result<(), String> = for_each_prefetched(
+            4,
+            |k| {
+                read.lock().unwrap().push(k);
+                Ok(Some(k))
+            },
+            |k, _, read_next| {
+                // Windows 0 and 1 ask for the next read; 2 does not, so 3 waits for it to end.
+                std::thread::sleep(Duration::from_millis(20));
+                assert!(
+                    !was_read(k + 1),
+                    "window {} was read before it was asked for",
+                    k + 1
+                );
+                if k < 2 {
+                    read_next();
+                    let asked = Instant::now();
+                    while !was_read(k + 1) {
+                        assert!(asked.elapsed() < Duration::from_secs(10), "never read");
+                        std::thread::yield_now();
+                    }
+                }
+                Ok(())
+            },
+        );
+        assert_eq!(result, Ok(()));
+        assert_eq!(*read.lock().unwrap(), [0, 1, 2, 3]);
     }
 
     #[test]

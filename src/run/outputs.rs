@@ -50,7 +50,8 @@ pub fn for_each_fused_image(
     progress.set_length(alignment.windows.len() as u64);
     // Each window is read while the previous one is warped.
     let load = |k| load(k).map(Some);
-    for_each_prefetched(alignment.windows.len(), load, |k, mut read| {
+    for_each_prefetched(alignment.windows.len(), load, |k, mut read, read_next| {
+        read_next();
         let window = &alignment.windows[k];
         read.pixels.retain_at(window.confidence_threshold);
         let prediction = &read.prediction;
