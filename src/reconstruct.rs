@@ -275,6 +275,7 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         true => Predictions::new(cache, predictor.record.clone(), Vec::new()),
         false => predict_all(&predictor, cache, &scene, &scene_dir, &schedule, progress)?,
     };
+    release_freed_memory();
     let mut predictions_s = predicting.elapsed().as_secs_f64();
 
     let aligning = Instant::now();
@@ -325,6 +326,18 @@ fn run_stages(options: &ReconstructOptions, progress: &ProgressBar) -> Result<Ru
         outputs,
     };
     finish(options, run, timings, started)
+}
+
+/// Hands the memory the allocator holds free back to the kernel: after the predictions, whose
+/// windows' full arrays (tens of MB each, on every core's thread) the alignment does not reuse,
+/// so that they do not stay resident beside its own (`talo` tells glibc to keep freed memory,
+/// for the windows read one after another).
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free pages of the allocator's heaps to the kernel.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// Hands an alignment event to the outputs, and a placed window to `emit` (the `--stream` line).
