@@ -91,7 +91,7 @@ pub fn align_talo(
     let mut retired = 0;
     progress.set_length(count as u64);
 
-    // Each window is read while the previous one is worked on, once it is placed.
+    // Each window is read while the previous one is worked on, once its stages are done.
     for_each_prefetched(count, load, |k, prediction, read_next| {
         let mut window = Placed::new(k, prediction, config.confidence_percentile)?;
         let started = Instant::now();

@@ -351,10 +351,9 @@ impl WindowAlignment {
     }
 
     /// The points of `image` placed in the world (homogeneous map for SL(4)), as xyz triples, of
-    /// every pixel it holds. Each point is first scaled in single
-    /// precision, `p · (scale as f32)`, as TALO's stages read the points of the window they align:
-    /// so both see the same bits. A placement whose last row is `0 0 0 1` (all but SL(4)'s) divides
-    /// by nothing.
+    /// every pixel it holds. Each point is first scaled in single precision, `p · (scale as f32)`,
+    /// as TALO's stages read the points of the window they align: so both see the same bits. A
+    /// placement whose last row is `0 0 0 1` (all but SL(4)'s) divides by nothing.
     pub fn placed_points(&self, image: &SparseImage) -> Vec<f32> {
         let M = Mat4::from_fn(|r, c| self.T_world_from_window[r][c]);
         let projective = self.T_world_from_window[3] != [0.0, 0.0, 0.0, 1.0];
