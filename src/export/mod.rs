@@ -23,6 +23,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use indicatif::ProgressBar;
+use rayon::prelude::*;
 
 use crate::atomic;
 use crate::error::{Error, Result};
@@ -143,22 +144,16 @@ impl ExportCloud {
         self.frame.is_empty()
     }
 
-    /// Empties the cloud, keeping its memory, and makes room for `n` points with colours and
-    /// confidences.
-    fn clear_for(&mut self, n: usize) {
+    /// Makes the cloud `n` points long, with colours and confidences, keeping its memory and the
+    /// values it holds (which the caller overwrites): only a cloud grown past its last length
+    /// is written beyond it.
+    fn set_len(&mut self, n: usize) {
         let cloud = &mut self.cloud;
-        cloud.positions.clear();
-        cloud.positions.reserve(n);
-        let rgb = cloud.rgb.get_or_insert_with(Vec::new);
-        rgb.clear();
-        rgb.reserve(n);
-        let confidence = cloud.confidence.get_or_insert_with(Vec::new);
-        confidence.clear();
-        confidence.reserve(n);
-        self.frame.clear();
-        self.frame.reserve(n);
-        self.camera.clear();
-        self.camera.reserve(n);
+        cloud.positions.resize(n, Vec3::zeros());
+        cloud.rgb.get_or_insert_with(Vec::new).resize(n, [0; 3]);
+        cloud.confidence.get_or_insert_with(Vec::new).resize(n, 0.0);
+        self.frame.resize(n, 0);
+        self.camera.resize(n, 0);
     }
 
     /// Appends one point.
@@ -364,29 +359,50 @@ fn window_points(
             held.filter(near).collect()
         })
         .collect();
-    points.clear_for(admitted.iter().map(Vec::len).sum());
-    for (((&s, image), world), admitted) in images.iter().zip(pixels).zip(warped).zip(admitted) {
-        let cloud = &mut points.cloud;
-        cloud.positions.extend(admitted.iter().map(|&i| {
-            let p = &world[3 * i..3 * i + 3];
-            let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            data.T_gt_from_world
-                .as_ref()
-                .map_or(position, |sim| sim.transform_point(&position))
-        }));
-        let rgb = cloud.rgb.get_or_insert_with(Vec::new);
-        rgb.extend(admitted.iter().map(|&i| image.colour(i)));
-        let confidence = cloud.confidence.get_or_insert_with(Vec::new);
-        confidence.extend(admitted.iter().map(|&i| image.conf[i]));
-        let n = admitted.len();
-        points
-            .frame
-            .extend(std::iter::repeat_n(prediction.frame[s], n));
-        points
-            .camera
-            .extend(std::iter::repeat_n(prediction.camera[s], n));
-    }
+    // Each image's points go to their own stretch of the cloud's arrays, the images in parallel.
+    let lengths: Vec<usize> = admitted.iter().map(Vec::len).collect();
+    points.set_len(lengths.iter().sum());
+    let cloud = &mut points.cloud;
+    let stretches = (
+        pieces(&mut cloud.positions, &lengths),
+        pieces(cloud.rgb.as_mut().expect("set_len's colours"), &lengths),
+        pieces(
+            cloud.confidence.as_mut().expect("set_len's confidences"),
+            &lengths,
+        ),
+        pieces(&mut points.frame, &lengths),
+        pieces(&mut points.camera, &lengths),
+    );
+    (images, pixels, warped, admitted, stretches)
+        .into_par_iter()
+        .for_each(|(s, image, world, admitted, stretch)| {
+            let (positions, rgb, confidence, frame, camera) = stretch;
+            for (k, &i) in admitted.iter().enumerate() {
+                let p = &world[3 * i..3 * i + 3];
+                let position = Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                positions[k] = data
+                    .T_gt_from_world
+                    .as_ref()
+                    .map_or(position, |sim| sim.transform_point(&position));
+                rgb[k] = image.colour(i);
+                confidence[k] = image.conf[i];
+            }
+            frame.fill(prediction.frame[s]);
+            camera.fill(prediction.camera[s]);
+        });
     Ok(owned.map(|s| prediction.frame[s]).max().unwrap_or(0))
+}
+
+/// `values` cut into consecutive pieces of `lengths` (which sum to its length at most).
+fn pieces<'a, T>(mut values: &'a mut [T], lengths: &[usize]) -> Vec<&'a mut [T]> {
+    lengths
+        .iter()
+        .map(|&n| {
+            let (piece, rest) = std::mem::take(&mut values).split_at_mut(n);
+            values = rest;
+            piece
+        })
+        .collect()
 }
 
 /// Cameras the scene has no calibration for (`unknown.intrinsics`, e.g. an ingested video) get the
@@ -861,4 +877,19 @@ fn trajectory_cameras(data: &RunData, selection: &CameraSelection) -> Result<Tra
             }
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pieces_are_consecutive_stretches_of_the_lengths_asked() {
+        let mut values: Vec<usize> = (0..10).collect();
+        let cut = pieces(&mut values, &[3, 0, 4]);
+        let lengths: Vec<usize> = cut.iter().map(|p| p.len()).collect();
+        assert_eq!(lengths, [3, 0, 4]);
+        assert_eq!(cut[0], [0, 1, 2]);
+        assert_eq!(cut[2], [3, 4, 5, 6]);
+    }
 }
