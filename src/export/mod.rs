@@ -147,7 +147,7 @@ impl ExportCloud {
     /// Makes the cloud `n` points long, with colours and confidences, keeping its memory and the
     /// values it holds (which the caller overwrites): only a cloud grown past its last length
     /// is written beyond it.
-    fn set_len(&mut self, n: usize) {
+    fn resize(&mut self, n: usize) {
         let cloud = &mut self.cloud;
         cloud.positions.resize(n, Vec3::zeros());
         cloud.rgb.get_or_insert_with(Vec::new).resize(n, [0; 3]);
@@ -361,13 +361,13 @@ fn window_points(
         .collect();
     // Each image's points go to their own stretch of the cloud's arrays, the images in parallel.
     let lengths: Vec<usize> = admitted.iter().map(Vec::len).collect();
-    points.set_len(lengths.iter().sum());
+    points.resize(lengths.iter().sum());
     let cloud = &mut points.cloud;
     let stretches = (
         pieces(&mut cloud.positions, &lengths),
-        pieces(cloud.rgb.as_mut().expect("set_len's colours"), &lengths),
+        pieces(cloud.rgb.as_mut().expect("resize's colours"), &lengths),
         pieces(
-            cloud.confidence.as_mut().expect("set_len's confidences"),
+            cloud.confidence.as_mut().expect("resize's confidences"),
             &lengths,
         ),
         pieces(&mut points.frame, &lengths),
